@@ -212,6 +212,9 @@ class AvoidResult:
     rules: tuple[RuleFiring, ...]  # fired rules (strength > 1e-9), strongest first
 
 
+_OPEN_EDGE = 1e6   # stands for +inf in the edge matrix (see Avoider.__init__)
+
+
 def _edges(params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Slope and offset of each trapezoid's rising and falling edge: mu = min(x*s + o) clipped.
 
@@ -286,7 +289,10 @@ class Avoider:
         e = np.zeros((2 * ni, 3))
         e[np.arange(ni), var] = s_l
         e[ni + np.arange(ni), var] = s_r
-        e[:, 2] = np.concatenate([o_l, o_r])
+        # An open edge's +inf offset becomes a large finite one here: a BLAS matmul may form
+        # 0 * inf = nan while blocking the product (seen as NaN reaching the inference), and any
+        # value far above 1 saturates the same way once min() with the other edge is taken.
+        e[:, 2] = np.minimum(np.concatenate([o_l, o_r]), _OPEN_EDGE)
         self._edge_matrix = e
         self._ones = np.ones(361)
         self._ni, self._nd = ni, nd
