@@ -102,13 +102,16 @@ class Daemon:
         known = None
         if cfg.scan_filter.ignore_known_walls:
             keep = cfg.scan_filter.keep_within or (cfg.robot.radius + cfg.robot.safety / 2)
-            known = KnownWalls(core.cspace.walls, prior.resolution, prior.origin, keep_within=keep)
+            known = KnownWalls(core.cspace.walls, prior.resolution, prior.origin, keep_within=keep,
+                               objects=cfg.scan_filter.ignore_known_objects)
         loc_nodes = []
         if cfg.localiser.enabled:
             loc_nodes = [LocaliserNode(bus, Localiser(prior.occupied(), prior.resolution, prior.origin, cfg.localiser))]
-        self.nodes = [*self.drivers, *loc_nodes, MapperNode(bus, om, pose, cfg.robot.laser_offset),
+        self.nodes = [*self.drivers, *loc_nodes, MapperNode(bus, om, pose, cfg.robot.laser_offset,
+                                                                      clear_radius=cfg.navigator.recovery_clear_radius),
                       PlannerNode(bus, core, cfg.monitor.map_rate_hz, static_mask=om.static_mask, pose_topic=pose,
-                                  grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells),
+                                  grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells,
+                                  clear_radius=cfg.navigator.recovery_clear_radius),
                       AvoiderNode(bus, fuzzy.Avoider(cfg.avoider), known, cfg.guard, cfg.robot.radius, pose,
                                   cfg.robot.laser_offset),
                       self.navigator]

@@ -85,6 +85,7 @@ class PlannerSection(Section, frozen=True, kw_only=True):
 class ScanFilterSection(Section, frozen=True, kw_only=True):
     ignore_known_walls: bool = True    # the avoider skips readings on prior-map walls the path already clears
     keep_within: float = 0.0           # ...unless closer than this (m); 0 = robot.radius + robot.safety / 2
+    ignore_known_objects: bool = True  # ...and readings on learned objects the planner has mapped (and goes round)
 
 
 class MonitorSection(Section, frozen=True, kw_only=True):

@@ -85,5 +85,23 @@ def limit(ranges: np.ndarray, angles: np.ndarray, robot_radius: float, cfg: Guar
     return speed_limit(free_run(ranges, angles, robot_radius + cfg.margin), cfg)
 
 
+def in_way(ranges: np.ndarray, angles: np.ndarray, robot_radius: float, cfg: GuardConfig,
+           speed: float) -> np.ndarray:
+    """Bool per reading: it lies in the straight corridor of the disc (radius + margin) closer
+    than the distance needed to stop from `speed`, i.e. it is what would make this guard brake.
+    Those readings are never filtered away from the avoider (navd.scanfilter): the avoider must
+    steer away from exactly what the guard stops for, or the robot stands still facing it."""
+    r = np.asarray(ranges, dtype=np.float64)
+    a = np.asarray(angles, dtype=np.float64)
+    hw = robot_radius + cfg.margin
+    stop = speed * cfg.latency + speed * speed / (2.0 * cfg.brake_decel) + cfg.margin
+    with np.errstate(invalid="ignore"):
+        x = r * np.cos(a)
+        y = r * np.sin(a)
+        inside = np.isfinite(r) & (r > 0) & (x > 0) & (np.abs(y) < hw)
+        reach = x - np.sqrt(np.maximum(hw * hw - y * y, 0.0))
+    return inside & (reach < stop)
+
+
 def warm_up() -> None:
     free_run(np.ones(3), np.zeros(3), 0.3)

@@ -516,6 +516,32 @@ class ObjectMapper:
         self._state[1] = 0
         return MapUpdate(added=_EMPTY_CELLS, removed=removed, off_map_hits=0, hits=0)
 
+    def clear_near(self, x: float, y: float, radius: float) -> MapUpdate:
+        """Forget the counts and objects whose cell centres lie within radius m of (x, y) (the
+        navigator's "clear" recovery); walls stay. Cells stay on the ageing list with count 0 and
+        leave it at the next ageing pass, as after a ray clears them."""
+        res = self.resolution
+        h, w = self.shape
+        cx = (x - self.origin[0]) / res - 0.5
+        cy = (y - self.origin[1]) / res - 0.5
+        rc = radius / res
+        if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(rc)) or rc < 0:
+            raise MapperError(f"clear_near needs a finite point and radius >= 0, got ({x!r}, {y!r}), {radius!r}")
+        y0, y1 = max(0, int(math.floor(cy - rc))), min(h, int(math.ceil(cy + rc)) + 1)
+        x0, x1 = max(0, int(math.floor(cx - rc))), min(w, int(math.ceil(cx + rc)) + 1)
+        if y0 >= y1 or x0 >= x1:
+            return MapUpdate(added=_EMPTY_CELLS, removed=_EMPTY_CELLS, off_map_hits=0, hits=0)
+        iy, ix = np.mgrid[y0:y1, x0:x1]
+        disc = (iy - cy) ** 2 + (ix - cx) ** 2 <= rc * rc
+        win = (slice(y0, y1), slice(x0, x1))
+        gone = disc & self._objects[win]
+        removed = (np.argwhere(gone) + np.array([y0, x0])).astype(np.int32)
+        self._q[win][disc] = 0
+        self._objects[win][gone] = False
+        self._static[win][disc] = False
+        self._state[1] -= len(removed)
+        return MapUpdate(added=_EMPTY_CELLS, removed=removed, off_map_hits=0, hits=0)
+
     def set_walls(self, walls: np.ndarray | None) -> MapUpdate:
         """Replace the given map (same shape). Counts on new wall cells are dropped; objects
         there are reported removed."""

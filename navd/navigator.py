@@ -112,6 +112,7 @@ class State(enum.Enum):
     PLAN_PATH = "plan_path"
     FOLLOW_PATH = "follow_path"
     AVOID_OBSTACLES = "avoid_obstacles"
+    RECOVERY = "recovery"
     STOP = "stop"
 
 
@@ -121,6 +122,7 @@ class OutcomeKind(enum.Enum):
     TIMEOUT = "timeout"
     CANCELLED = "cancelled"
     FAULT = "fault"
+    STUCK = "stuck"
 
 
 @dataclass(frozen=True)
@@ -137,6 +139,9 @@ def _positive(name: str, value: float) -> None:
 def _non_negative(name: str, value: float) -> None:
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
         raise NavigatorError(f"NavigatorConfig.{name} must be a finite number >= 0, got {value!r}")
+
+
+RECOVERIES = ("clear", "rotate", "backoff", "wait")
 
 
 @dataclass(frozen=True)
@@ -164,15 +169,33 @@ class NavigatorConfig:
     fault_grace_s: float = 10.0
     plan_timeout_s: float = 5.0
     plan_retries: int = 1
+    # Progress and recovery (Nav2's progress checker): a goal must move the robot progress_distance
+    # within progress_time_s; if not, the recoveries run in this order, then the goal ends "stuck".
+    progress_distance: float = 0.5       # m of displacement that counts as progress
+    progress_time_s: float = 10.0        # s allowed for it
+    recoveries: tuple[str, ...] = ("clear", "rotate", "backoff", "wait")
+    recovery_clear_radius: float = 1.0   # m: "clear" replans with the learned objects this near dropped
+    recovery_rotate: float = 2.0 * math.pi   # rad turned on the spot by "rotate" (re-scan all round)
+    recovery_backoff: float = 0.3        # m driven backwards along the driven trajectory by "backoff"
+    recovery_backoff_speed: float = 0.1  # m/s
+    recovery_wait_s: float = 4.0         # s standing still by "wait" (a walker may pass)
+    # Against follow/avoid thrash: avoidance starts only after this many disagreeing scans in a row,
+    # and ends back on the current path when the robot is within rejoin_distance of it; only farther
+    # off does it ask for a new path, and never more often than min_replan_interval_s.
+    avoid_enter_scans: int = 2
+    rejoin_distance: float = 0.4         # m
+    min_replan_interval_s: float = 2.0   # s
 
     def __post_init__(self) -> None:
         for name in ("cruise_speed", "max_turn_rate", "goal_tolerance", "waypoint_tolerance",
                      "lookahead", "heading_tolerance", "align_gain", "approach_distance",
-                     "timeout_factor", "stale_after_s", "plan_timeout_s"):
+                     "timeout_factor", "stale_after_s", "plan_timeout_s", "progress_distance",
+                     "progress_time_s", "recovery_rotate", "recovery_backoff_speed"):
             _positive(name, getattr(self, name))
         for name in ("min_align_rate", "min_speed", "avoid_enter_dw", "avoid_enter_dv",
                      "settle_turn_rate", "timeout_margin_s", "max_deadline_extension",
-                     "fault_grace_s"):
+                     "fault_grace_s", "recovery_clear_radius", "recovery_backoff", "recovery_wait_s",
+                     "rejoin_distance", "min_replan_interval_s"):
             _non_negative(name, getattr(self, name))
         if not 0 < self.rotate_in_place_angle <= math.pi:
             raise NavigatorError("NavigatorConfig.rotate_in_place_angle must be in (0, pi] rad, "
@@ -181,7 +204,12 @@ class NavigatorConfig:
             raise NavigatorError("NavigatorConfig.min_speed must not exceed cruise_speed")
         if self.min_align_rate > self.max_turn_rate:
             raise NavigatorError("NavigatorConfig.min_align_rate must not exceed max_turn_rate")
-        for name, least in (("settle_scans", 1), ("max_replans", 0), ("plan_retries", 0)):
+        if isinstance(self.recoveries, str) or not all(r in RECOVERIES for r in self.recoveries) \
+                or len(set(self.recoveries)) != len(tuple(self.recoveries)):
+            raise NavigatorError(f"NavigatorConfig.recoveries must be a list of distinct names from "
+                                 f"{', '.join(RECOVERIES)}, got {self.recoveries!r}")
+        for name, least in (("settle_scans", 1), ("max_replans", 0), ("plan_retries", 0),
+                            ("avoid_enter_scans", 1)):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < least:
                 raise NavigatorError(f"NavigatorConfig.{name} must be an integer >= {least}, "
@@ -335,6 +363,15 @@ class NavState:
     plan_attempts: int = 0
     last_stamp: float | None = None
     last_pose: tuple[float, float, float] | None = None
+    progress_ref: tuple[float, float, float] | None = None   # (x, y, stamp) progress is measured from
+    recovery_level: int = 0           # recoveries used since the last progress
+    recovery: str | None = None       # RECOVERY: the one running
+    recovery_ref: tuple[float, float, float, float] | None = None  # its (x, y, theta, turned/started)
+    recovery_since: float | None = None
+    trail: tuple[tuple[float, float], ...] = ()   # recent driven positions, newest last (for backoff)
+    enter_count: int = 0              # consecutive scans the avoider disagreed with the follower
+    last_nav_replan: float | None = None
+    path_start: tuple[float, float] | None = None   # where the robot was when the path arrived
 
 
 _NAVSTATE_FIELDS = frozenset(f.name for f in fields(NavState))
@@ -350,8 +387,11 @@ def _evolve(s: NavState, **changes: Any) -> NavState:
     return new
 
 
-_ACTIVE = frozenset({State.PREPARE_MAP, State.PLAN_PATH, State.FOLLOW_PATH, State.AVOID_OBSTACLES})
-_DRIVING = frozenset({State.PLAN_PATH, State.FOLLOW_PATH, State.AVOID_OBSTACLES})
+_ACTIVE = frozenset({State.PREPARE_MAP, State.PLAN_PATH, State.FOLLOW_PATH, State.AVOID_OBSTACLES,
+                     State.RECOVERY})
+_DRIVING = frozenset({State.PLAN_PATH, State.FOLLOW_PATH, State.AVOID_OBSTACLES, State.RECOVERY})
+_TRAIL_STEP = 0.05      # m between trail points
+_TRAIL_LEN = 60         # points kept (3 m of driven path)
 
 
 def initial_state() -> NavState:
@@ -555,6 +595,7 @@ def _finish(s: NavState, now: float, kind: OutcomeKind,
     outcome = Outcome(kind, reason)
     s2 = _evolve(s, state=State.STOP, outcome=outcome, finished_at=now, plan_reason=None,
                  plan_requested_at=None, plan_attempts=0, settle_count=0, aligning=False,
+                 recovery=None, recovery_ref=None, recovery_since=None, enter_count=0,
                  distance_remaining=0.0 if kind is OutcomeKind.REACHED else s.distance_remaining)
     return s2, (ZERO, Finished(s.goal.goal_id, outcome))
 
@@ -585,7 +626,8 @@ def _rehold(old: NavState, new: NavState, now: float) -> NavState:
                       deadline_cap=None if new.deadline_cap is None else new.deadline_cap + pause)
         if is_active(new) and new.state in _DRIVING:
             new = _evolve(new, state=State.PREPARE_MAP, plan_reason="resume", plan_requested_at=None,
-                          plan_attempts=0, settle_count=0, aligning=False)
+                          plan_attempts=0, settle_count=0, aligning=False, progress_ref=None,
+                          recovery=None, recovery_ref=None, recovery_since=None, enter_count=0)
     return new
 
 
@@ -620,7 +662,8 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
                  path_cost=None, started=now, deadline=None, deadline_cap=None, replans=0,
                  avoidance_episodes=0, outcome=None, finished_at=None, settle_count=0, aligning=False,
                  distance_remaining=None, plan_reason="goal", plan_requested_at=None,
-                 plan_attempts=0, last_stamp=now)
+                 plan_attempts=0, last_stamp=now, progress_ref=None, recovery_level=0, recovery=None,
+                 recovery_ref=None, recovery_since=None, trail=(), enter_count=0, last_nav_replan=None)
     return s2, effects
 
 
@@ -690,11 +733,18 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
         cap = s.deadline_cap
         deadline = min(cap, max(s.deadline, now + budget))
     state = State.AVOID_OBSTACLES if s.state is State.AVOID_OBSTACLES else State.FOLLOW_PATH
+    # A plan the navigator asked for after a recovery (or the first one) restarts the progress
+    # window; one the planner sends on its own (blocked, cheaper) does not, or a planner that keeps
+    # re-routing a robot which never moves would hide it from the progress check.
+    restart = first or s.plan_reason in ("clear", "recovery", "resume", "goal")
     s2 = _evolve(s, state=state, waypoints=wps, tails=_tails(wps), wp_index=0, path_cost=cost,
                  deadline=deadline, deadline_cap=cap, replans=replans, aligning=False,
                  settle_count=s.settle_count if state is State.AVOID_OBSTACLES else 0,
                  distance_remaining=path_length(wps, s.last_pose), plan_reason=None,
-                 plan_requested_at=None, plan_attempts=0)
+                 plan_requested_at=None, plan_attempts=0, recovery=None, recovery_ref=None,
+                 recovery_since=None, enter_count=0,
+                 progress_ref=None if restart else s.progress_ref,
+                 path_start=None if s.last_pose is None else (s.last_pose[0], s.last_pose[1]))
     return s2, ()
 
 
@@ -760,31 +810,149 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
                            f"({s.plan_attempts} requests)")
         return s, (ZERO,)
 
+    if s.state is State.RECOVERY:
+        return _recover(s, pose, now, cfg)
     done = _at_goal(s, pose, now, cfg)
     if done is not None:
         return done
+    if not s.aligning:
+        s, stuck = _progress(s, pose, now, cfg)
+        if stuck is not None:
+            return stuck
     v_f, w_f, idx, remaining = _follow(pose, s.waypoints, s.wp_index, cfg, s.tails)
     s = _evolve(s, wp_index=idx, distance_remaining=remaining)
     active = avoid is not None and bool(avoid.active)
 
     if s.state is State.FOLLOW_PATH:
-        if active and (abs(avoid.w - w_f) > cfg.avoid_enter_dw or avoid.v < v_f - cfg.avoid_enter_dv):
-            s = _evolve(s, state=State.AVOID_OBSTACLES, settle_count=0,
+        disagree = active and (abs(avoid.w - w_f) > cfg.avoid_enter_dw or avoid.v < v_f - cfg.avoid_enter_dv)
+        if disagree and s.enter_count + 1 >= cfg.avoid_enter_scans:
+            s = _evolve(s, state=State.AVOID_OBSTACLES, settle_count=0, enter_count=0,
                         avoidance_episodes=s.avoidance_episodes + 1)
             return s, (_avoid_command(avoid, cfg),)
+        s = _evolve(s, enter_count=s.enter_count + 1 if disagree else 0)
         if active and avoid.v < v_f:
-            # Close to something but steering agrees: take the avoider's caution, keep the arc.
+            # Close to something but steering agrees (or not for long yet): take the avoider's
+            # caution, keep the arc.
             scale = max(float(avoid.v), 0.0) / v_f
             return s, (Command(v_f * scale, w_f * scale),)
         return s, (Command(v_f, w_f),)
 
     # AVOID_OBSTACLES
     if not active:
-        return _request(s, pose, now, "avoided", 1)
+        return _leave_avoidance(s, pose, now, cfg, v_f, w_f)
     settle = s.settle_count + 1 if abs(avoid.w) < cfg.settle_turn_rate else 0
     if settle >= cfg.settle_scans:
-        return _request(s, pose, now, "avoided", 1)
+        return _leave_avoidance(s, pose, now, cfg, v_f, w_f)
     return _evolve(s, settle_count=settle), (_avoid_command(avoid, cfg),)
+
+
+def _path_distance(pose: tuple[float, float, float], wps: Waypoints, idx: int,
+                   start: tuple[float, float] | None) -> float:
+    """Distance from the robot to the rest of the path (the leg into waypoint idx and beyond; the
+    first leg starts where the robot was when the path arrived)."""
+    px, py = pose[0], pose[1]
+    best = math.hypot(wps[idx][0] - px, wps[idx][1] - py)
+    if idx == 0 and start is not None:
+        best = min(best, _seg_dist(px, py, start[0], start[1], wps[0][0], wps[0][1]))
+    for j in range(max(idx, 1), len(wps)):
+        ax, ay = wps[j - 1]
+        bx, by = wps[j]
+        best = min(best, _seg_dist(px, py, ax, ay, bx, by))
+    return best
+
+
+def _leave_avoidance(s: NavState, pose: tuple[float, float, float], now: float, cfg: NavigatorConfig,
+                     v_f: float, w_f: float) -> tuple[NavState, tuple[Effect, ...]]:
+    """Back on the current path when it is near; a new path only when the robot is far off it."""
+    far = _path_distance(pose, s.waypoints, s.wp_index, s.path_start) > cfg.rejoin_distance
+    recent = s.last_nav_replan is not None and now - s.last_nav_replan < cfg.min_replan_interval_s
+    if far and not recent:
+        s2, eff = _request(_evolve(s, last_nav_replan=now), pose, now, "avoided", 1)
+        return s2, eff
+    return _evolve(s, state=State.FOLLOW_PATH, settle_count=0, enter_count=0), (Command(v_f, w_f),)
+
+
+# -- progress and recovery ----------------------------------------------------------------------
+
+
+def _progress(s: NavState, pose: tuple[float, float, float], now: float,
+              cfg: NavigatorConfig) -> tuple[NavState, tuple[NavState, tuple[Effect, ...]] | None]:
+    """Track progress; (state, None) while it is made, (state, recovery transition) when not."""
+    px, py = pose[0], pose[1]
+    trail = s.trail
+    if not trail or math.hypot(px - trail[-1][0], py - trail[-1][1]) >= _TRAIL_STEP:
+        trail = (trail + ((px, py),))[-_TRAIL_LEN:]
+    ref = s.progress_ref
+    if ref is None:
+        return _evolve(s, progress_ref=(px, py, now), trail=trail), None
+    if math.hypot(px - ref[0], py - ref[1]) >= cfg.progress_distance:
+        return _evolve(s, progress_ref=(px, py, now), trail=trail, recovery_level=0), None
+    s = _evolve(s, trail=trail)
+    if now - ref[2] <= cfg.progress_time_s:
+        return s, None
+    return s, _start_recovery(s, pose, now, cfg)
+
+
+def _start_recovery(s: NavState, pose: tuple[float, float, float], now: float,
+                    cfg: NavigatorConfig) -> tuple[NavState, tuple[Effect, ...]]:
+    level = s.recovery_level
+    why = f"no progress of {cfg.progress_distance:g} m in {cfg.progress_time_s:g} s"
+    if level >= len(cfg.recoveries):
+        tried = ", ".join(cfg.recoveries) or "none configured"
+        return _finish(s, now, OutcomeKind.STUCK, f"{why}, after the recoveries ({tried})")
+    kind = cfg.recoveries[level]
+    s = _evolve(s, recovery_level=level + 1, progress_ref=None, enter_count=0, settle_count=0)
+    if kind == "clear":
+        return _request(s, pose, now, "clear", 1)
+    if kind == "backoff" and _backoff_target(s, pose, cfg) is None:
+        return _request(s, pose, now, "recovery", 1)     # nothing driven to back along
+    s = _evolve(s, state=State.RECOVERY, recovery=kind, recovery_since=now,
+                recovery_ref=(pose[0], pose[1], pose[2], 0.0))
+    return _recover(s, pose, now, cfg)
+
+
+def _backoff_target(s: NavState, pose: tuple[float, float, float],
+                    cfg: NavigatorConfig) -> tuple[float, float] | None:
+    """The driven position about recovery_backoff behind the robot, or None with no such trail."""
+    for x, y in reversed(s.trail):
+        if math.hypot(x - pose[0], y - pose[1]) >= cfg.recovery_backoff:
+            return (x, y)
+    return None
+
+
+def _recover(s: NavState, pose: tuple[float, float, float], now: float,
+             cfg: NavigatorConfig) -> tuple[NavState, tuple[Effect, ...]]:
+    """One scan of the running recovery; when it is done, ask for a plan from where the robot is."""
+    assert s.recovery_ref is not None and s.recovery_since is not None
+    x0, y0, th_prev, acc = s.recovery_ref
+    elapsed = now - s.recovery_since
+    kind = s.recovery
+    if kind == "rotate":
+        acc += abs(_wrap(pose[2] - th_prev))
+        limit = 2.0 * cfg.recovery_rotate / cfg.max_turn_rate + 2.0
+        if acc >= cfg.recovery_rotate or elapsed > limit:
+            return _request(s, pose, now, "recovery", 1)
+        s = _evolve(s, recovery_ref=(x0, y0, pose[2], acc))
+        t = target(s)
+        side = 1.0
+        if t is not None:
+            side = 1.0 if _wrap(math.atan2(t[1] - pose[1], t[0] - pose[0]) - pose[2]) >= 0 else -1.0
+        return s, (Command(0.0, side * cfg.max_turn_rate),)
+    if kind == "backoff":
+        goal = _backoff_target(s, (x0, y0, 0.0), cfg)
+        moved = math.hypot(pose[0] - x0, pose[1] - y0)
+        limit = 2.0 * cfg.recovery_backoff / cfg.recovery_backoff_speed + 2.0
+        if goal is None or moved >= cfg.recovery_backoff or elapsed > limit:
+            return _request(s, pose, now, "recovery", 1)
+        rear = pose[2] + math.pi
+        err = _wrap(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - rear)
+        w = _clamp(cfg.align_gain * err, -cfg.max_turn_rate, cfg.max_turn_rate)
+        v = 0.0 if abs(err) > cfg.rotate_in_place_angle else -cfg.recovery_backoff_speed
+        return s, (Command(v, w),)
+    # wait
+    if elapsed >= cfg.recovery_wait_s:
+        return _request(s, pose, now, "recovery", 1)
+    return s, (ZERO,)
 
 
 _HANDLERS = {
@@ -861,7 +1029,7 @@ def _step_tick(s: NavState, ev: Tick, cfg: NavigatorConfig) -> tuple[NavState, t
 
 def target(s: NavState) -> tuple[float, float] | None:
     """The waypoint being driven to (for the avoider's ZE rule and for monitoring)."""
-    if s.state not in (State.FOLLOW_PATH, State.AVOID_OBSTACLES) or not s.waypoints:
+    if s.state not in (State.FOLLOW_PATH, State.AVOID_OBSTACLES, State.RECOVERY) or not s.waypoints:
         return None
     return s.waypoints[min(s.wp_index, len(s.waypoints) - 1)]
 
@@ -879,6 +1047,8 @@ def summary(s: NavState, cfg: NavigatorConfig | None = None) -> dict[str, Any]:
     end = s.finished_at if s.finished_at is not None else s.last_stamp
     elapsed = None if s.started is None or end is None else max(0.0, end - s.started)
     reason = s.outcome.reason if s.outcome is not None else s.fault
+    if reason is None and s.recovery is not None:
+        reason = f"recovery {s.recovery} ({s.recovery_level} of {len(cfg.recoveries)}): no progress"
     pose = s.last_pose
     return {
         "state": s.state.value,

@@ -241,6 +241,15 @@ class PathPlanner:
             self._clearance = None
         return change
 
+    def clear_objects_near(self, xy: tuple[float, float], radius: float) -> int:
+        """Forget the learned objects within `radius` m of `xy` (the "clear" recovery: ghosts of a
+        walker or of odometry drift may hold the robot in); returns how many cells were dropped.
+        The mapper forgets the same cells; what is real is seen and mapped again."""
+        cells = objects_near(self.cspace.objects, self.grid, xy, radius)
+        if len(cells):
+            self.apply_objects(np.zeros((0, 2), np.int64), cells)
+        return len(cells)
+
     def _advance(self, pose_xy: tuple[float, float]) -> int:
         """Index of the path cell nearest the robot, searched a little ahead of the last one."""
         cells = self._cells
@@ -279,3 +288,23 @@ class PathPlanner:
                 if np.isfinite(new) and new < self.hysteresis * old:
                     return self.plan(self.goal_id or "", pose_xy, self.goal_xy, reason="cheaper")
         return None
+
+
+def objects_near(objects: np.ndarray, grid: Grid, xy: tuple[float, float], radius: float) -> np.ndarray:
+    """(N, 2) [iy, ix] of the True cells of `objects` whose centres lie within radius of xy."""
+    res = grid.resolution
+    cx = (xy[0] - grid.origin[0]) / res - 0.5
+    cy = (xy[1] - grid.origin[1]) / res - 0.5
+    rc = radius / res
+    h, w = objects.shape
+    if not (np.isfinite(cx) and np.isfinite(cy) and np.isfinite(rc)) or rc < 0:
+        return np.zeros((0, 2), np.int64)
+    y0, y1 = max(0, int(np.floor(cy - rc))), min(h, int(np.ceil(cy + rc)) + 1)
+    x0, x1 = max(0, int(np.floor(cx - rc))), min(w, int(np.ceil(cx + rc)) + 1)
+    if y0 >= y1 or x0 >= x1:
+        return np.zeros((0, 2), np.int64)
+    sub = objects[y0:y1, x0:x1]
+    iy, ix = np.nonzero(sub)
+    iy, ix = iy + y0, ix + x0
+    keep = (iy - cy) ** 2 + (ix - cx) ** 2 <= rc * rc
+    return np.stack([iy[keep], ix[keep]], axis=1).astype(np.int64)

@@ -8,7 +8,12 @@ follows its path: passing a doorway or a corner puts walls inside the avoider's 
 reacting to them makes the robot weave and replan for nothing. Those readings are masked out,
 unless the wall is closer than ``keep_within`` (by default R + safety / 2): then the robot has
 left its corridor (odometry drift, an avoidance manoeuvre) and the wall is a threat again.
-Everything not on a known wall (boxes, people, walkers, unmapped walls) always counts.
+Learned objects are treated the same way once the mapper has reported them (``update_objects``):
+the planner has thickened them into the c-space too, so its path clears them, and an avoider that
+reacts to a box the path already goes round only fights the path (the follow/avoid thrash at boxes
+beside doorways, and at every mapped wall of an empty-map exploration). Everything not yet mapped
+(a box just seen, a walker, a person stepping in) always counts, and so does anything closer than
+``keep_within``.
 
 Endpoints are snapped to walls within one cell, as hits land on either side of a wall's edge.
 
@@ -26,7 +31,7 @@ from scipy import ndimage
 
 
 @njit(cache=True, nogil=True)
-def _expected(mask, res, ox, oy, px, py, pth, r, a, keep, out):
+def _expected(mask, cover, res, ox, oy, px, py, pth, r, a, keep, out):
     h, w = mask.shape
     for i in range(r.shape[0]):
         ri = r[i]
@@ -37,7 +42,7 @@ def _expected(mask, res, ox, oy, px, py, pth, r, a, keep, out):
         ix = int(math.floor((px + ri * math.cos(t) - ox) / res))
         iy = int(math.floor((py + ri * math.sin(t) - oy) / res))
         if 0 <= ix < w and 0 <= iy < h:
-            out[i] = mask[iy, ix]
+            out[i] = mask[iy, ix] or cover[iy, ix] > 0
 
 
 def laser_pose(pose: tuple[float, float, float], offset: float) -> tuple[float, float, float]:
@@ -76,12 +81,49 @@ def recentre(ranges: np.ndarray, angles: np.ndarray, offset: float) -> tuple[np.
 
 
 class KnownWalls:
-    def __init__(self, walls: np.ndarray, resolution: float, origin: tuple[float, float], keep_within: float):
+    """Prior walls (fixed) and learned objects (``update_objects``), each snapped by one cell."""
+
+    def __init__(self, walls: np.ndarray, resolution: float, origin: tuple[float, float], keep_within: float,
+                 objects: bool = True):
         w = np.asarray(walls, dtype=bool)
         self.mask = np.ascontiguousarray(ndimage.binary_dilation(w, structure=np.ones((3, 3), bool)) if w.any() else w)
         self.resolution = float(resolution)
         self.origin = (float(origin[0]), float(origin[1]))
         self.keep_within = float(keep_within)
+        self.track_objects = bool(objects)
+        self.objects = np.zeros(self.mask.shape, dtype=np.bool_)
+        self.cover = np.zeros(self.mask.shape, dtype=np.int16)   # objects within one cell
+        self._offsets = [(0, 0)]          # per geometry version: cells added below and left since 0
+
+    @property
+    def version(self) -> int:
+        return len(self._offsets) - 1
+
+    def grow(self, bottom: int, left: int, top: int, right: int) -> None:
+        """Follow the planner's map growth (new cells unknown: no walls, no objects)."""
+        pads = ((bottom, top), (left, right))
+        self.mask = np.ascontiguousarray(np.pad(self.mask, pads))
+        self.objects = np.pad(self.objects, pads)
+        self.cover = np.ascontiguousarray(np.pad(self.cover, pads))
+        self.origin = (self.origin[0] - left * self.resolution, self.origin[1] - bottom * self.resolution)
+        dy, dx = self._offsets[-1]
+        self._offsets.append((dy + bottom, dx + left))
+
+    def update_objects(self, added, removed, version: int = 0) -> None:
+        """Object cells ([iy, ix] of geometry ``version``) the mapper added / removed."""
+        if not self.track_objects:
+            return
+        if not 0 <= version <= self.version:
+            raise ValueError(f"cells of unknown map geometry {version} (current {self.version})")
+        shift = np.subtract(self._offsets[-1], self._offsets[version])
+        h, w = self.objects.shape
+        for cells, on in ((removed, False), (added, True)):
+            c = np.asarray(cells, dtype=np.int64).reshape(-1, 2) + shift
+            for iy, ix in c.tolist():
+                if not (0 <= iy < h and 0 <= ix < w) or self.objects[iy, ix] == on:
+                    continue          # off the map, or no change (removing what was never added)
+                self.objects[iy, ix] = on
+                self.cover[max(iy - 1, 0):iy + 2, max(ix - 1, 0):ix + 2] += 1 if on else -1
 
     def expected(self, pose: tuple[float, float, float], ranges: np.ndarray, angles: np.ndarray) -> np.ndarray:
         """Bool per reading: True where the reading hits a known wall farther than keep_within."""
@@ -90,7 +132,7 @@ class KnownWalls:
         if r.shape != a.shape:
             raise ValueError(f"ranges and angles differ in length: {r.shape} vs {a.shape}")
         out = np.empty(r.shape, dtype=np.bool_)
-        _expected(self.mask, self.resolution, self.origin[0], self.origin[1], float(pose[0]), float(pose[1]),
+        _expected(self.mask, self.cover, self.resolution, self.origin[0], self.origin[1], float(pose[0]), float(pose[1]),
                   float(pose[2]), r, a, self.keep_within, out)
         return out
 

@@ -35,15 +35,31 @@ class AvoiderNode:
         self.avoider = avoider
         self.known_walls = known_walls
 
+    def _follow_map(self, geometry, updates) -> None:
+        """Keep the known-object filter in step with what the mapper reported (see scanfilter)."""
+        kw = self.known_walls
+        for g in geometry.drain():
+            if g.version == kw.version + 1:
+                kw.grow(*g.grow)
+        for u in updates.drain():
+            try:
+                kw.update_objects(u.added, u.removed, u.version)
+            except ValueError as exc:
+                self.bus.report_error(self.name, "invalid", f"map_update: {exc}")
+
     async def run(self, started: asyncio.Event) -> None:
         scans = self.bus.subscribe(T.SCAN)
         odoms = self.bus.subscribe(self.pose_topic)
         targets = self.bus.subscribe(T.TARGET, latest_only=True)
+        updates = self.bus.subscribe(T.MAP_UPDATE)
+        geometry = self.bus.subscribe(T.MAP_GEOMETRY)
         pub = self.bus.publisher(T.AVOIDANCE)
         angles = AngleCache()
         self.bus.declare_alive(self.name)
         started.set()
         async for scan in scans:
+            if self.known_walls is not None:
+                self._follow_map(geometry, updates)
             odom = odoms.latest()
             target = targets.latest()
             pose = (odom.x, odom.y, odom.theta) if odom is not None else None
@@ -54,7 +70,9 @@ class AvoiderNode:
             ranges, angs = recentre(scan.ranges, angles(scan), self.laser_offset)   # about the robot's centre
             v_limit = guard.limit(ranges, angs, self.robot_radius, self.guard_cfg)   # every reading counts
             if self.known_walls is not None and pose is not None:
-                ranges = np.where(self.known_walls.expected(pose, ranges, angs), np.inf, ranges)
+                expected = self.known_walls.expected(pose, ranges, angs)
+                expected &= ~guard.in_way(ranges, angs, self.robot_radius, self.guard_cfg, self.avoider.cfg.v_max)
+                ranges = np.where(expected, np.inf, ranges)
             r = self.avoider(ranges, angs, wp)
             pub.put(m.Avoidance(stamp=scan.stamp, v=float(r.v), w=float(r.w), active=bool(r.active),
                                 nearest=float(r.nearest), v_limit=v_limit,

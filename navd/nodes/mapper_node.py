@@ -23,7 +23,9 @@ log = logging.getLogger("navd.mapper")
 class MapperNode:
     name = "mapper"
 
-    def __init__(self, bus: Bus, mapper: ObjectMapper, pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0):
+    def __init__(self, bus: Bus, mapper: ObjectMapper, pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0,
+                 clear_radius: float = 1.0):
+        self.clear_radius = clear_radius
         self.pose_topic = pose_topic
         self.laser_offset = laser_offset
         self.bus = bus
@@ -42,6 +44,7 @@ class MapperNode:
         scans = self.bus.subscribe(T.SCAN)
         odoms = self.bus.subscribe(self.pose_topic)
         geometry = self.bus.subscribe(T.MAP_GEOMETRY)
+        requests = self.bus.subscribe(T.PLAN_REQUEST)
         pub = self.bus.publisher(T.MAP_UPDATE)
         angles = AngleCache()
         self.bus.declare_alive(self.name)
@@ -49,6 +52,14 @@ class MapperNode:
         async for scan in scans:
             for g in geometry.drain():
                 self._regrid(g)
+            for req in requests.drain():
+                if req.reason == "clear":   # the navigator's recovery: forget what is near the robot
+                    upd = self.mapper.clear_near(req.start_x, req.start_y, self.clear_radius)
+                    log.info("recovery: %d object cells near (%.2f, %.2f) forgotten", len(upd.removed),
+                             req.start_x, req.start_y)
+                    if len(upd.removed):
+                        pub.put(m.MapUpdate(stamp=scan.stamp, version=self.version, added=[],
+                                            removed=[tuple(c) for c in upd.removed.tolist()]))
             odom = odoms.latest()
             if odom is None:
                 continue

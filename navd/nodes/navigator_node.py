@@ -54,6 +54,8 @@ class NavigatorNode:
             effects = exc.effects          # a bad Tick still gets its one (zero) command
         for eff in effects:
             if isinstance(eff, nav.Command):
+                if log.isEnabledFor(logging.DEBUG):
+                    log.debug("cmd v=%.3f w=%.3f", eff.v, eff.w)
                 self._cmd.put(m.CmdVel(stamp=self._last_stamp, v=float(eff.v), w=float(eff.w)))
                 self.commands += 1
             elif isinstance(eff, nav.RequestPlan):
@@ -152,6 +154,10 @@ class NavigatorNode:
                 if not self._device_faults:
                     self._apply(nav.FaultCleared(stamp=a.stamp))
             self._apply(nav.Tick(stamp=a.stamp, pose=self._pose, avoid=a))
+            if log.isEnabledFor(logging.DEBUG):
+                log.debug("tick %.2f pose (%.2f, %.2f, %.2f) avoid v=%.2f w=%.2f active=%s nearest=%.2f "
+                          "v_limit=%.2f -> %s wp %d", a.stamp, *self._pose, a.v, a.w, a.active, a.nearest,
+                          a.v_limit if a.v_limit is not None else -1, self.s.state.value, self.s.wp_index)
 
     async def _watchdog(self):
         resent = 0.0

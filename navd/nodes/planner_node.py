@@ -29,7 +29,8 @@ class PlannerNode:
 
     def __init__(self, bus: Bus, core: PathPlanner, map_rate_hz: float = 1.0, static_mask=None,
                  pose_topic: T.Topic = T.ODOM, grow: bool = True, grow_margin: float = 2.0,
-                 max_cells: int = 4_000_000):
+                 max_cells: int = 4_000_000, clear_radius: float = 1.0):
+        self.clear_radius = clear_radius
         self.pose_topic = pose_topic
         self.grow, self.grow_margin, self.max_cells = grow, grow_margin, max_cells
 
@@ -81,6 +82,9 @@ class PlannerNode:
                 self._stamp = max(self._stamp, req.stamp)
                 t0 = time.perf_counter()
                 self._maybe_grow(req.stamp, [(req.start_x, req.start_y), (req.goal_x, req.goal_y)])
+                if req.reason == "clear":     # recovery: the mapper forgets the same cells
+                    n = self.core.clear_objects_near((req.start_x, req.start_y), self.clear_radius)
+                    self._dirty = self._dirty or n > 0
                 res = self.core.plan(req.goal_id, (req.start_x, req.start_y), (req.goal_x, req.goal_y),
                                      reason=req.reason)
                 log.info("plan %s for %s: %s in %.1f ms", req.reason, req.goal_id,

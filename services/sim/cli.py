@@ -79,6 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sc)
     sc.add_argument("--png", help="write a picture of the run here")
     sc.add_argument("--json", action="store_true", help="print one JSON object")
+    sc.add_argument("--daemon-log", metavar="FILE", help="keep the daemon's log here (else it goes with the run's temp dir)")
     sv = sub.add_parser("serve", help="simulate a robot on the bus (odom, scan; obeys cmd_vel)")
     _common(sv)
     sv.add_argument("--robot", default="r1")

@@ -478,7 +478,9 @@ def main_scenario(args) -> int:
         print(f"navd-sim scenario: {exc}", file=sys.stderr)
         return 2
     try:
-        res = asyncio.run(run_scenario(sc, png=args.png, lockstep=not args.realtime, speedup=args.speed_up))
+        log_file = Path(args.daemon_log) if getattr(args, "daemon_log", None) else None
+        res = asyncio.run(run_scenario(sc, png=args.png, lockstep=not args.realtime, speedup=args.speed_up,
+                                       daemon_log=log_file))
     except (ScenarioError, MapError, C.ConfigError) as exc:
         print(f"navd-sim scenario: {exc}", file=sys.stderr)
         return 2

@@ -17,6 +17,9 @@ from navd.navigator import (ZERO, Cancel, Command, Estop, Fault, FaultCleared, F
                             summary, target)
 
 CFG = NavigatorConfig()
+# The paper's cycle, without the anti-thrash hysteresis: avoidance on the first disagreeing scan,
+# and a replan every time it ends.
+PAPER = NavigatorConfig(avoid_enter_scans=1, rejoin_distance=0.0, min_replan_interval_s=0.0)
 L_PATH = [(2.0, 0.0), (4.0, 0.0), (4.0, 2.0), (4.0, 4.0)]
 
 
@@ -200,7 +203,12 @@ def test_one_command_per_tick_in_every_state():
            Tick(0.9, (0.05, 0, 0)), Estop(0.95, False), Tick(1.0, (0.05, 0, 0)),
            Fault(1.05, "stale laser"), Tick(1.1, (0.05, 0, 0)), FaultCleared(1.15),
            Tick(1.2, (0.05, 0, 0)), PlanReady(1.2, "g", np.array(L_PATH), 8.0),
-           Tick(1.3, (4.0, 3.95, 0.0)), Tick(1.4, (4.0, 3.95, 0.0))]
+           Tick(1.25, (0.05, 0, 0), QUIET), Tick(12.0, (0.05, 0, 0), QUIET),      # no progress: "clear"
+           PlanReady(12.1, "g", np.array(L_PATH), 8.0), Tick(12.2, (0.05, 0, 0), QUIET),
+           Tick(23.0, (0.05, 0, 0), QUIET), Tick(23.1, (0.05, 0, 0.1), QUIET),      # "rotate"
+           Tick(23.3, (4.0, 3.95, 0.0)), Tick(23.4, (4.0, 3.95, 0.0)),
+           PlanReady(23.4, "g", np.array(L_PATH), 8.0),
+           Tick(23.5, (4.0, 3.95, 0.0)), Tick(23.6, (4.0, 3.95, 0.0))]
     for ev in evs:
         seen.add(s.state)
         s, eff = step(s, ev, CFG)
@@ -214,7 +222,8 @@ def test_one_command_per_tick_in_every_state():
 
 
 def test_avoidance_enter_settle_replan_cycle_and_counts():
-    cfg = NavigatorConfig(settle_scans=3, settle_turn_rate=0.15, avoid_enter_dw=0.3)
+    cfg = NavigatorConfig(settle_scans=3, settle_turn_rate=0.15, avoid_enter_dw=0.3, avoid_enter_scans=1,
+                          rejoin_distance=0.0, min_replan_interval_s=0.0)
     s = following(cfg)
     pose = (1.0, 0.0, 0.0)
     # active but agreeing with the follower: keep following
@@ -258,10 +267,10 @@ def test_cautious_avoider_slows_follower_along_the_same_arc():
 
 
 def test_goal_reached_during_avoidance():
-    s = following(wps=[(1.0, 0.0)])
-    s, _ = run(s, [Tick(2.0, (0.7, 0.05, 0.0), Avoid(0.2, 0.9, True))])
+    s = following(PAPER, wps=[(1.0, 0.0)])
+    s, _ = run(s, [Tick(2.0, (0.7, 0.05, 0.0), Avoid(0.2, 0.9, True))], PAPER)
     assert s.state is State.AVOID_OBSTACLES
-    s, eff = run(s, [Tick(2.1, (0.95, 0.02, 0.3), Avoid(0.2, 0.9, True))])
+    s, eff = run(s, [Tick(2.1, (0.95, 0.02, 0.3), Avoid(0.2, 0.9, True))], PAPER)
     assert only(eff, Finished).outcome.kind is OutcomeKind.REACHED
 
 
@@ -277,6 +286,7 @@ def test_unprompted_plan_replaces_path_and_counts_replan():
     assert target(s) == (2.5, 1.0)
     # also accepted while avoiding (the avoider stays in charge until it settles)
     s, _ = run(s, [Tick(2.2, (2.1, 0.0, 0.0), Avoid(0.1, -0.9, True)),
+                   Tick(2.22, (2.1, 0.0, 0.0), Avoid(0.1, -0.9, True)),
                    PlanReady(2.25, "g1", detour, 4.5, "blocked")])
     assert s.state is State.AVOID_OBSTACLES and s.replans == 2
 
@@ -530,7 +540,7 @@ def test_stale_tick_commands_zero_and_changes_nothing():
 def test_real_avoider_result_is_accepted():
     fuzzy = pytest.importorskip("navd.fuzzy")
     res = fuzzy.AvoidResult(v=0.1, w=0.9, active=True, nearest=0.3, rules=())
-    s, eff = step(following(), Tick(2.0, (1.0, 0.0, 0.0), res), CFG)
+    s, eff = step(following(PAPER), Tick(2.0, (1.0, 0.0, 0.0), res), PAPER)
     assert s.state is State.AVOID_OBSTACLES and eff == (Command(0.1, 0.9),)
 
 
@@ -769,3 +779,136 @@ def test_summary_and_eta_fit_the_state_message():
     info = summary(done, CFG)
     assert info["outcome"] == "cancelled" and info["reason"] == "cancelled"
     assert info["elapsed"] == pytest.approx(5.5) and info["eta"] is None
+
+
+# -- progress, recovery and anti-thrash (issue 7) ---------------------------------------------
+
+
+def _tick_until_change(s, cfg, t0, pose, dt=0.1, limit=400, avoid=QUIET):
+    """Tick at a fixed pose until the state changes; returns (state, effects, t)."""
+    t = t0
+    for _ in range(limit):
+        t += dt
+        before = s.state
+        s, eff = step(s, Tick(t, pose, avoid), cfg)
+        if s.state is not before:
+            return s, eff, t
+    raise AssertionError(f"state stayed {s.state} until t={t}")
+
+
+def test_no_progress_escalates_through_recoveries_then_stuck():
+    cfg = NavigatorConfig(progress_time_s=5.0, timeout_margin_s=500.0)
+    s = following(cfg)
+    pose = (0.3, 0.0, 0.0)
+    # driving along the path for a while builds the trail the backoff uses
+    t = 1.0
+    for i in range(8):
+        t += 0.1
+        s, _ = step(s, Tick(t, (0.04 * i, 0.0, 0.0), QUIET), cfg)
+    # stalled: after progress_time_s the first recovery, "clear", asks for a plan that drops objects
+    s, eff, t = _tick_until_change(s, cfg, t, pose)
+    assert t - 1.1 >= 5.0 and s.state is State.PLAN_PATH
+    assert only(eff, RequestPlan).reason == "clear" and s.recovery_level == 1
+    s, _ = run(s, [PlanReady(t, "g1", np.array(L_PATH), 8.0, "clear")], cfg)
+    assert s.state is State.FOLLOW_PATH
+    # still no progress: "rotate" turns on the spot (v = 0) until a full turn is done
+    s, eff, t = _tick_until_change(s, cfg, t, pose)
+    assert s.state is State.RECOVERY and s.recovery == "rotate"
+    c = only(eff, Command)
+    assert c.v == 0.0 and abs(c.w) == cfg.max_turn_rate
+    assert summary(s, cfg)["state"] == "recovery" and "rotate" in summary(s, cfg)["reason"]
+    th = 0.0
+    for _ in range(100):
+        t += 0.1
+        th += 0.1
+        s, eff = step(s, Tick(t, (pose[0], pose[1], math.remainder(th, 2 * math.pi)), QUIET), cfg)
+        if s.state is not State.RECOVERY:
+            break
+    assert th >= cfg.recovery_rotate - 0.11 and only(eff, RequestPlan).reason == "recovery"
+    s, _ = run(s, [PlanReady(t, "g1", np.array(L_PATH), 8.0, "recovery")], cfg)
+    # "backoff": reverses toward the driven trail behind the robot
+    s, eff, t = _tick_until_change(s, cfg, t, pose)
+    assert s.state is State.RECOVERY and s.recovery == "backoff"
+    assert only(eff, Command).v < 0
+    s, eff = step(s, Tick(t + 0.1, (0.0, 0.0, 0.0), QUIET), cfg)     # 0.3 m back: done
+    assert only(eff, RequestPlan).reason == "recovery"
+    s, _ = run(s, [PlanReady(t + 0.2, "g1", np.array(L_PATH), 8.0, "recovery")], cfg)
+    t += 0.2
+    # "wait": stands still, then replans
+    s, eff, t = _tick_until_change(s, cfg, t, (0.0, 0.0, 0.0))
+    assert s.recovery == "wait" and only(eff, Command) == ZERO
+    s, eff, t = _tick_until_change(s, cfg, t, (0.0, 0.0, 0.0))
+    assert t - 1.0 > cfg.recovery_wait_s and only(eff, RequestPlan).reason == "recovery"
+    s, _ = run(s, [PlanReady(t, "g1", np.array(L_PATH), 8.0, "recovery")], cfg)
+    # recoveries used up: the goal ends "stuck", with why
+    s, eff, t = _tick_until_change(s, cfg, t, (0.0, 0.0, 0.0))
+    fin = only(eff, Finished)
+    assert fin.outcome.kind is OutcomeKind.STUCK and "no progress" in fin.outcome.reason
+    assert "clear, rotate, backoff, wait" in fin.outcome.reason and s.state is State.STOP
+
+
+def test_progress_resets_the_recovery_ladder():
+    cfg = NavigatorConfig(progress_time_s=2.0)
+    s = following(cfg)
+    s, eff, t = _tick_until_change(s, cfg, 1.0, (0.0, 0.0, 0.0))
+    assert only(eff, RequestPlan).reason == "clear"
+    s, _ = run(s, [PlanReady(t, "g1", np.array(L_PATH), 8.0, "clear")], cfg)
+    for i in range(1, 12):                      # 0.55 m of real progress
+        s, _ = step(s, Tick(t + 0.1 * i, (0.05 * i, 0.0, 0.0), QUIET), cfg)
+    assert s.recovery_level == 0
+    s, eff, t = _tick_until_change(s, cfg, t + 1.2, (0.55, 0.0, 0.0))
+    assert only(eff, RequestPlan).reason == "clear"      # the ladder starts again at the bottom
+
+
+def test_planner_replans_do_not_hide_a_stall():
+    cfg = NavigatorConfig(progress_time_s=3.0)
+    s = following(cfg)
+    t = 1.0
+    for i in range(40):                          # the planner keeps re-routing, the robot never moves
+        t += 0.1
+        if i % 5 == 0:
+            s, _ = step(s, PlanReady(t, "g1", np.array(L_PATH), 8.0, "blocked"), cfg)
+        s, eff = step(s, Tick(t, (0.0, 0.0, 0.0), QUIET), cfg)
+        if s.state is State.PLAN_PATH:
+            break
+    assert only(eff, RequestPlan).reason == "clear" and t <= 1.0 + 3.0 + 0.25
+
+
+def test_avoidance_needs_consecutive_disagreement():
+    cfg = NavigatorConfig(avoid_enter_scans=2)
+    s = following(cfg)
+    pose = (1.0, 0.0, 0.0)
+    s, eff = run(s, [Tick(2.0, pose, Avoid(0.1, 0.9, True))], cfg)
+    assert s.state is State.FOLLOW_PATH and only(eff, Command).v <= 0.1 + 1e-9   # cautious meanwhile
+    s, _ = run(s, [Tick(2.1, pose, QUIET), Tick(2.2, pose, Avoid(0.1, 0.9, True))], cfg)
+    assert s.state is State.FOLLOW_PATH and s.avoidance_episodes == 0     # the streak was broken
+    s, _ = run(s, [Tick(2.3, pose, Avoid(0.1, 0.9, True))], cfg)
+    assert s.state is State.AVOID_OBSTACLES and s.avoidance_episodes == 1
+
+
+def test_leaving_avoidance_near_the_path_rejoins_it_without_a_replan():
+    cfg = NavigatorConfig(avoid_enter_scans=1, rejoin_distance=0.4, min_replan_interval_s=2.0)
+    s = following(cfg)
+    s, _ = run(s, [Tick(2.0, (1.0, 0.1, 0.0), Avoid(0.1, 0.9, True))], cfg)
+    assert s.state is State.AVOID_OBSTACLES
+    s, eff = run(s, [Tick(2.1, (1.0, 0.2, 0.0), QUIET)], cfg)      # 0.2 m off the path
+    assert s.state is State.FOLLOW_PATH and not [e for e in eff if isinstance(e, RequestPlan)]
+    assert only(eff, Command).v > 0 and s.replans == 0
+    # far off: a new path, but not more often than min_replan_interval_s
+    s, _ = run(s, [Tick(2.2, (1.0, 0.8, 0.0), Avoid(0.1, 0.9, True))], cfg)
+    s, eff = run(s, [Tick(2.3, (1.0, 0.8, 0.0), QUIET)], cfg)
+    assert only(eff, RequestPlan).reason == "avoided"
+    s, _ = run(s, [PlanReady(2.35, "g1", np.array(L_PATH), 8.0, "avoided"),
+                   Tick(2.4, (1.0, 0.8, 0.0), Avoid(0.1, 0.9, True))], cfg)
+    s, eff = run(s, [Tick(2.5, (1.0, 0.8, 0.0), QUIET)], cfg)
+    assert s.state is State.FOLLOW_PATH and not [e for e in eff if isinstance(e, RequestPlan)]
+
+
+def test_recovery_config_is_checked():
+    with pytest.raises(NavigatorError):
+        NavigatorConfig(recoveries=("clear", "dance"))
+    with pytest.raises(NavigatorError):
+        NavigatorConfig(recoveries=("wait", "wait"))
+    with pytest.raises(NavigatorError):
+        NavigatorConfig(progress_time_s=0.0)
+    assert NavigatorConfig(recoveries=()).recoveries == ()
