@@ -29,6 +29,7 @@ from navd.nodes.avoider_node import AvoiderNode
 from navd.nodes.localiser_node import LocaliserNode
 from navd.nodes.mapper_node import MapperNode
 from navd.nodes.navigator_node import NavigatorNode
+from navd.nodes.persist_node import StateKeeper
 from navd.nodes.planner_node import PlannerNode
 from navd.planner import PathPlanner
 from navd.scanfilter import KnownWalls
@@ -81,6 +82,7 @@ class Daemon:
         self.nodes: list = []
         self.navigator: NavigatorNode | None = None
         self.drivers: list = []
+        self.keeper: StateKeeper | None = None
 
     def build(self, bus: Bus) -> None:
         cfg = self.cfg
@@ -106,9 +108,14 @@ class Daemon:
         loc_nodes = []
         if cfg.localiser.enabled:
             loc_nodes = [LocaliserNode(bus, Localiser(prior.occupied(), prior.resolution, prior.origin, cfg.localiser))]
-        self.nodes = [*self.drivers, *loc_nodes, MapperNode(bus, om, pose, cfg.robot.laser_offset),
-                      PlannerNode(bus, core, cfg.monitor.map_rate_hz, static_mask=om.static_mask, pose_topic=pose,
-                                  grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells),
+        mapper_node = MapperNode(bus, om, pose, cfg.robot.laser_offset)
+        planner_node = PlannerNode(bus, core, cfg.monitor.map_rate_hz, static_mask=om.static_mask, pose_topic=pose,
+                                   grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells)
+        if cfg.state.dir:
+            self.keeper = StateKeeper(cfg.path(cfg.state.dir), cfg.state.save_period_s, prior, mapper_node,
+                                      planner_node, self.navigator)
+            self.navigator.restored_goal = self.keeper.restore(cfg.state.age_on_restore)
+        self.nodes = [*self.drivers, *loc_nodes, mapper_node, planner_node,
                       AvoiderNode(bus, fuzzy.Avoider(cfg.avoider), known, cfg.guard, cfg.robot.radius, pose,
                                   cfg.robot.laser_offset),
                       self.navigator]
@@ -153,6 +160,8 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
             sd_notify("READY=1")
             log.info("navd ready: robot %s, listening on %s", cfg.robot_name, ", ".join(cfg.bus.listen) or "-")
             tg.create_task(_watchdog_pinger(), name="sd-watchdog")
+            if daemon.keeper is not None:
+                tg.create_task(daemon.keeper.run(asyncio.Event()), name="state-keeper")
             await stop.wait()
             raise _Stop()
     except* _Stop:
@@ -169,6 +178,8 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
         sd_notify("STOPPING=1")
         if daemon.navigator is not None and hasattr(daemon.navigator, "_cmd"):
             daemon.navigator.stop_motion()
+        if daemon.keeper is not None:
+            daemon.keeper.save_now()          # after a crash too: what was learned is still good
         for d in daemon.drivers:
             try:
                 await asyncio.shield(asyncio.wait_for(d.close(), 2.0))

@@ -100,6 +100,12 @@ class DriversSection(Section, frozen=True, kw_only=True):
     lms200: LMS200Config | None = None # the SICK laser (see drivers/lms200/driver.py)
 
 
+class StateSection(Section, frozen=True, kw_only=True):
+    dir: str = ""                      # folder for the learned map (relative to the config file); "" = not kept
+    save_period_s: float = 5.0         # wall-clock seconds between saves (and one on stop)
+    age_on_restore: bool = False       # age the restored counts for the time the daemon was away
+
+
 class LogSection(Section, frozen=True, kw_only=True):
     level: str = "INFO"
 
@@ -118,6 +124,7 @@ class Config(Section, frozen=True, kw_only=True):
     localiser: LocaliserConfig = LocaliserConfig()
     navigator: NavigatorConfig = NavigatorConfig()
     monitor: MonitorSection = MonitorSection()
+    state: StateSection = StateSection()
     log: LogSection = LogSection()
     drivers: DriversSection = DriversSection()
     base_dir: str = "."                # folder of the config file (set by load)
@@ -201,6 +208,8 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("planner.min_step", "a number of metres >= 0", cfg.planner.min_step)
     if cfg.drivers.enabled and cfg.drivers.p2os is None and cfg.drivers.lms200 is None:
         raise bad("drivers", "[drivers.p2os] and/or [drivers.lms200] when drivers.enabled = true", "neither")
+    if not (math.isfinite(cfg.state.save_period_s) and 0.1 <= cfg.state.save_period_s <= 3600):
+        raise bad("state.save_period_s", "seconds in [0.1, 3600]", cfg.state.save_period_s)
     if cfg.log.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
         raise bad("log.level", "DEBUG, INFO, WARNING or ERROR", cfg.log.level)
     if not cfg.robot_name or "/" in cfg.robot_name or "*" in cfg.robot_name:

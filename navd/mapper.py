@@ -552,6 +552,72 @@ class ObjectMapper:
         self.walls = _readonly(self._walls)
         self._set_walls_mask(new_walls)
 
+    # -- persistence ---------------------------------------------------------------------------
+
+    def export_counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The learned state, sparse: (flat indices of cells with a count, their counts in 1e-4
+        units, flat indices of static cells), all int32 copies. Objects and the ageing list follow
+        from these and the config, so they are not exported."""
+        q = self._q.reshape(-1)
+        idx = np.flatnonzero(q).astype(np.int32)
+        return idx, q[idx].astype(np.int32), np.flatnonzero(self._static.reshape(-1)).astype(np.int32)
+
+    def import_counts(self, idx: np.ndarray, counts: np.ndarray, static_idx: np.ndarray) -> MapUpdate:
+        """Replace every count by an exported state (same grid shape). Counts are clamped to this
+        config's cap, wall cells stay empty, objects are re-judged by this config's threshold, and
+        static flags are kept only where the option is on and the cell is still an object."""
+        n = self.shape[0] * self.shape[1]
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        counts = np.asarray(counts, dtype=np.int64).reshape(-1)
+        static_idx = np.asarray(static_idx, dtype=np.int64).reshape(-1)
+        if idx.shape != counts.shape:
+            raise MapperError(f"{len(idx)} cell indices but {len(counts)} counts")
+        for name, a in (("cell index", idx), ("static cell index", static_idx)):
+            if len(a) and not (0 <= int(a.min()) and int(a.max()) < n):
+                raise MapperError(f"{name} outside the {self.shape[0]}x{self.shape[1]} grid")
+        if len(counts) and int(counts.min()) < 0:
+            raise MapperError("counts must be >= 0")
+        before = self._objects.copy()
+        q = self._q.reshape(-1)
+        q[:] = 0
+        q[idx] = np.minimum(counts, self._cap_q).astype(np.int32)
+        walls = self._walls.reshape(-1)
+        q[walls] = 0
+        objects = self._objects.reshape(-1)
+        objects[:] = q >= self._thr_q
+        static = self._static.reshape(-1)
+        static[:] = False
+        if self._static_q >= 0:
+            static[static_idx] = True
+            static &= objects
+        self._rebuild_live()
+        return MapUpdate(added=np.argwhere(self._objects & ~before).astype(np.int32),
+                         removed=np.argwhere(before & ~self._objects).astype(np.int32),
+                         off_map_hits=0, hits=0)
+
+    def age(self, scans: int) -> MapUpdate:
+        """Apply `scans` scans' worth of ageing and no hits at once (static cells keep their count),
+        e.g. for the time the daemon was away."""
+        if isinstance(scans, bool) or not isinstance(scans, (int, np.integer)) or scans < 0:
+            raise MapperError(f"scans must be an int >= 0, got {scans!r}")
+        if scans == 0 or self._age_q == 0:
+            return MapUpdate(added=_EMPTY_CELLS, removed=_EMPTY_CELLS, off_map_hits=0, hits=0)
+        before = self._objects.copy()
+        drop = min(int(scans) * self._age_q, _MAX_Q)       # no int overflow for a long time away
+        ageing = ~self._static
+        self._q[ageing] = np.maximum(self._q[ageing].astype(np.int64) - drop, 0).astype(np.int32)
+        self._objects &= self._q >= self._thr_q
+        self._rebuild_live()
+        return MapUpdate(added=_EMPTY_CELLS, removed=np.argwhere(before & ~self._objects).astype(np.int32),
+                         off_map_hits=0, hits=0)
+
+    def _rebuild_live(self) -> None:
+        self._is_live[:] = (self._q > 0) & ~self._static
+        live = np.flatnonzero(self._is_live)
+        self._live[: len(live)] = live
+        self._state[0] = len(live)
+        self._state[1] = int(self._objects.sum())
+
     def _set_walls_mask(self, walls: np.ndarray) -> None:
         m = np.asarray(walls)
         if m.dtype != np.bool_:
@@ -562,11 +628,7 @@ class ObjectMapper:
         self._q[m] = 0
         self._objects[m] = False
         self._static[m] = False
-        self._is_live[:] = (self._q > 0) & ~self._static
-        live = np.flatnonzero(self._is_live)
-        self._live[: len(live)] = live
-        self._state[0] = len(live)
-        self._state[1] = int(self._objects.sum())
+        self._rebuild_live()
 
 
 def warm_up() -> None:

@@ -121,6 +121,7 @@ class OutcomeKind(enum.Enum):
     TIMEOUT = "timeout"
     CANCELLED = "cancelled"
     FAULT = "fault"
+    ABORTED = "aborted"       # the goal was active when the daemon died; set by the node at restart
 
 
 @dataclass(frozen=True)

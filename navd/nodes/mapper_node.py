@@ -30,6 +30,8 @@ class MapperNode:
         self.mapper = mapper
         self.version = 0
         self.off_map_events = 0
+        self.scan_period: float | None = None    # smoothed seconds between scans (for ageing on restore)
+        self._last_stamp: float | None = None
 
     def _regrid(self, g: m.MapGeometry) -> None:
         if g.version <= self.version:
@@ -37,6 +39,14 @@ class MapperNode:
         self.mapper.grow(*g.grow)
         self.version = g.version
         log.info("map grown to %dx%d cells (version %d)", g.width, g.height, g.version)
+
+    def _track_period(self, stamp: float) -> None:
+        last, self._last_stamp = self._last_stamp, stamp
+        if last is None:
+            return
+        dt = stamp - last
+        if 0.0 < dt < 10.0:                  # a restarted source or a gap says nothing of the rate
+            self.scan_period = dt if self.scan_period is None else 0.95 * self.scan_period + 0.05 * dt
 
     async def run(self, started: asyncio.Event) -> None:
         scans = self.bus.subscribe(T.SCAN)
@@ -49,6 +59,7 @@ class MapperNode:
         async for scan in scans:
             for g in geometry.drain():
                 self._regrid(g)
+            self._track_period(scan.stamp)
             odom = odoms.latest()
             if odom is None:
                 continue

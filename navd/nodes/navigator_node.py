@@ -8,6 +8,7 @@ simulator vanishes, and into FaultCleared when scans come back.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import itertools
 import logging
 import math
@@ -17,6 +18,7 @@ import numpy as np
 
 from navd import messages as m
 from navd import navigator as nav
+from navd import persist as P
 from navd import topics as T
 from navd.bus import Bus, finite_or_none
 
@@ -43,6 +45,7 @@ class NavigatorNode:
         self._pose: tuple[float, float, float] | None = None
         self._target: tuple[float, float] | None = None
         self.commands = 0
+        self.restored_goal: P.GoalRecord | None = None   # set before run: the goal the last run died on
 
     # -- plumbing ------------------------------------------------------------------------------
     def _apply(self, ev) -> None:
@@ -178,6 +181,35 @@ class NavigatorNode:
             await asyncio.sleep(self.state_period)
             self._publish_state()
 
+    def goal_record(self) -> P.GoalRecord | None:
+        """The goal being pursued, as the state keeper saves it (None when idle)."""
+        if not nav.is_active(self.s):
+            return None
+        g = self.s.goal
+        return P.GoalRecord(goal_id=g.goal_id, x=g.x, y=g.y, theta=g.theta, tolerance=g.tolerance,
+                            state=self.s.state.value, stamp=g.stamp)
+
+    def _abort_restored(self, rec: P.GoalRecord) -> None:
+        """The goal the previous run died on ends as `aborted` and is not resumed: the robot may have
+        been moved since, and an operator should decide. Its result stays in the state until the next goal."""
+        log.warning("goal %s was active (%s) when the daemon stopped: aborted (%s); not resumed",
+                    rec.goal_id, rec.state or "?", P.ABORT_REASON)
+        tol = rec.tolerance if rec.tolerance is not None and rec.tolerance > 0 else self.cfg.goal_tolerance
+        goal = nav.Goal(rec.goal_id, rec.x, rec.y, rec.theta, tol, 0.0)
+        self.s = dataclasses.replace(self.s, state=nav.State.STOP, goal=goal,
+                                     outcome=nav.Outcome(nav.OutcomeKind.ABORTED, P.ABORT_REASON))
+        self._publish_state()
+
+    async def _report_abort(self, rec: P.GoalRecord) -> None:
+        # The operator's session reconnects after the restart: wait (bounded) until someone listens
+        # on errors, so the result is not published into the void.
+        pub = self.bus.publisher(T.ERRORS)
+        for _ in range(100):
+            if pub.matching():
+                break
+            await asyncio.sleep(0.1)
+        self.bus.report_error(self.name, nav.OutcomeKind.ABORTED.value, P.ABORT_REASON, goal_id=rec.goal_id)
+
     def stop_motion(self) -> None:
         """Called by the app on the way out: command zero velocity."""
         try:
@@ -198,8 +230,13 @@ class NavigatorNode:
         b.declare_alive(self.name)
         self._last_scan_wall = time.monotonic()
         self._apply(nav.MapReady(stamp=0.0))
+        rec = self.restored_goal
+        if rec is not None:
+            self._abort_restored(rec)
         started.set()
         async with asyncio.TaskGroup() as tg:
+            if rec is not None:
+                tg.create_task(self._report_abort(rec))
             tg.create_task(self._goals(subs["goal"]))
             tg.create_task(self._cancels(subs["cancel"]))
             tg.create_task(self._estops(subs["estop"]))

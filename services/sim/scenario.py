@@ -154,6 +154,7 @@ def daemon_config(sc: Scenario, world: Grid, endpoint: str, workdir: Path) -> di
         "robot": {"laser_offset": sc.laser_offset},
         "avoider": {"v_max": sc.speed},
         "monitor": {"scan_timeout_s": 3.0},
+        "state": {"dir": str(workdir / "state")},     # kept with the run, gone with its temp dir
         "log": {"level": "INFO"},
     }
     return C.deep_merge(base, sc.daemon)
