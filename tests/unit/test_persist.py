@@ -1,0 +1,259 @@
+"""Persistence: mapper export/import/age, the snapshot format and its checks, the state keeper's restore."""
+from __future__ import annotations
+
+import logging
+import struct
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from navd import mapper
+from navd import navigator as nav
+from navd import persist as P
+from navd.grid import Grid
+from navd.mapper import MapperConfig, MapperError, ObjectMapper
+from navd.nodes.mapper_node import MapperNode
+from navd.nodes.navigator_node import NavigatorNode
+from navd.nodes.persist_node import StateKeeper
+from navd.nodes.planner_node import PlannerNode
+from navd.planner import PathPlanner
+
+CFG = MapperConfig(threshold=3.0, ageing=0.5, static_threshold=5.0)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _compiled() -> None:
+    mapper.warm_up()
+
+
+def _learned(cfg: MapperConfig = CFG, scans: int = 12, seed: int = 0, shape=(30, 40)) -> ObjectMapper:
+    rng = np.random.default_rng(seed)
+    om = ObjectMapper(shape, 0.1, (0.0, 0.0), None, cfg)
+    ang = np.linspace(-1.5, 1.5, 61)
+    for k in range(scans):
+        r = np.where(rng.random(61) < 0.7, 1.2 + 0.3 * np.sin(3 * ang), np.inf)
+        om.update((2.0 + 0.02 * k, 1.5, 0.3), r, ang, 8.0, float(k))
+    return om
+
+
+def _same(a: ObjectMapper, b: ObjectMapper) -> None:
+    assert np.array_equal(a.counts, b.counts)
+    assert np.array_equal(a.objects, b.objects)
+    assert np.array_equal(a.static_mask(), b.static_mask())
+    assert a.n_objects == b.n_objects      # (n_live may differ: the kernel prunes static cells lazily)
+
+
+def test_export_import_round_trip_and_identical_future():
+    a = _learned()
+    assert a.n_objects > 10 and a.static_mask().any()
+    b = ObjectMapper(a.shape, a.resolution, a.origin, None, CFG)
+    upd = b.import_counts(*a.export_counts())
+    assert len(upd.added) == a.n_objects
+    _same(a, b)
+    ang = np.linspace(-1.5, 1.5, 61)
+    for k in range(20):            # the restored mapper goes on exactly as the original would
+        r = np.full(61, 2.5 if k % 2 else np.inf)
+        ua = a.update((2.3, 1.5, 0.3), r, ang, 8.0, 100.0 + k)
+        ub = b.update((2.3, 1.5, 0.3), r, ang, 8.0, 100.0 + k)
+        for x, y in ((ua.added, ub.added), (ua.removed, ub.removed)):
+            assert sorted(map(tuple, x.tolist())) == sorted(map(tuple, y.tolist()))
+    _same(a, b)
+
+
+def test_import_follows_this_config_and_walls():
+    a = _learned()
+    walls = np.zeros(a.shape, bool)
+    some = np.argwhere(a.objects)[0]
+    walls[tuple(some)] = True
+    plain = MapperConfig(threshold=3.0, ageing=0.5)          # no static option: flags are dropped
+    b = ObjectMapper(a.shape, a.resolution, a.origin, walls, plain)
+    b.import_counts(*a.export_counts())
+    assert not b.static_mask().any() and not b.objects[tuple(some)]
+    assert b.counts.max() <= plain.cap
+    assert b.n_objects == a.n_objects - 1
+    with pytest.raises(MapperError, match="outside"):
+        b.import_counts(np.array([a.shape[0] * a.shape[1]]), np.array([5]), np.array([], np.int32))
+    with pytest.raises(MapperError):
+        b.import_counts(np.array([1, 2]), np.array([5]), np.array([], np.int32))
+
+
+@given(n=st.integers(0, 40))
+@settings(max_examples=25, deadline=None)
+def test_age_equals_scans_without_hits(n):
+    a = _learned(MapperConfig(threshold=3.0, ageing=0.3, static_threshold=5.5))
+    b = ObjectMapper(a.shape, a.resolution, a.origin, None, a.cfg)
+    b.import_counts(*a.export_counts())
+    ang = np.linspace(-1.5, 1.5, 61)
+    removed = set()
+    for k in range(n):
+        removed |= {tuple(c) for c in a.update((2.0, 1.5, 0.0), np.full(61, np.inf), ang, 8.0, 50.0 + k).removed}
+    upd = b.age(n)
+    assert {tuple(c) for c in upd.removed} == removed
+    _same(a, b)
+
+
+def _snapshot(goal=True) -> P.Snapshot:
+    om = _learned()
+    c, q, s = om.export_counts()
+    g = P.GoalRecord(goal_id="g7", x=3.0, y=2.0, theta=None, tolerance=0.2, state="follow_path", stamp=4.0) \
+        if goal else None
+    return P.Snapshot(saved_at=1000.0, prior="ab" * 32, prior_source="room.yaml", resolution=0.1, prior_width=36,
+                      prior_height=28, grow=(2, 4, 0, 0), width=40, height=30, cells=P.pack(c), counts=P.pack(q),
+                      static=P.pack(s), scans=om.scans, scan_period=0.1, goal=g)
+
+
+def test_encode_decode_round_trip():
+    snap = _snapshot()
+    back = P.decode(P.encode(snap))
+    assert back == snap
+    for x, y in zip(back.arrays(), snap.arrays()):
+        assert np.array_equal(x, y)
+
+
+def test_every_truncation_and_bit_flip_is_a_clear_error():
+    data = P.encode(_snapshot())
+    for n in sorted({0, 1, 7, 8, 23, 24, 25, len(data) // 2, len(data) - 1}):
+        with pytest.raises(P.PersistError, match="truncated"):
+            P.decode(data[:n])
+    rng = np.random.default_rng(1)
+    for pos in rng.integers(P._HEADER.size, len(data), 40):
+        bad = bytearray(data)
+        bad[pos] ^= 0x10
+        with pytest.raises(P.PersistError, match="corrupt"):
+            P.decode(bytes(bad))
+    with pytest.raises(P.PersistError, match="not a navd state file"):
+        P.decode(b"PK\x03\x04" + data[4:])
+    with pytest.raises(P.PersistError, match="format version 99"):
+        P.decode(data[:8] + struct.pack("<I", 99) + data[12:])
+
+
+@given(st.binary(max_size=200))
+@settings(max_examples=200, deadline=None)
+def test_garbage_is_always_a_persist_error(blob):
+    with pytest.raises(P.PersistError):
+        P.decode(blob)
+    with pytest.raises(P.PersistError):       # with a valid header in front: the body's checks answer
+        P.decode(P._HEADER.pack(P.MAGIC, P.FORMAT_VERSION, __import__("zlib").crc32(blob), len(blob)) + blob)
+
+
+def test_schema_valid_but_inconsistent_is_refused():
+    import msgspec
+    snap = _snapshot()
+    for change, what in ((dict(width=41), "geometry"), (dict(cells=b"\x01\x02\x03"), "whole number"),
+                         (dict(counts=P.pack(np.array([1]))), "cells but"),
+                         (dict(static=P.pack(np.array([40 * 30]))), "off the"),
+                         (dict(resolution=float("nan")), "resolution"), (dict(grow=(-1, 0, 0, 0)), "geometry")):
+        body = msgspec.msgpack.encode(msgspec.structs.replace(snap, **change))
+        data = P._HEADER.pack(P.MAGIC, P.FORMAT_VERSION, __import__("zlib").crc32(body), len(body)) + body
+        with pytest.raises(P.PersistError, match=what):
+            P.decode(data)
+
+
+def test_prior_mismatch_and_scans_away():
+    snap = _snapshot()
+    assert P.growth_from_prior(snap, "ab" * 32, (28, 36)) == (2, 4, 0, 0)
+    with pytest.raises(P.PersistError, match="another prior map .room.yaml."):
+        P.growth_from_prior(snap, "cd" * 32, (28, 36), "other.yaml")
+    assert P.scans_away(snap, 1003.0) == 30 and P.scans_away(snap, 900.0) == 0
+
+
+def test_write_atomic_replaces_and_leaves_no_temp(tmp_path):
+    f = tmp_path / P.FILE_NAME
+    P.write_atomic(f, b"one")
+    P.write_atomic(f, b"two")
+    assert f.read_bytes() == b"two" and [p.name for p in tmp_path.iterdir()] == [P.FILE_NAME]
+    assert P.read(tmp_path / "absent") is None
+
+
+# -- the state keeper: save, then restore into a fresh set of cores ------------------------------
+
+def _prior() -> Grid:
+    data = np.zeros((40, 50), np.int8)
+    data[0, :] = data[-1, :] = 100
+    return Grid(data, 0.1, (0.0, 0.0), "box.yaml")
+
+
+def _daemon(prior: Grid, tmp_path, cfg: MapperConfig = CFG):
+    core = PathPlanner(prior, robot_radius=0.15, safety=0.05)
+    om = ObjectMapper(prior.shape, prior.resolution, prior.origin, core.cspace.walls.copy(), cfg)
+    mn, pn = MapperNode(None, om), PlannerNode(None, core)
+    navn = NavigatorNode(None, nav.NavigatorConfig())
+    return StateKeeper(tmp_path, 1.0, prior, mn, pn, navn), core, om, mn, navn
+
+
+def test_keeper_restores_grown_map_objects_cspace_and_goal(tmp_path):
+    prior = _prior()
+    k1, core, om, mn, navn = _daemon(prior, tmp_path)
+    for pads in ((0, 5, 0, 0), (3, 0, 0, 2)):          # two growths while running, as the planner does
+        core.grow(*pads)
+        mn._regrid(type("G", (), {"version": core.version, "grow": pads, "width": 0, "height": 0})())
+    ang = np.linspace(-1.5, 1.5, 91)
+    for k in range(10):
+        om.update((2.0, 2.0, 0.0), np.full(91, 1.0), ang, 8.0, float(k))
+        mn._track_period(0.1 * k)
+    added = np.argwhere(om.objects)
+    core.apply_objects(added, np.zeros((0, 2), np.int64), version=mn.version)
+    navn.s, _ = nav.step(nav.step(navn.s, nav.MapReady(stamp=0.0), navn.cfg)[0],
+                         nav.GoalReceived(stamp=1.0, goal_id="g1", x=3.0, y=2.5), navn.cfg)
+    k1.save_now()
+    assert k1.saves == 1 and k1.last_save_ms is not None
+
+    k2, core2, om2, mn2, navn2 = _daemon(prior, tmp_path)
+    goal = k2.restore(age_on_restore=False)
+    assert goal is not None and goal.goal_id == "g1" and (goal.x, goal.y) == (3.0, 2.5)
+    assert core2.grid.shape == core.grid.shape and core2.grid.origin == core.grid.origin
+    assert om2.shape == om.shape and om2.origin == om.origin
+    assert np.array_equal(om2.objects, om.objects) and k2.restored_cells == len(added) > 20
+    assert np.array_equal(core2.cspace.objects, core.cspace.objects)
+    assert np.array_equal(core2.cspace.blocked, core.cspace.blocked)
+    assert mn2.version == core2.version and abs(mn2.scan_period - 0.1) < 1e-9
+    # the restored goal is not saved again as active: the next run will not abort it twice
+    k2.save_now()
+    k3, *_ = _daemon(prior, tmp_path)
+    assert k3.restore(age_on_restore=False) is None
+
+
+def test_keeper_ages_for_the_time_away(tmp_path):
+    prior = _prior()
+    cfg = MapperConfig(threshold=3.0, ageing=0.5)
+    k1, core, om, mn, _ = _daemon(prior, tmp_path, cfg)
+    ang = np.linspace(-1.5, 1.5, 91)
+    for k in range(15):                                       # to the cap of 6
+        om.update((2.0, 2.0, 0.0), np.full(91, 1.0), ang, 8.0, 0.1 * k)
+        mn._track_period(0.1 * k)
+    k1.save_now()
+    saved_at = P.read(k1.path).saved_at
+    k2, core2, om2, *_ = _daemon(prior, tmp_path, cfg)
+    k2.restore(age_on_restore=True, now=saved_at + 0.25)       # 2 scans: still objects (cap 6 -> 5)
+    assert om2.n_objects == om.n_objects
+    k3, core3, om3, *_ = _daemon(prior, tmp_path, cfg)
+    k3.restore(age_on_restore=True, now=saved_at + 60.0)       # long gone
+    assert om3.n_objects == 0 and not core3.cspace.objects.any()
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "foreign", "other_map"])
+def test_keeper_ignores_a_bad_file_with_one_line(tmp_path, caplog, damage):
+    prior = _prior()
+    k1, core, om, *_ = _daemon(prior, tmp_path)
+    ang = np.linspace(-1.5, 1.5, 91)
+    for k in range(6):
+        om.update((2.0, 2.0, 0.0), np.full(91, 1.0), ang, 8.0, float(k))
+    k1.save_now()
+    data = k1.path.read_bytes()
+    if damage == "truncate":
+        k1.path.write_bytes(data[: len(data) // 2])
+    elif damage == "flip":
+        k1.path.write_bytes(data[:-3] + bytes([data[-3] ^ 1]) + data[-2:])
+    elif damage == "foreign":
+        k1.path.write_bytes(b"some other program's file")
+    else:
+        prior = Grid(prior.data, 0.05, prior.origin, "fine.yaml")      # same cells, another resolution
+    k2, core2, om2, *_ = _daemon(prior, tmp_path)
+    with caplog.at_level(logging.INFO, logger="navd.state"):
+        assert k2.restore(age_on_restore=False) is None
+    errors = [r for r in caplog.records if r.levelno >= logging.ERROR]
+    assert len(errors) == 1 and "ignored" in errors[0].getMessage() and "empty learned map" in errors[0].getMessage()
+    assert om2.n_objects == 0 and not core2.cspace.objects.any()
+    assert (tmp_path / (P.FILE_NAME + ".rejected")).exists() and not k2.path.exists()
