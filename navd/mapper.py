@@ -54,7 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-__all__ = ["MapperConfig", "MapUpdate", "ObjectMapper", "MapperError", "SCALE", "warm_up"]
+__all__ = ["MapperConfig", "MapUpdate", "ObjectMapper", "MapperError", "SCALE", "sparse", "warm_up"]
 
 SCALE = 10_000  # count units per hit: counts are exact multiples of 1e-4
 _MAX_Q = 2**31 - 1
@@ -554,13 +554,16 @@ class ObjectMapper:
 
     # -- persistence ---------------------------------------------------------------------------
 
+    def copy_counts(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the raw counts (int32, 1e-4 units) and static flags [iy, ix]: a plain memory
+        copy, cheap enough between two scans even for millions of cells; :func:`sparse` them elsewhere."""
+        return self._q.copy(), self._static.copy()
+
     def export_counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The learned state, sparse: (flat indices of cells with a count, their counts in 1e-4
-        units, flat indices of static cells), all int32 copies. Objects and the ageing list follow
+        units, flat indices of static cells), all int32. Objects and the ageing list follow
         from these and the config, so they are not exported."""
-        q = self._q.reshape(-1)
-        idx = np.flatnonzero(q).astype(np.int32)
-        return idx, q[idx].astype(np.int32), np.flatnonzero(self._static.reshape(-1)).astype(np.int32)
+        return sparse(self._q, self._static)
 
     def import_counts(self, idx: np.ndarray, counts: np.ndarray, static_idx: np.ndarray) -> MapUpdate:
         """Replace every count by an exported state (same grid shape). Counts are clamped to this
@@ -631,6 +634,41 @@ class ObjectMapper:
         self._rebuild_live()
 
 
+@njit(cache=True, nogil=True)
+def _sparse(q: np.ndarray, static: np.ndarray):
+    nq = 0
+    ns = 0
+    for i in range(q.shape[0]):
+        if q[i] != 0:
+            nq += 1
+        if static[i]:
+            ns += 1
+    idx = np.empty(nq, dtype=np.int32)
+    val = np.empty(nq, dtype=np.int32)
+    st = np.empty(ns, dtype=np.int32)
+    nq = 0
+    ns = 0
+    for i in range(q.shape[0]):
+        if q[i] != 0:
+            idx[nq] = i
+            val[nq] = q[i]
+            nq += 1
+        if static[i]:
+            st[ns] = i
+            ns += 1
+    return idx, val, st
+
+
+def sparse(q: np.ndarray, static: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(flat indices of non-zero counts, those counts, flat indices of static cells), int32.
+    Compiled without the GIL, so a writer thread running it never holds up the event loop."""
+    qf = np.ascontiguousarray(q, dtype=np.int32).reshape(-1)
+    sf = np.ascontiguousarray(static, dtype=np.bool_).reshape(-1)
+    if qf.shape != sf.shape:
+        raise MapperError(f"counts ({qf.shape}) and static flags ({sf.shape}) differ in size")
+    return _sparse(qf, sf)
+
+
 def warm_up() -> None:
     """Compile (or load from cache) the scan kernel on a tiny grid."""
     walls = np.zeros((8, 8), dtype=np.bool_)
@@ -642,3 +680,4 @@ def warm_up() -> None:
                                       clear_along_ray=clear))
         for k in range(4):
             m.update((4.0, 4.0, 0.1 * k), np.full(7, 3.0), ang, 10.0, float(k))
+        m.export_counts()

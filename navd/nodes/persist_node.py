@@ -6,9 +6,10 @@ planner's c-space takes the resulting objects; the mapper node is told the plann
 version so its map updates stay in step. A bad or foreign file is one log line, set aside as
 ``*.rejected`` for a post-mortem, and the daemon starts with an empty learned map.
 
-Saving: the sparse copy of the counts is taken on the event loop (consistent with the scan being
-served, a few milliseconds even for millions of cells), encoding and the fsync'ed write run in a
-worker thread, so the control loop only pays for the copy. Nothing is written while nothing has
+Saving: a raw copy of the counts and static flags is taken on the event loop (consistent: between
+two scans; a memory copy, about 2 ms for the 4 M-cell maximum, microseconds for a 200 x 200 map);
+the sparse form, encoding and the fsync'ed write run in a worker thread, so the control loop only
+pays for the copy. Nothing is written while nothing has
 changed (no scan, no goal change), which spares the robot's flash.
 """
 from __future__ import annotations
@@ -23,6 +24,7 @@ import numpy as np
 
 from navd import persist as P
 from navd.grid import Grid
+from navd.mapper import sparse
 
 log = logging.getLogger("navd.state")
 
@@ -111,39 +113,49 @@ class StateKeeper:
         return (bottom, left, h - pr.height - bottom, w - pr.width - left)
 
     def capture(self, now: float | None = None) -> P.Snapshot:
-        """The current state (on the event loop: a consistent copy between two scans)."""
+        """The current state (on the event loop: a consistent view between two scans)."""
+        return self._snapshot(*self._copy(now))
+
+    def _copy(self, now: float | None = None) -> tuple:
+        """What must be read on the event loop: raw copies, no per-cell work."""
         mn = self.mapper_node
         om = mn.mapper
-        cells, counts, static = om.export_counts()
-        h, w = om.shape
-        return P.Snapshot(saved_at=time.time() if now is None else now, prior=self.fp,
-                          prior_source=self.prior.source, resolution=om.resolution, prior_width=self.prior.width,
-                          prior_height=self.prior.height, grow=self._growth(), width=w, height=h,
-                          cells=P.pack(cells), counts=P.pack(counts), static=P.pack(static), scans=om.scans,
-                          scan_period=mn.scan_period, goal=self.navigator_node.goal_record())
+        q, static = om.copy_counts()
+        meta = dict(saved_at=time.time() if now is None else now, resolution=om.resolution, grow=self._growth(),
+                    width=om.shape[1], height=om.shape[0], scans=om.scans, scan_period=mn.scan_period,
+                    goal=self.navigator_node.goal_record())
+        return q, static, meta
+
+    def _snapshot(self, q: np.ndarray, static: np.ndarray, meta: dict) -> P.Snapshot:
+        """The rest, safe in the writer thread: it touches only the copies."""
+        cells, counts, st = sparse(q, static)
+        return P.Snapshot(prior=self.fp, prior_source=self.prior.source, prior_width=self.prior.width,
+                          prior_height=self.prior.height, cells=P.pack(cells), counts=P.pack(counts),
+                          static=P.pack(st), **meta)
 
     def _key(self) -> tuple:
         mn = self.mapper_node
         return (mn.mapper.scans, mn.version, self.navigator_node.goal_record())
 
-    def _write(self, seq: int, snap: P.Snapshot) -> float:
+    def _write(self, seq: int, copied: tuple) -> tuple[float, int]:
         t0 = time.perf_counter()
+        snap = self._snapshot(*copied)
         data = P.encode(snap)
         with self._lock:
             if seq > self._written:          # a slow periodic write never replaces the final one
                 P.write_atomic(self.path, data)
                 self._written = seq
-        return 1e3 * (time.perf_counter() - t0)
+        return 1e3 * (time.perf_counter() - t0), len(snap.cells) // 4
 
-    def _prepare(self) -> tuple[int, P.Snapshot, float] | None:
+    def _prepare(self) -> tuple[int, tuple, float] | None:
         key = self._key()
         if key == self._last_key:
             return None
         t0 = time.perf_counter()
-        snap = self.capture()
+        copied = self._copy()
         self._seq += 1
         self._last_key = key
-        return self._seq, snap, 1e3 * (time.perf_counter() - t0)
+        return self._seq, copied, 1e3 * (time.perf_counter() - t0)
 
     def _done(self, loop_ms: float, thread_ms: float, n: int) -> None:
         self.saves += 1
@@ -165,26 +177,26 @@ class StateKeeper:
         prep = self._prepare()
         if prep is None:
             return
-        seq, snap, loop_ms = prep
+        seq, copied, loop_ms = prep
         try:
-            thread_ms = await asyncio.to_thread(self._write, seq, snap)
+            thread_ms, n = await asyncio.to_thread(self._write, seq, copied)
         except Exception as exc:               # a full disk must not end the daemon
             self._failed(exc)
             return
-        self._done(loop_ms, thread_ms, len(snap.cells) // 4)
+        self._done(loop_ms, thread_ms, n)
 
     def save_now(self) -> None:
         """Blocking save, for the way out."""
         prep = self._prepare()
         if prep is None:
             return
-        seq, snap, loop_ms = prep
+        seq, copied, loop_ms = prep
         try:
-            thread_ms = self._write(seq, snap)
+            thread_ms, n = self._write(seq, copied)
         except Exception as exc:
             self._failed(exc)
             return
-        self._done(loop_ms, thread_ms, len(snap.cells) // 4)
+        self._done(loop_ms, thread_ms, n)
 
     async def run(self, started: asyncio.Event) -> None:
         started.set()
