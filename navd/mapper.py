@@ -41,6 +41,12 @@ flag is dropped only when the cell stops being an object, which then needs ray c
 hit and clear nothing. Returns whose endpoint is off the grid are counted in ``off_map_hits`` and
 otherwise ignored: the robot leaving the map is an event for the caller, not an error.
 
+*Persistence* (navd/persist.py): :meth:`ObjectMapper.export_counts` gives the counts and static
+flags, sparse; :meth:`ObjectMapper.import_counts` takes them back on a grid of the same shape and
+re-judges objects by the current config; :meth:`ObjectMapper.age` applies n scans of ageing at once
+(the time a restarted daemon was away, if wanted). Objects and the ageing list are derived, never
+stored.
+
 *Cost*: ageing walks only the list of live cells (count > 0 and not static), never the whole grid,
 and each scan touches its endpoint cells (plus the ray cells when clearing). Everything runs in
 one compiled kernel per scan.
