@@ -21,3 +21,37 @@ async def test_kill9_restores_learned_objects_and_aborts_the_goal(tmp_path):
     assert r.aborted_error.detail == P.ABORT_REASON
     assert r.commands_after and all(c.v == 0.0 and c.w == 0.0 for c in r.commands_after)
     assert r.moved_m < 1e-6
+
+
+async def test_corrupt_file_is_ignored_and_a_clean_stop_saves(tmp_path):
+    import numpy as np
+
+    from navd import messages as m
+    from navd import topics as T
+    from tests.integration.persist_rig import GOAL, _client, _poll_map, write_scenario
+    from tests.integration.rig import DAEMON_NODES, Proc, start_daemon, wait_alive
+
+    state = tmp_path / "state"
+    state.mkdir()
+    (state / P.FILE_NAME).write_bytes(b"\x00garbage from a power cut" * 7)
+    # no periodic save within the test: what is in the file at the end was written on stop
+    daemon, ep = start_daemon(tmp_path, state={"dir": str(state), "save_period_s": 3600.0})
+    sim = Proc(["-m", "services.sim.cli", "serve", str(write_scenario(tmp_path)), "--connect", ep,
+                "--realtime", "--speed-up", "2"], tmp_path / "sim.log")
+    bus = await _client(ep, daemon)
+    try:
+        await wait_alive(bus, DAEMON_NODES | {"sim"}, proc=daemon)
+        ignored = [ln for ln in daemon.text().splitlines() if "ignored" in ln]
+        assert len(ignored) == 1 and "not a navd state file" in ignored[0] and "empty learned map" in ignored[0]
+        assert (state / (P.FILE_NAME + ".rejected")).exists()
+        bus.publish(T.GOAL, m.Goal(id="g-stop", x=GOAL[0], y=GOAL[1]))
+        snap = await _poll_map(bus, lambda s: s.objects >= 10, 60)
+        assert snap.objects >= 10
+    finally:
+        await bus.close()
+        assert daemon.stop() == 0
+        sim.stop()
+    saved = P.read(state / P.FILE_NAME)
+    cells, counts, _ = saved.arrays()
+    assert len(cells) >= 10 and np.all(counts > 0)
+    assert saved.goal is not None and saved.goal.goal_id == "g-stop"
