@@ -34,6 +34,7 @@ class Round:
     commands_after: list    # cmd_vel of the restarted daemon with the simulator running again
     moved_m: float          # how far the simulated robot moved after the restart
     save_ms: str            # the daemon's own log line about its first save
+    next_goal_state: str    # a new goal after the restart: the state it reached ("follow_path")
 
     @property
     def fraction(self) -> float:
@@ -140,8 +141,14 @@ async def kill9_round(tmp: Path, min_cells: int = 20, save_period_s: float = 0.5
         commands = cmds.drain()
         moved = float(np.hypot(last.x - first.x, last.y - first.y))
         line = next((ln for ln in daemon2.text().splitlines() if "saved the learned map" in ln), "")
+        # an operator's next goal is served as usual
+        states = bus.subscribe(T.STATE, latest_only=False)
+        bus.publish(T.GOAL, m.Goal(id="g-next", x=3.0, y=1.0))
+        nxt = await wait_state(states, lambda s: s.goal_id == "g-next" and s.state in ("follow_path", "stop"),
+                               30, "the next goal")
         return Round(learned=len(learned), restored=len(learned & back), state_after=state_after,
-                     aborted_error=err, commands_after=commands, moved_m=moved, save_ms=line)
+                     aborted_error=err, commands_after=commands, moved_m=moved, save_ms=line,
+                     next_goal_state=nxt.state if nxt.outcome is None else nxt.outcome)
     finally:
         await bus.close()
         for p in reversed(procs):

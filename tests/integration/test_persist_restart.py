@@ -21,6 +21,7 @@ async def test_kill9_restores_learned_objects_and_aborts_the_goal(tmp_path):
     assert r.aborted_error.detail == P.ABORT_REASON
     assert r.commands_after and all(c.v == 0.0 and c.w == 0.0 for c in r.commands_after)
     assert r.moved_m < 1e-6
+    assert r.next_goal_state in ("follow_path", "reached")
 
 
 async def test_corrupt_file_is_ignored_and_a_clean_stop_saves(tmp_path):
