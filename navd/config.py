@@ -210,6 +210,8 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("drivers", "[drivers.p2os] and/or [drivers.lms200] when drivers.enabled = true", "neither")
     if not (math.isfinite(cfg.state.save_period_s) and 0.1 <= cfg.state.save_period_s <= 3600):
         raise bad("state.save_period_s", "seconds in [0.1, 3600]", cfg.state.save_period_s)
+    if cfg.state.dir and cfg.path(cfg.state.dir).exists() and not cfg.path(cfg.state.dir).is_dir():
+        raise bad("state.dir", "a folder (created if missing)", cfg.state.dir)
     if cfg.log.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
         raise bad("log.level", "DEBUG, INFO, WARNING or ERROR", cfg.log.level)
     if not cfg.robot_name or "/" in cfg.robot_name or "*" in cfg.robot_name:

@@ -257,3 +257,18 @@ def test_keeper_ignores_a_bad_file_with_one_line(tmp_path, caplog, damage):
     assert len(errors) == 1 and "ignored" in errors[0].getMessage() and "empty learned map" in errors[0].getMessage()
     assert om2.n_objects == 0 and not core2.cspace.objects.any()
     assert (tmp_path / (P.FILE_NAME + ".rejected")).exists() and not k2.path.exists()
+
+
+@pytest.mark.parametrize("text, key", [("[state]\nsave_period_s = 0\n", "state.save_period_s"),
+                                       ("[state]\nsave_period_s = inf\n", "state.save_period_s"),
+                                       ("[state]\ndir = 'bad.toml'\n", "state.dir"),
+                                       ("[state]\nage_on_restore = 'yes'\n", "state.age_on_restore"),
+                                       ("[state]\nfolder = 'x'\n", "state.folder")])
+def test_state_config_is_checked(tmp_path, text, key):
+    from navd import config as C
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(C.ConfigError, match=key.replace(".", r"\.")):
+        C.load(f)
+    ok = C.from_dict({"state": {"dir": "state", "save_period_s": 2.0}}, base_dir=str(tmp_path))
+    assert ok.path(ok.state.dir) == tmp_path / "state" and not ok.state.age_on_restore
