@@ -152,7 +152,7 @@ def _check(s: Snapshot) -> None:
     if len(counts) and int(counts.min()) < 0:
         raise PersistError("corrupt: a negative count")
     g = s.goal
-    if g is not None and not all(math.isfinite(v) for v in (g.x, g.y, g.stamp)):
+    if g is not None and not all(math.isfinite(v) for v in (g.x, g.y, g.stamp, g.theta or 0.0, g.tolerance or 0.0)):
         raise PersistError("corrupt: the goal record is not finite")
 
 
