@@ -122,7 +122,8 @@ class OutcomeKind(enum.Enum):
     TIMEOUT = "timeout"
     CANCELLED = "cancelled"
     FAULT = "fault"
-    STUCK = "stuck"
+    STUCK = "stuck"           # no progress, recoveries used up
+    ABORTED = "aborted"       # the goal was active when the daemon died; set by the node at restart
 
 
 @dataclass(frozen=True)

@@ -214,6 +214,11 @@ class PathPlanner:
         self._offsets.append((dy + bottom, dx + left))
 
     @property
+    def offsets(self) -> list[tuple[int, int]]:
+        """Per geometry version, the cells added below and left of the prior map since version 0."""
+        return list(self._offsets)
+
+    @property
     def version(self) -> int:
         """Geometry version: 0 for the prior map, +1 on every growth."""
         return len(self._offsets) - 1

@@ -84,7 +84,7 @@ class KnownWalls:
     """Prior walls (fixed) and learned objects (``update_objects``), each snapped by one cell."""
 
     def __init__(self, walls: np.ndarray, resolution: float, origin: tuple[float, float], keep_within: float,
-                 objects: bool = True):
+                 objects: bool = True, offsets: list[tuple[int, int]] | None = None):
         w = np.asarray(walls, dtype=bool)
         self.mask = np.ascontiguousarray(ndimage.binary_dilation(w, structure=np.ones((3, 3), bool)) if w.any() else w)
         self.resolution = float(resolution)
@@ -93,7 +93,9 @@ class KnownWalls:
         self.track_objects = bool(objects)
         self.objects = np.zeros(self.mask.shape, dtype=np.bool_)
         self.cover = np.zeros(self.mask.shape, dtype=np.int16)   # objects within one cell
-        self._offsets = [(0, 0)]          # per geometry version: cells added below and left since 0
+        # per geometry version: cells added below and left since version 0 (the planner's, when the
+        # filter starts on a map that has grown already)
+        self._offsets = list(offsets) if offsets else [(0, 0)]
 
     @property
     def version(self) -> int:

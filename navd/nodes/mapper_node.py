@@ -32,6 +32,8 @@ class MapperNode:
         self.mapper = mapper
         self.version = 0
         self.off_map_events = 0
+        self.scan_period: float | None = None    # smoothed seconds between scans (for ageing on restore)
+        self._last_stamp: float | None = None
 
     def _regrid(self, g: m.MapGeometry) -> None:
         if g.version <= self.version:
@@ -39,6 +41,14 @@ class MapperNode:
         self.mapper.grow(*g.grow)
         self.version = g.version
         log.info("map grown to %dx%d cells (version %d)", g.width, g.height, g.version)
+
+    def _track_period(self, stamp: float) -> None:
+        last, self._last_stamp = self._last_stamp, stamp
+        if last is None:
+            return
+        dt = stamp - last
+        if 0.0 < dt < 10.0:                  # a restarted source or a gap says nothing of the rate
+            self.scan_period = dt if self.scan_period is None else 0.95 * self.scan_period + 0.05 * dt
 
     async def run(self, started: asyncio.Event) -> None:
         scans = self.bus.subscribe(T.SCAN)
@@ -52,6 +62,7 @@ class MapperNode:
         async for scan in scans:
             for g in geometry.drain():
                 self._regrid(g)
+            self._track_period(scan.stamp)
             for req in requests.drain():
                 if req.reason == "clear":   # the navigator's recovery: forget what is near the robot
                     upd = self.mapper.clear_near(req.start_x, req.start_y, self.clear_radius)
