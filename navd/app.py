@@ -92,7 +92,8 @@ class Daemon:
         core = PathPlanner(prior, robot_radius=cfg.robot.radius, safety=cfg.robot.safety,
                            connectivity=cfg.planner.connectivity, min_step=cfg.planner.min_step,
                            hysteresis=cfg.planner.hysteresis, unknown_is_free=cfg.map.unknown_is_free,
-                           check_cheaper=cfg.planner.check_cheaper, relax=cfg.relax)
+                           check_cheaper=cfg.planner.check_cheaper, relax=cfg.relax,
+                           narrow_safety=cfg.planner.narrow_safety if cfg.planner.narrow_retry else None)
         # Hits land on either side of a wall's edge: those within one cell of a prior wall are the wall's,
         # so the given walls never grow a fringe of learned "objects".
         wall_hits = ndimage.binary_dilation(core.cspace.walls, structure=np.ones((3, 3), bool))

@@ -80,6 +80,8 @@ class PlannerSection(Section, frozen=True, kw_only=True):
     min_step: float = 0.2              # steps shorter than this merge into the previous one (m)
     hysteresis: float = 0.8            # a new path replaces the current one only below this fraction of its cost
     check_cheaper: bool = True         # look for clearly cheaper paths when objects vanish
+    narrow_retry: bool = True          # before "no_path", retry with the safety margin cut to narrow_safety
+    narrow_safety: float = 0.01        # m beyond the robot radius for that retry (the true body and a hair)
 
 
 class ScanFilterSection(Section, frozen=True, kw_only=True):
@@ -205,6 +207,8 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("planner.connectivity", "4 or 8", cfg.planner.connectivity)
     if not (0 < cfg.planner.hysteresis <= 1):
         raise bad("planner.hysteresis", "a fraction in (0, 1]", cfg.planner.hysteresis)
+    if not (math.isfinite(cfg.planner.narrow_safety) and 0 <= cfg.planner.narrow_safety <= cfg.robot.safety):
+        raise bad("planner.narrow_safety", "a number of metres in [0, robot.safety]", cfg.planner.narrow_safety)
     if not (cfg.planner.min_step >= 0):
         raise bad("planner.min_step", "a number of metres >= 0", cfg.planner.min_step)
     if cfg.drivers.enabled and cfg.drivers.p2os is None and cfg.drivers.lms200 is None:

@@ -174,7 +174,7 @@ class NavigatorConfig:
     # within progress_time_s; if not, the recoveries run in this order, then the goal ends "stuck".
     progress_distance: float = 0.5       # m of displacement that counts as progress
     progress_time_s: float = 10.0        # s allowed for it
-    recoveries: tuple[str, ...] = ("clear", "rotate", "backoff", "wait")
+    recoveries: tuple[str, ...] = ("backoff", "rotate", "clear", "wait")
     recovery_clear_radius: float = 1.0   # m: "clear" replans with the learned objects this near dropped
     recovery_rotate: float = 2.0 * math.pi   # rad turned on the spot by "rotate" (re-scan all round)
     recovery_backoff: float = 0.3        # m driven backwards along the driven trajectory by "backoff"

@@ -24,6 +24,14 @@ Likewise a replan whose *goal* is covered only by learned objects (a walker stan
 to the nearest free cell instead of giving up; a first plan to such a goal fails with the nearest
 free point, so the operator learns it before the robot moves.
 
+Narrow passages (issue 7; the paper's Figs. 11-12 point: the safety distance decides which gaps are
+open). Before a plan ends ``no_path`` it is tried again on a second c-space thickened by the robot
+radius plus only ``narrow_safety`` (the true body and a hair): a gap that the full safety margin
+closes but the body fits through is taken, slowly (the guard and the controller see the walls at
+close range). While such a path is followed it is checked against that narrow c-space (else the
+normal one would call it blocked at every update); every new plan tries the full margin first.
+Only when the narrow c-space has no path either does the plan fail.
+
 Waypoints come from navd.steps (the paper: steps, short ones dropped, the last cell of each), or,
 with relaxation on (the default of the daemon), from navd.relax: the path pushed away from the
 thickened obstacles and simplified with a clearance check, so the legs between waypoints never
@@ -52,6 +60,7 @@ class PlanOk:
     points: np.ndarray         # (N, 2) metres, the cell path
     cost: float                # metres
     reason: str
+    narrow: bool = False       # found only on the c-space of the reduced safety margin
 
 
 @dataclass(frozen=True)
@@ -66,8 +75,14 @@ class PathPlanner:
     def __init__(self, prior: Grid, robot_radius: float = 0.275, safety: float = 0.07,
                  connectivity: int = 8, min_step: float = 0.2, hysteresis: float = 0.8,
                  unknown_is_free: bool = True, check_cheaper: bool = True,
-                 relax: R.RelaxConfig = R.RelaxConfig(enabled=False)):
+                 relax: R.RelaxConfig = R.RelaxConfig(enabled=False), narrow_safety: float | None = None):
         self.relax = relax
+        # None or >= safety: no narrow retry
+        self.narrow_safety = narrow_safety if narrow_safety is not None and narrow_safety < safety else None
+        self._narrow: CSpace | None = None        # built on the first failure, then kept in step
+        self._narrow_inc: IncrementalPlanner | None = None
+        self._narrow_clearance: R.Clearance | None = None
+        self.narrow_mode = False                   # the current path came from the narrow c-space
         self._clearance: R.Clearance | None = None   # rebuilt lazily after the c-space changes
         self.grid = prior
         self._unknown_is_free = unknown_is_free
@@ -90,7 +105,8 @@ class PathPlanner:
 
     # -- helpers -------------------------------------------------------------------------------
     def _wall_related(self, cell: tuple[int, int]) -> bool:
-        return bool(self.cspace.walls[cell] or self.cspace.wall_zone[cell])
+        cs = self._active
+        return bool(cs.walls[cell] or cs.wall_zone[cell])
 
     def _xy(self, cell: tuple[int, int] | None) -> tuple[float, float] | None:
         return None if cell is None else self.grid.cell_to_world(*cell)
@@ -98,6 +114,32 @@ class PathPlanner:
     # -- planning ------------------------------------------------------------------------------
     def plan(self, goal_id: str, start_xy: tuple[float, float], goal_xy: tuple[float, float],
              reason: str = "requested") -> PlanOk | PlanError:
+        self.narrow_mode = False
+        res = self._plan_on(False, goal_id, start_xy, goal_xy, reason)
+        if isinstance(res, PlanError) and res.kind == FailureKind.NO_PATH.value and self.narrow_safety is not None:
+            self._ensure_narrow()
+            self.narrow_mode = True
+            res2 = self._plan_on(True, goal_id, start_xy, goal_xy, reason)
+            if isinstance(res2, PlanOk):
+                return PlanOk(res2.goal_id, res2.waypoints, res2.points, res2.cost, res2.reason, narrow=True)
+            self.narrow_mode = False
+        return res
+
+    def _ensure_narrow(self) -> None:
+        if self._narrow is None:
+            walls = self.cspace.walls
+            self._narrow = CSpace(walls, self.grid.resolution, robot_radius=self._radius, safety=self.narrow_safety)
+            if self.cspace.objects.any():
+                self._narrow.set_objects(self.cspace.objects)
+            self._narrow_inc = None
+            self._narrow_clearance = None
+
+    @property
+    def _active(self) -> CSpace:
+        return self._narrow if self.narrow_mode and self._narrow is not None else self.cspace
+
+    def _plan_on(self, narrow: bool, goal_id: str, start_xy: tuple[float, float], goal_xy: tuple[float, float],
+                 reason: str) -> PlanOk | PlanError:
         g = self.grid
         start = g.world_to_cell(*start_xy)
         goal = g.world_to_cell(*goal_xy)
@@ -107,7 +149,7 @@ class PathPlanner:
         if not g.in_bounds(*goal):
             return PlanError(goal_id, FailureKind.GOAL_OFF_MAP.value,
                              f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is off the map")
-        blocked = self.cspace.blocked
+        blocked = self._active.blocked
         first = reason in ("goal", "requested")
         if blocked[goal]:
             nf = nearest_free(blocked, goal)
@@ -128,9 +170,14 @@ class PathPlanner:
                                  self._xy(nf))
             prefix = [start]
             start = nf
-        if self._inc is None or self._inc.goal != goal:
-            self._inc = IncrementalPlanner(blocked, goal, self.connectivity)
-        result = self._inc.path(start)
+        if narrow:
+            if self._narrow_inc is None or self._narrow_inc.goal != goal:
+                self._narrow_inc = IncrementalPlanner(blocked, goal, self.connectivity)
+            result = self._narrow_inc.path(start)
+        else:
+            if self._inc is None or self._inc.goal != goal:
+                self._inc = IncrementalPlanner(blocked, goal, self.connectivity)
+            result = self._inc.path(start)
         if isinstance(result, PlanFailure):
             reason = result.reason
             if result.kind is FailureKind.NO_PATH:
@@ -160,10 +207,15 @@ class PathPlanner:
         g = self.grid
         cells = self._cells
         if self.relax.enabled:
-            if self._clearance is None:
-                self._clearance = R.Clearance(self.cspace.blocked)
-            wps, points = R.waypoints(cells, self.cspace.blocked, g.resolution, g.origin, self.relax,
-                                      self._clearance)
+            if self.narrow_mode:
+                if self._narrow_clearance is None:
+                    self._narrow_clearance = R.Clearance(self._active.blocked)
+                clearance = self._narrow_clearance
+            else:
+                if self._clearance is None:
+                    self._clearance = R.Clearance(self.cspace.blocked)
+                clearance = self._clearance
+            wps, points = R.waypoints(cells, self._active.blocked, g.resolution, g.origin, self.relax, clearance)
         else:
             points = g.cells_to_world(cells)
             wps = steps.waypoints(cells, g.resolution, g.origin, min_step=self.min_step)
@@ -175,6 +227,7 @@ class PathPlanner:
         return PlanOk(self.goal_id or "", wps, points, cost_cells * g.resolution, reason)
 
     def clear_goal(self) -> None:
+        self.narrow_mode = False
         self.goal_id = None
         self.goal_xy = None
         self._cells = None
@@ -208,6 +261,11 @@ class PathPlanner:
             self.cspace.set_objects(objects)
         self._inc = None
         self._clearance = None
+        self._narrow = None
+        self._narrow_inc = None
+        self._narrow_clearance = None
+        if self.narrow_mode:
+            self._ensure_narrow()
         if self._cells is not None:
             self._cells = self._cells + np.array([bottom, left], dtype=self._cells.dtype)
         dy, dx = self._offsets[-1]
@@ -244,6 +302,15 @@ class PathPlanner:
             self._freed_since_plan = True
         if len(change.newly_blocked) or len(change.newly_freed):
             self._clearance = None
+        if self._narrow is not None:
+            nc = self._narrow.update_objects(np.asarray(added, dtype=np.int64).reshape(-1, 2),
+                                             np.asarray(removed, dtype=np.int64).reshape(-1, 2))
+            if self._narrow_inc is not None and (len(nc.newly_blocked) or len(nc.newly_freed)):
+                self._narrow_inc.update(nc.newly_blocked, nc.newly_freed)
+            if len(nc.newly_blocked) or len(nc.newly_freed):
+                self._narrow_clearance = None
+            if self.narrow_mode:
+                return nc
         return change
 
     def clear_objects_near(self, xy: tuple[float, float], radius: float) -> int:
@@ -276,7 +343,7 @@ class PathPlanner:
             return False
         i = self._advance(pose_xy)
         rest = self._cells[i + 1:]
-        return bool(len(rest) and self.cspace.blocked[rest[:, 0], rest[:, 1]].any())
+        return bool(len(rest) and self._active.blocked[rest[:, 0], rest[:, 1]].any())
 
     def check(self, pose_xy: tuple[float, float]) -> PlanOk | PlanError | None:
         """After map changes: a new path if the current one is blocked or clearly beaten, else None."""
@@ -284,6 +351,13 @@ class PathPlanner:
             return None
         if self.path_blocked(pose_xy):
             return self.plan(self.goal_id or "", pose_xy, self.goal_xy, reason="blocked")
+        if self._freed_since_plan and self.narrow_mode:
+            # a narrow path is a last resort: once something freed up, switch if the full margin has a path
+            self._freed_since_plan = False
+            start = self.grid.world_to_cell(*pose_xy)
+            if self._inc is not None and self.grid.in_bounds(*start) and np.isfinite(self._inc.value(start)):
+                return self.plan(self.goal_id or "", pose_xy, self.goal_xy, reason="cheaper")
+            return None
         if self.check_cheaper and self._freed_since_plan and self._inc is not None:
             self._freed_since_plan = False
             start = self.grid.world_to_cell(*pose_xy)

@@ -88,7 +88,8 @@ class PlannerNode:
                 res = self.core.plan(req.goal_id, (req.start_x, req.start_y), (req.goal_x, req.goal_y),
                                      reason=req.reason)
                 log.info("plan %s for %s: %s in %.1f ms", req.reason, req.goal_id,
-                         "ok" if isinstance(res, PlanOk) else res.kind, 1e3 * (time.perf_counter() - t0))
+                         ("ok (narrow: reduced safety)" if res.narrow else "ok") if isinstance(res, PlanOk) else res.kind,
+                         1e3 * (time.perf_counter() - t0))
                 path_pub.put(path_message(req.stamp, res))
 
         async def serve_updates():

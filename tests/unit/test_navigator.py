@@ -797,7 +797,8 @@ def _tick_until_change(s, cfg, t0, pose, dt=0.1, limit=400, avoid=QUIET):
 
 
 def test_no_progress_escalates_through_recoveries_then_stuck():
-    cfg = NavigatorConfig(progress_time_s=5.0, timeout_margin_s=500.0)
+    cfg = NavigatorConfig(progress_time_s=5.0, timeout_margin_s=500.0,
+                          recoveries=("clear", "rotate", "backoff", "wait"))
     s = following(cfg)
     pose = (0.3, 0.0, 0.0)
     # driving along the path for a while builds the trail the backoff uses
@@ -848,7 +849,7 @@ def test_no_progress_escalates_through_recoveries_then_stuck():
 
 
 def test_progress_resets_the_recovery_ladder():
-    cfg = NavigatorConfig(progress_time_s=2.0)
+    cfg = NavigatorConfig(progress_time_s=2.0, recoveries=("clear", "rotate", "backoff", "wait"))
     s = following(cfg)
     s, eff, t = _tick_until_change(s, cfg, 1.0, (0.0, 0.0, 0.0))
     assert only(eff, RequestPlan).reason == "clear"
@@ -861,7 +862,7 @@ def test_progress_resets_the_recovery_ladder():
 
 
 def test_planner_replans_do_not_hide_a_stall():
-    cfg = NavigatorConfig(progress_time_s=3.0)
+    cfg = NavigatorConfig(progress_time_s=3.0, recoveries=("clear", "rotate", "backoff", "wait"))
     s = following(cfg)
     t = 1.0
     for i in range(40):                          # the planner keeps re-routing, the robot never moves

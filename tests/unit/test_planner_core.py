@@ -117,3 +117,47 @@ def test_replan_to_a_goal_covered_by_an_object_approaches_it():
     assert np.allclose(again.waypoints[-1], (8.0, 2.0))                  # still aims at the goal itself
     end = again.points[-1]
     assert 0.2 < np.hypot(end[0] - 8.0, end[1] - 2.0) < 0.6             # the path stops outside the object zone
+
+
+def gap_room(gap: float, res=0.02) -> Grid:
+    """A 4 m x 4 m room split at x = 2 m by a wall with one gap of `gap` m centred at y = 2."""
+    g = empty(4, 4, res)
+    g.data[0, :] = g.data[-1, :] = g.data[:, 0] = g.data[:, -1] = OCCUPIED
+    n = int(2 / res)
+    g.data[:, n:n + 5] = OCCUPIED
+    lo, hi = int(round((2 - gap / 2) / res)), int(round((2 + gap / 2) / res))
+    g.data[lo:hi, n:n + 5] = FREE
+    return g
+
+
+@pytest.mark.parametrize("relaxed", [False, True])
+def test_narrow_retry_takes_a_gap_the_safety_margin_closes(relaxed):
+    # 0.62 m: closed by 2 (R + 0.07) = 0.69, open to 2 (R + 0.01) = 0.57
+    g = gap_room(0.62)
+    plain = PathPlanner(g, relax=RelaxConfig(enabled=relaxed))
+    r = plain.plan("g", (1.0, 2.0), (3.0, 2.0), reason="goal")
+    assert isinstance(r, PlanError) and r.kind == "no_path"
+    p = PathPlanner(g, relax=RelaxConfig(enabled=relaxed), narrow_safety=0.01)
+    r = p.plan("g", (1.0, 2.0), (3.0, 2.0), reason="goal")
+    assert isinstance(r, PlanOk) and r.narrow and p.narrow_mode
+    # the narrow path is not "blocked" by the normal c-space it crosses
+    assert not p.path_blocked((1.0, 2.0)) and p.check((1.0, 2.0)) is None
+    assert p.cspace.blocked[p.grid.world_to_cell(2.05, 2.0)]      # (it does cross it)
+    # an object in the gap closes the narrow c-space too: blocked, and no path at all
+    gy, gx = p.grid.world_to_cell(2.05, 2.0)
+    p.apply_objects(np.array([[gy, gx]]), np.zeros((0, 2), np.int64))
+    assert p.path_blocked((1.0, 2.0))
+    r = p.check((1.0, 2.0))
+    assert isinstance(r, PlanError) and r.kind == "no_path" and not p.narrow_mode
+
+
+def test_narrow_retry_still_refuses_a_gap_the_body_cannot_pass():
+    p = PathPlanner(gap_room(0.50), narrow_safety=0.01)
+    r = p.plan("g", (1.0, 2.0), (3.0, 2.0), reason="goal")
+    assert isinstance(r, PlanError) and r.kind == "no_path"
+
+
+def test_full_margin_path_preferred_when_there_is_one():
+    p = PathPlanner(room(), narrow_safety=0.01)
+    r = p.plan("g", (2.0, 2.0), (8.0, 2.0))
+    assert isinstance(r, PlanOk) and not r.narrow and not p.narrow_mode
