@@ -1,0 +1,582 @@
+"""A trajectory-scoring local controller (dynamic window approach), the second local controller.
+
+Theory of operation
+-------------------
+Each call samples velocity pairs (v, w) in the *dynamic window*: the velocities the base can
+reach within one control period ``dt`` from the measured (v_now, w_now) with accelerations
+``a_max`` and ``alpha_max``, clipped to [v_min, v_max] x [-w_max, w_max]. The window's corners
+are always samples, and so are v = 0 (turning on the spot) and w = 0 (straight) whenever the window
+contains them: stopping, turning in place and driving straight must never be missed by the grid.
+Near the goal the window's top is lowered to the speed that still stops at the goal with half of
+``a_max``, so the robot arrives without overshooting.
+
+Every pair is held constant over ``horizon_s``: the robot's centre runs on a circular arc of
+curvature k = w / v (a segment when w = 0) of length L = v * horizon_s. The footprint is a disc of
+``radius``, the true body (the planner's c-space adds ``safety`` on top; here it is only a soft
+preference). Nothing is integrated: for each obstacle point P, everything is in closed form,
+
+* the signed distance of P from the arc's full circle, written so it stays exact as k -> 0:
+  delta = (|k| q - 2 y sgn k) / (1 + sqrt(1 - 2 k y + k^2 q)), q = x^2 + y^2 (for k = 0 it is |y|);
+* where P projects on the circle (arc length s* = atan2(|k| x, 1 - k y) / |k|, wrapped to the
+  circle), hence the distance from P to the arc [0, L]: |delta| if s* lies on it, else the
+  distance to the nearer end;
+* the first contact: the disc touches P over the arc interval s* +- ds with
+  sin(|k| ds / 2) = (|k| / 2) sqrt((R^2 - delta^2) / sqrt(1 - 2ky + k^2 q)) (ds = sqrt(R^2 - delta^2)
+  on a segment), so the free length of the arc is min over points of s* - ds.
+
+That is exact for a swept disc (no time steps that a thin post could slip between), and cheap: a
+point farther than radius + safety from the circle is dismissed after one square root, and the
+first pass that finds those distances is a branch-free loop the compiler vectorises.
+
+A trajectory is **admissible** when nothing lies inside the disc now, the free length covers the
+whole horizon arc, and it covers the stopping distance v*dt + v*t_stop/2 of a command held for one
+period and then braked along the same arc (t_stop = max(v / a_max, |w| / alpha_max)). So a clear
+horizon is a stricter test than braking alone for the paper's robot, and the braking test binds for
+a fast robot with a short horizon.
+
+Admissible trajectories are scored (higher is better) on the end point of their horizon arc:
+
+* progress: how much nearer the end point is to a *carrot*, the point ``lookahead`` beyond the
+  horizon's reach along the path from the robot's projection on it (the goal when nearer), in units
+  of v_max * horizon_s;
+* path distance: the end point's distance from the path, in units of the radius;
+* heading: the end heading's difference from the path's direction there, in units of pi;
+* clearance: the arc's clearance (distance minus radius) saturating at ``safety``: among gaps wider
+  than the body it prefers the middle, but a gap only a little wider than the body still scores;
+* speed: v / v_max.
+
+A speed cap comes from the clearance, so the robot slows where it is tight: v_max at
+``slow_clearance`` and above, down to ``narrow_speed`` x v_max at zero clearance. It is a steep
+penalty rather than a hard limit, so a robot coming in fast still finds a trajectory and brakes at
+a_max instead of finding none.
+
+If no admissible trajectory moves forward, the result has ``ok`` False, v = 0 (a stop, even when
+the window could not reach it in one period) and a rotation toward the carrot when turning in place
+is safe for a disc (nothing inside the body), else w = 0; the navigator's recovery acts on it.
+The best trajectory may also be a turn on the spot when that scores best (the path lies behind).
+
+Laser readings come recentred on the robot (angle 0 ahead, CCW +); readings that are not finite,
+<= 0 or >= range_max are no returns and are ignored. Extra obstacle points (learned map cells)
+come as (M, 2) in the robot frame; non-finite rows are ignored. Points beyond the horizon's reach
+(the longest stopping or horizon arc plus radius + safety) cannot matter and are dropped first.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+from numba import njit
+
+__all__ = ["TrajectoryConfig", "TrajectoryConfigError", "TrajectoryInputError", "ControlResult",
+           "TrajectoryController", "warm_up"]
+
+_TWO_PI = 2.0 * math.pi
+_K_STRAIGHT = 1e-9         # |curvature| (1/m) below which an arc is a segment
+# Weight on each m/s above the clearance speed cap: steeper than every other term together, so the
+# cap wins whenever the window lets the robot slow down.
+_CAP_PENALTY = 8.0
+
+
+class TrajectoryConfigError(ValueError):
+    """A TrajectoryConfig value is out of range (``field`` names it)."""
+
+    def __init__(self, field: str, msg: str) -> None:
+        super().__init__(f"{field}: {msg}")
+        self.field = field
+
+
+class TrajectoryInputError(ValueError):
+    """A scan, path, obstacle list or velocity handed to the controller is malformed."""
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    radius: float = 0.275          # m: the true body, a disc (the paper's 0.55 m Pioneer)
+    safety: float = 0.07           # m: soft clearance margin; clearance scores saturate here
+    v_max: float = 0.3             # m/s (the paper's simulation speed)
+    w_max: float = 1.0             # rad/s
+    a_max: float = 0.3             # m/s^2: the Pioneer 2DX's braking/acceleration
+    alpha_max: float = 1.75        # rad/s^2 (~100 deg/s^2, P2OS default)
+    v_min: float = 0.0             # m/s: <= 0; a negative value allows reversing that slowly
+    dt: float = 0.1                # s: control period (one scan)
+    horizon_s: float = 1.5         # s each (v, w) is held in the rollout
+    n_v: int = 11                  # speed samples across the window
+    n_w: int = 21                  # turn-rate samples across the window
+    lookahead: float = 0.5         # m: carrot this far beyond the horizon's reach along the path
+    narrow_speed: float = 0.35     # fraction of v_max allowed at zero clearance
+    slow_clearance: float = 0.2    # m: clearance from which full speed is allowed
+    range_max: float = 8.0         # m: readings at or beyond are no returns
+    w_progress: float = 1.0        # weight of progress toward the carrot
+    w_path: float = 0.4            # weight of the end point's distance from the path (per radius)
+    w_heading: float = 0.3         # weight of the end heading's error (per pi)
+    w_clearance: float = 0.3       # weight of clearance (per safety, saturating)
+    w_speed: float = 0.2           # weight of speed (per v_max)
+
+    def __post_init__(self) -> None:
+        def num(name: str) -> float:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise TrajectoryConfigError(name, f"must be a finite number, got {v!r}")
+            return float(v)
+
+        for name in ("radius", "v_max", "w_max", "a_max", "alpha_max", "dt", "horizon_s", "range_max"):
+            if not num(name) > 0:
+                raise TrajectoryConfigError(name, f"must be > 0, got {getattr(self, name)!r}")
+        for name in ("safety", "lookahead", "slow_clearance", "w_progress", "w_path", "w_heading",
+                     "w_clearance", "w_speed"):
+            if not num(name) >= 0:
+                raise TrajectoryConfigError(name, f"must be >= 0, got {getattr(self, name)!r}")
+        if not -self.v_max <= num("v_min") <= 0:
+            raise TrajectoryConfigError("v_min", f"must be in [-v_max, 0], got {self.v_min!r}")
+        if not 0 < num("narrow_speed") <= 1:
+            raise TrajectoryConfigError("narrow_speed", f"must be a fraction in (0, 1], got {self.narrow_speed!r}")
+        if self.horizon_s < self.dt:
+            raise TrajectoryConfigError("horizon_s", f"must be >= dt ({self.dt}), got {self.horizon_s!r}")
+        for name, lo, hi in (("n_v", 3, 41), ("n_w", 3, 61)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+                raise TrajectoryConfigError(name, f"must be an integer in [{lo}, {hi}], got {v!r}")
+
+
+@dataclass(frozen=True)
+class ControlResult:
+    v: float               # m/s
+    w: float               # rad/s, CCW positive
+    ok: bool               # an admissible trajectory that moves forward exists
+    nearest: float         # m from the robot's centre to the nearest point considered (inf if none)
+    clearance: float       # m between the body and the nearest point along the chosen arc (inf if none)
+    reason: str            # "ok", "blocked" (turning toward the path) or "contact" (something inside the body)
+    n_admissible: int      # admissible (v, w) samples, the turn on the spot included
+
+
+# ---------------------------------------------------------------------------------------------
+# kernels
+
+
+@njit(cache=True, nogil=True)
+def _points(ranges, angles, range_max, obs, reach, out):
+    """Valid scan and obstacle points within reach into out[0:2, :n]; returns (n, nearest)."""
+    n = 0
+    nearest = np.inf
+    r2 = reach * reach
+    for i in range(ranges.shape[0]):
+        r = ranges[i]
+        a = angles[i]
+        if not (r > 0.0 and r < range_max and np.isfinite(a)):
+            continue
+        if r < nearest:
+            nearest = r
+        if r > reach:
+            continue
+        out[0, n] = r * math.cos(a)
+        out[1, n] = r * math.sin(a)
+        n += 1
+    for i in range(obs.shape[0]):
+        x = obs[i, 0]
+        y = obs[i, 1]
+        if not (np.isfinite(x) and np.isfinite(y)):
+            continue
+        d2 = x * x + y * y
+        d = math.sqrt(d2)
+        if d < nearest:
+            nearest = d
+        if d2 > r2:
+            continue
+        out[0, n] = x
+        out[1, n] = y
+        n += 1
+    return n, nearest
+
+
+@njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
+def _circle_dist(xs, ys, qs, k, sk, out):
+    # Branch-free and without division checks so it vectorises: every point's distance from the
+    # arc's circle (m2 >= 0 exactly: it is (|k| * distance from the circle's centre)^2).
+    ak = abs(k)
+    n = min(xs.shape[0], ys.shape[0], qs.shape[0], out.shape[0])
+    for i in range(n):
+        m2 = 1.0 - 2.0 * k * ys[i] + k * k * qs[i]
+        out[i] = abs(ak * qs[i] - 2.0 * sk * ys[i]) / (1.0 + np.sqrt(abs(m2)))
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _arc(xs, ys, qs, n, v, w, length, radius, sat, scratch):
+    """(free length, clearance capped at sat, exact?) of the forward arc (v > 0, w) of given length.
+
+    clearance is exact when below sat; points farther than radius + sat from the circle are skipped.
+    """
+    k = w / v
+    if abs(k) < _K_STRAIGHT:
+        k = 0.0
+    sk = 1.0 if k >= 0.0 else -1.0
+    ak = abs(k)
+    _circle_dist(xs[:n], ys[:n], qs[:n], k, sk, scratch[:n])
+    if k != 0.0:
+        ex = math.sin(k * length) / k
+        ey = (1.0 - math.cos(k * length)) / k
+        full = ak * length >= _TWO_PI
+    else:
+        ex = length
+        ey = 0.0
+        full = False
+    r2 = radius * radius
+    far = radius + sat
+    free = np.inf
+    clear_d = far  # distance (centre to point), capped at radius + sat
+    for i in range(n):
+        d = scratch[i]
+        if d >= far:
+            continue
+        x = xs[i]
+        y = ys[i]
+        if k != 0.0:
+            th = math.atan2(ak * x, 1.0 - k * y)
+            if th < 0.0:
+                th += _TWO_PI
+            s = th / ak
+        else:
+            s = x
+        # distance from the point to the arc [0, length]
+        if full or (0.0 <= s <= length):
+            dist = d
+        else:
+            dist = min(math.sqrt(qs[i]), math.hypot(x - ex, y - ey))
+        if dist < clear_d:
+            clear_d = dist
+        if d < radius:
+            if k != 0.0:
+                m = math.sqrt(max(1.0 - 2.0 * k * y + k * k * qs[i], 1e-300))
+                arg = 0.5 * ak * math.sqrt((r2 - d * d) / m)
+                ds = (2.0 * math.asin(min(arg, 1.0))) / ak
+                # s lies in [0, circ): an interval reaching below 0 means the body overlaps the
+                # point already (up to rounding), so contact is at once
+                sc = max(0.0, s - ds)
+            else:
+                if x + math.sqrt(r2 - d * d) < 0.0:
+                    continue  # behind a straight run
+                sc = max(0.0, x - math.sqrt(r2 - d * d))
+            if sc < free:
+                free = sc
+    return free, clear_d - radius
+
+
+@njit(cache=True, nogil=True)
+def _path_terms(ex, ey, eth, pts, dirs):
+    """(distance of (ex, ey) from the polyline pts, heading error at its nearest point in [0, pi])."""
+    best = np.inf
+    bdir = 0.0
+    for j in range(pts.shape[0] - 1):
+        ax = pts[j, 0]
+        ay = pts[j, 1]
+        dx = pts[j + 1, 0] - ax
+        dy = pts[j + 1, 1] - ay
+        l2 = dx * dx + dy * dy
+        t = 0.0
+        if l2 > 0.0:
+            t = ((ex - ax) * dx + (ey - ay) * dy) / l2
+            t = min(1.0, max(0.0, t))
+        px = ax + t * dx - ex
+        py = ay + t * dy - ey
+        d = px * px + py * py
+        if d < best:
+            best = d
+            bdir = dirs[j]
+    err = eth - bdir
+    err = (err + math.pi) % _TWO_PI - math.pi
+    return math.sqrt(best), abs(err)
+
+
+# Indices into the packed parameter vector (one array instead of twenty arguments: a compiled
+# function's dispatch cost grows with its argument count).
+_PAR = ("radius", "safety", "v_max", "w_max", "a_max", "alpha_max", "v_min", "dt", "horizon_s", "n_v",
+        "n_w", "lookahead", "narrow_speed", "slow_clearance", "range_max", "w_progress", "w_path",
+        "w_heading", "w_clearance", "w_speed")
+
+
+@njit(cache=True, nogil=True)
+def _window(now, acc, dt, lo, hi, cap, n, out):
+    """n samples of [now - acc dt, now + acc dt] within [lo, hi], the top lowered toward cap as far
+    as the window allows, into out; 0 is a sample when inside. Returns the count."""
+    a = min(max(now - acc * dt, lo), hi)
+    b = max(min(now + acc * dt, hi, max(cap, a)), a)
+    if not b > a:
+        out[0] = a
+        return 1
+    best = 0
+    for i in range(n):
+        out[i] = a + (b - a) * i / (n - 1)
+        if abs(out[i]) < abs(out[best]):
+            best = i
+    out[n - 1] = b
+    if a < 0.0 < b:
+        out[best] = 0.0
+    return n
+
+
+@njit(cache=True, nogil=True)
+def _path_prep(path, v_max, horizon, lookahead, radius, goal_dist):
+    """The path near the robot: (local polyline from the robot's projection to past the carrot,
+    direction of each of its pieces, carrot x, carrot y, remaining length to the goal)."""
+    k = path.shape[0]
+    cum = np.empty(k)
+    cum[0] = 0.0
+    for i in range(1, k):
+        cum[i] = cum[i - 1] + math.hypot(path[i, 0] - path[i - 1, 0], path[i, 1] - path[i - 1, 1])
+    # Project the robot (the origin) on the path's first part only: a path that loops back past
+    # the robot later must not pull the projection forward.
+    limit = math.hypot(path[0, 0], path[0, 1]) + 3.0
+    best = np.inf
+    i0 = 0
+    t0 = 0.0
+    for i in range(k - 1):
+        if cum[i] > limit:
+            break
+        ax = path[i, 0]
+        ay = path[i, 1]
+        dx = path[i + 1, 0] - ax
+        dy = path[i + 1, 1] - ay
+        l2 = dx * dx + dy * dy
+        t = 0.0
+        if l2 > 0.0:
+            t = min(1.0, max(0.0, -(ax * dx + ay * dy) / l2))
+        px = ax + t * dx
+        py = ay + t * dy
+        d = px * px + py * py
+        if d < best:
+            best = d
+            i0 = i
+            t0 = t
+    px = path[i0, 0] + t0 * (path[i0 + 1, 0] - path[i0, 0])
+    py = path[i0, 1] + t0 * (path[i0 + 1, 1] - path[i0, 1])
+    s0 = cum[i0] + t0 * (cum[i0 + 1] - cum[i0])
+    remaining = goal_dist if goal_dist >= 0.0 else cum[k - 1] - s0 + math.sqrt(best)
+    s_c = s0 + v_max * horizon + lookahead
+    if s_c >= cum[k - 1]:
+        cx = path[k - 1, 0]
+        cy = path[k - 1, 1]
+    else:
+        j = i0
+        while cum[j + 1] < s_c:
+            j += 1
+        l = cum[j + 1] - cum[j]
+        t = (s_c - cum[j]) / l if l > 0.0 else 0.0
+        cx = path[j, 0] + t * (path[j + 1, 0] - path[j, 0])
+        cy = path[j, 1] + t * (path[j + 1, 1] - path[j, 1])
+    j = i0 + 1
+    s_end = s_c + radius
+    while j < k - 1 and cum[j] < s_end:
+        j += 1
+    m = j - i0 + 1
+    pts = np.empty((m, 2))
+    pts[0, 0] = px
+    pts[0, 1] = py
+    for i in range(1, m):
+        pts[i, 0] = path[i0 + i, 0]
+        pts[i, 1] = path[i0 + i, 1]
+    dirs = np.empty(m - 1)
+    for i in range(m - 1):
+        dirs[i] = math.atan2(pts[i + 1, 1] - pts[i, 1], pts[i + 1, 0] - pts[i, 0])
+    # a zero-length first piece (the robot sits on a vertex) takes the next piece's direction
+    if m > 2 and pts[1, 0] == pts[0, 0] and pts[1, 1] == pts[0, 1]:
+        dirs[0] = dirs[1]
+    return pts, dirs, cx, cy, remaining
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scratch, vs, ws):
+    """The whole step. Returns (v, w, code, nearest, clearance, n_admissible); code 0 = ok,
+    1 = blocked (turning toward the path), 2 = contact."""
+    radius = par[0]
+    safety = par[1]
+    v_max = par[2]
+    w_max = par[3]
+    a_max = par[4]
+    alpha_max = par[5]
+    v_min = par[6]
+    dt = par[7]
+    horizon = par[8]
+    n_v = int(par[9])
+    n_w = int(par[10])
+    lookahead = par[11]
+    narrow = par[12]
+    slow_clear = par[13]
+    range_max = par[14]
+    wp = par[15]
+    wpa = par[16]
+    wh = par[17]
+    wc = par[18]
+    wsp = par[19]
+
+    pts, dirs, cx, cy, remaining = _path_prep(path, v_max, horizon, lookahead, radius, goal_dist)
+    v_goal = math.sqrt(a_max * max(remaining, 0.0))  # stops at the goal braking with a_max / 2
+    nv = _window(v_now, a_max, dt, v_min, v_max, v_goal, n_v, vs)
+    nw = _window(w_now, alpha_max, dt, -w_max, w_max, np.inf, n_w, ws)
+
+    u_hi = max(abs(vs[0]), abs(vs[nv - 1]))
+    t_stop = max(u_hi / a_max, w_max / alpha_max)
+    reach = max(u_hi * horizon, u_hi * dt + 0.5 * u_hi * t_stop) + radius + max(safety, slow_clear)
+    n, nearest = _points(ranges, angles, range_max, obs, reach, buf)
+    m = buf.shape[1]
+    xs = buf[0, :n]
+    ys = buf[1, :n]
+    qs = buf[2, :n]
+    mx = buf[3, :n]  # mirrored x, for reversing
+    r2 = radius * radius
+    inside = False
+    for i in range(n):
+        qs[i] = xs[i] * xs[i] + ys[i] * ys[i]
+        mx[i] = -xs[i]
+        if qs[i] < r2:
+            inside = True
+
+    d0 = math.hypot(cx, cy)
+    unit = max(v_max * horizon, 1e-9)
+    # clearance matters up to the larger of the score's saturation and the speed cap's ramp
+    sat = max(safety, slow_clear)
+    n_adm = 0
+    n_fwd = 0
+    best = -np.inf
+    bv = 0.0
+    bw = 0.0
+    for iv in range(nv):
+        v = vs[iv]
+        for iw in range(nw):
+            w = ws[iw]
+            if inside:
+                continue
+            if v == 0.0:
+                # turning on the spot sweeps nothing a disc does not already cover
+                c = sat
+                for i in range(n):
+                    c = min(c, math.sqrt(qs[i]) - radius)
+                ex = 0.0
+                ey = 0.0
+            else:
+                u = abs(v)
+                wf = w if v > 0.0 else -w  # reversing = driving forward in the mirrored frame
+                px = xs if v > 0.0 else mx
+                length = u * horizon
+                t_stop = max(u / a_max, abs(w) / alpha_max)
+                need = max(length, u * dt + 0.5 * u * t_stop)
+                free, c = _arc(px, ys, qs, n, u, wf, need, radius, sat, scratch)
+                if free < need:
+                    continue
+                # clearance is scored over the horizon arc only; the stopping tail only has to be free
+                if need > length:
+                    _, c = _arc(px, ys, qs, n, u, wf, length, radius, sat, scratch)
+                if abs(w) * horizon > 1e-9:
+                    ex = v * math.sin(w * horizon) / w
+                    ey = v * (1.0 - math.cos(w * horizon)) / w
+                else:
+                    ex = v * horizon
+                    ey = 0.0
+                if v > 0.0:
+                    n_fwd += 1
+            n_adm += 1
+            pd, he = _path_terms(ex, ey, w * horizon, pts, dirs)
+            prog = (d0 - math.hypot(cx - ex, cy - ey)) / unit
+            cc = min(max(c, 0.0), safety) / safety if safety > 0.0 else 1.0
+            cap = v_max * (narrow + (1.0 - narrow) * min(1.0, max(c, 0.0) / slow_clear)) \
+                if slow_clear > 0.0 else v_max
+            over = max(0.0, abs(v) - cap)
+            sc = (wp * prog - wpa * pd / radius - wh * he / math.pi + wc * cc
+                  + wsp * v / v_max - _CAP_PENALTY * over / v_max)
+            if sc > best:
+                best = sc
+                bv = v
+                bw = w
+    if n_fwd == 0:
+        if inside:
+            return 0.0, 0.0, 2, nearest, nearest - radius, n_adm
+        w = min(max(1.5 * math.atan2(cy, cx), -w_max), w_max)
+        w = min(max(w, ws[0]), ws[nw - 1])
+        return 0.0, w, 1, nearest, nearest - radius, n_adm
+    # the chosen arc's exact clearance (the scoring pass stops looking beyond sat)
+    if n == 0:
+        c = np.inf
+    elif bv == 0.0:
+        c = np.inf
+        for i in range(n):
+            c = min(c, math.sqrt(qs[i]) - radius)
+    else:
+        _, c = _arc(xs if bv > 0.0 else mx, ys, qs, n, abs(bv), bw if bv > 0.0 else -bw, abs(bv) * horizon,
+                    radius, np.inf, scratch)
+    return bv, bw, 0, nearest, c, n_adm
+
+
+_REASONS = ("ok", "blocked", "contact")
+
+
+class TrajectoryController:
+    """Dynamic-window local controller; see the module doc. One instance per robot; not thread-safe."""
+
+    def __init__(self, cfg: TrajectoryConfig = TrajectoryConfig()) -> None:
+        if not isinstance(cfg, TrajectoryConfig):
+            raise TypeError(f"cfg must be a TrajectoryConfig, got {type(cfg).__name__}")
+        self.cfg = cfg
+        self._par = np.array([float(getattr(cfg, k)) for k in _PAR])
+        self._buf = np.empty((4, 0))
+        self._scratch = np.empty(0)
+        self._vs = np.empty(cfg.n_v)
+        self._ws = np.empty(cfg.n_w)
+        self._no_obs = np.empty((0, 2))
+        self._origin = np.zeros((1, 2))
+
+    @staticmethod
+    def _array(x, name: str) -> np.ndarray:
+        try:
+            return np.ascontiguousarray(x, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise TrajectoryInputError(f"{name} must be numbers ({exc})") from None
+
+    @staticmethod
+    def _number(x, name: str, *, none_ok: bool = False) -> float:
+        if x is None and none_ok:
+            return -1.0
+        if isinstance(x, bool) or not isinstance(x, (int, float, np.floating, np.integer)) or not math.isfinite(x):
+            raise TrajectoryInputError(f"{name} must be a finite number, got {x!r}")
+        return float(x)
+
+    def __call__(self, ranges, angles, path, v_now: float, w_now: float, *, obstacles=None,
+                 goal_dist: float | None = None) -> ControlResult:
+        r = self._array(ranges, "ranges")
+        a = self._array(angles, "angles")
+        if r.ndim != 1 or a.shape != r.shape:
+            raise TrajectoryInputError(
+                f"ranges and angles must be 1-D arrays of equal length, got shapes {r.shape} and {a.shape}")
+        obs = self._no_obs
+        if obstacles is not None:
+            obs = self._array(obstacles, "obstacles")
+            if obs.size == 0:
+                obs = self._no_obs
+            elif obs.ndim != 2 or obs.shape[1] != 2:
+                raise TrajectoryInputError(f"obstacles must be an (M, 2) array, got shape {obs.shape}")
+        p = self._array(path, "path")
+        if p.ndim != 2 or p.shape[1] != 2 or p.shape[0] < 1:
+            raise TrajectoryInputError(f"path must be a non-empty (K, 2) array, got shape {p.shape}")
+        if not np.isfinite(p).all():
+            raise TrajectoryInputError("path holds non-finite coordinates")
+        if p.shape[0] == 1:  # the goal alone: the straight line to it
+            p = np.concatenate((self._origin, p))
+        v0 = self._number(v_now, "v_now")
+        w0 = self._number(w_now, "w_now")
+        g = self._number(goal_dist, "goal_dist", none_ok=True)
+        if goal_dist is not None and g < 0:
+            raise TrajectoryInputError(f"goal_dist must be >= 0 or None, got {goal_dist!r}")
+        m = r.shape[0] + obs.shape[0]
+        if self._buf.shape[1] < m:
+            self._buf = np.empty((4, m))
+            self._scratch = np.empty(m)
+        v, w, code, nearest, clearance, n_adm = _control(r, a, obs, p, v0, w0, g, self._par, self._buf,
+                                                         self._scratch, self._vs, self._ws)
+        return ControlResult(float(v), float(w), code == 0, float(nearest), float(clearance), _REASONS[code],
+                             int(n_adm))
+
+
+def warm_up() -> None:
+    """Compile (or load from cache) the kernels, so the first scan is not slow."""
+    ang = np.linspace(-math.pi / 2, math.pi / 2, 9)
+    TrajectoryController()(np.full(9, 0.6), ang, np.array([[0.0, 0.0], [2.0, 0.0]]), 0.1, 0.0,
+                           obstacles=np.array([[0.5, 0.4]]))
+    TrajectoryController(TrajectoryConfig(v_min=-0.1))(np.full(9, 0.6), ang, np.array([[-1.0, 0.0]]), 0.0, 0.0)
