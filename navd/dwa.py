@@ -53,7 +53,9 @@ a_max instead of finding none.
 If no admissible trajectory moves forward, the result has ``ok`` False, v = 0 (a stop, even when
 the window could not reach it in one period) and a rotation toward the carrot when turning in place
 is safe for a disc (nothing inside the body), else w = 0; the navigator's recovery acts on it.
-The best trajectory may also be a turn on the spot when that scores best (the path lies behind).
+The same holds when standing still scores best (reason "stalled"): a path that runs into a wall
+ends with the robot parked about ``safety`` from it, and a robot that stands still must not look
+as if it were making its way. A turn on the spot that scores best (the path lies behind) is ok.
 
 Laser readings come recentred on the robot (angle 0 ahead, CCW +); readings that are not finite,
 <= 0 or >= range_max are no returns and are ignored. Extra obstacle points (learned map cells)
@@ -143,10 +145,12 @@ class TrajectoryConfig:
 class ControlResult:
     v: float               # m/s
     w: float               # rad/s, CCW positive
-    ok: bool               # an admissible trajectory that moves forward exists
+    ok: bool               # an admissible trajectory moves forward and the robot is not standing still
     nearest: float         # m from the robot's centre to the nearest point considered (inf if none)
-    clearance: float       # m between the body and the nearest point along the chosen arc (inf if none)
-    reason: str            # "ok", "blocked" (turning toward the path) or "contact" (something inside the body)
+    clearance: float       # m between the body and the nearest point along the chosen arc (points beyond
+    #                        the horizon's reach are not considered; inf if none is within it)
+    reason: str            # "ok"; else "blocked" (no admissible forward arc), "stalled" (standing still
+    #                        scores best, e.g. the path runs into a wall) or "contact" (something inside the body)
     n_admissible: int      # admissible (v, w) samples, the turn on the spot included
 
 
@@ -386,7 +390,7 @@ def _path_prep(path, v_max, horizon, lookahead, radius, goal_dist):
 @njit(cache=True, nogil=True, error_model="numpy")
 def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scratch, vs, ws):
     """The whole step. Returns (v, w, code, nearest, clearance, n_admissible); code 0 = ok,
-    1 = blocked (turning toward the path), 2 = contact."""
+    1 = blocked (turning toward the path), 2 = contact, 3 = stalled (standing still scores best)."""
     radius = par[0]
     safety = par[1]
     v_max = par[2]
@@ -486,12 +490,12 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
                 best = sc
                 bv = v
                 bw = w
-    if n_fwd == 0:
+    if n_fwd == 0 or (bv == 0.0 and bw == 0.0):
         if inside:
             return 0.0, 0.0, 2, nearest, nearest - radius, n_adm
         w = min(max(1.5 * math.atan2(cy, cx), -w_max), w_max)
         w = min(max(w, ws[0]), ws[nw - 1])
-        return 0.0, w, 1, nearest, nearest - radius, n_adm
+        return 0.0, w, 1 if n_fwd == 0 else 3, nearest, nearest - radius, n_adm
     # the chosen arc's exact clearance (the scoring pass stops looking beyond sat)
     if n == 0:
         c = np.inf
@@ -505,7 +509,7 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     return bv, bw, 0, nearest, c, n_adm
 
 
-_REASONS = ("ok", "blocked", "contact")
+_REASONS = ("ok", "blocked", "contact", "stalled")
 
 
 class TrajectoryController:
