@@ -23,6 +23,7 @@ import msgspec
 
 from drivers.lms200.driver import LMS200Config
 from drivers.p2os.driver import P2OSConfig
+from navd.dwa import TrajectoryConfig, TrajectoryConfigError
 from navd.fuzzy import FuzzyConfig
 from navd.guard import GuardConfig
 from navd.relax import RelaxConfig
@@ -87,6 +88,37 @@ class ScanFilterSection(Section, frozen=True, kw_only=True):
     keep_within: float = 0.0           # ...unless closer than this (m); 0 = robot.radius + robot.safety / 2
 
 
+_TC = TrajectoryConfig()  # the trajectory controller's defaults live next to its code
+
+
+class ControllerSection(Section, frozen=True, kw_only=True):
+    """The local controller and the trajectory-scoring one's tuning (navd/dwa.py); its radius and
+    soft clearance margin are robot.radius and robot.safety."""
+    kind: str = "fuzzy"                # fuzzy = the paper's avoider ([avoider]); dwa = trajectory scoring
+    v_max: float = _TC.v_max           # m/s
+    w_max: float = _TC.w_max           # rad/s
+    a_max: float = _TC.a_max           # m/s^2, accelerating and braking
+    alpha_max: float = _TC.alpha_max   # rad/s^2
+    v_min: float = _TC.v_min           # m/s, in [-v_max, 0]: < 0 lets it reverse that slowly
+    dt: float = _TC.dt                 # s: the control period (one scan)
+    horizon_s: float = _TC.horizon_s   # s each sampled (v, w) is held; >= dt
+    n_v: int = _TC.n_v                 # speed samples across the dynamic window, 3..41
+    n_w: int = _TC.n_w                 # turn-rate samples, 3..61
+    lookahead: float = _TC.lookahead   # m: carrot this far beyond the horizon's reach along the path
+    narrow_speed: float = _TC.narrow_speed      # fraction of v_max at zero clearance, (0, 1]
+    slow_clearance: float = _TC.slow_clearance  # m: clearance from which full speed is allowed
+    range_max: float = _TC.range_max   # m: readings at or beyond are no returns
+    w_progress: float = _TC.w_progress  # score weights, each >= 0: progress toward the carrot,
+    w_path: float = _TC.w_path          # end point's distance from the path,
+    w_heading: float = _TC.w_heading    # end heading's error,
+    w_clearance: float = _TC.w_clearance  # clearance (saturating at robot.safety),
+    w_speed: float = _TC.w_speed        # speed
+
+    def trajectory_config(self, radius: float, safety: float) -> TrajectoryConfig:
+        kw = {k: getattr(self, k) for k in self.__struct_fields__ if k != "kind"}
+        return TrajectoryConfig(radius=radius, safety=safety, **kw)
+
+
 class MonitorSection(Section, frozen=True, kw_only=True):
     state_rate_hz: float = 2.0         # state topic rate (and on every transition)
     map_rate_hz: float = 1.0           # map snapshots at most this often, on change
@@ -112,6 +144,7 @@ class Config(Section, frozen=True, kw_only=True):
     planner: PlannerSection = PlannerSection()
     mapper: MapperConfig = MapperConfig()
     avoider: FuzzyConfig = FuzzyConfig()
+    controller: ControllerSection = ControllerSection()
     scan_filter: ScanFilterSection = ScanFilterSection()
     guard: GuardConfig = GuardConfig()
     relax: RelaxConfig = RelaxConfig()
@@ -183,6 +216,14 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("robot.laser_offset", "a number of metres in (-1, 1)", cfg.robot.laser_offset)
     if not (math.isfinite(cfg.robot.safety) and cfg.robot.safety >= 0):
         raise bad("robot.safety", "a number >= 0", cfg.robot.safety)
+    if cfg.controller.kind not in ("fuzzy", "dwa"):
+        raise bad("controller.kind", "fuzzy or dwa", cfg.controller.kind)
+    try:
+        cfg.controller.trajectory_config(cfg.robot.radius, cfg.robot.safety)
+    except TrajectoryConfigError as exc:
+        key = exc.field if exc.field in cfg.controller.__struct_fields__ else f"robot.{exc.field}"
+        raise ConfigError(f"{file}: key '{key if key.startswith('robot.') else 'controller.' + key}': "
+                          f"{str(exc).split(': ', 1)[1]}") from None
     t = cfg.bus.tls
     for key in ("root_ca_certificate", "listen_certificate", "listen_private_key", "connect_certificate",
                 "connect_private_key"):

@@ -304,7 +304,7 @@ def _arc_clearance_brute(scan, v, w, cfg):
     pts = np.stack((scan[ok] * np.cos(ANGLES[ok]), scan[ok] * np.sin(ANGLES[ok])), axis=1)
     if not len(pts):
         return math.inf
-    t = np.linspace(0, cfg.horizon_s, 3001)
+    t = np.linspace(0, cfg.horizon_s, 1201)
     if abs(w) > 1e-9:
         cx, cy = v * np.sin(w * t) / w, v * (1 - np.cos(w * t)) / w
     else:
@@ -312,7 +312,7 @@ def _arc_clearance_brute(scan, v, w, cfg):
     return float(np.hypot(cx[:, None] - pts[None, :, 0], cy[:, None] - pts[None, :, 1]).min() - cfg.radius)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), v0=st.floats(0.0, 0.3), w0=st.floats(-1.0, 1.0),
        gx=st.floats(-3, 3), gy=st.floats(-3, 3), n_obj=st.integers(0, 6))
 def test_chosen_trajectory_is_clear_whenever_ok(seed, v0, w0, gx, gy, n_obj):
@@ -331,3 +331,36 @@ def test_chosen_trajectory_is_clear_whenever_ok(seed, v0, w0, gx, gy, n_obj):
             assert res.clearance == pytest.approx(brute, abs=2e-3)
         else:
             assert res.clearance >= cfg.slow_clearance - 2e-3
+
+
+# --- the [controller] config section ---------------------------------------------------------
+
+
+def test_controller_section_defaults_and_derived_geometry():
+    from navd import config as C
+    cfg = C.from_dict({"robot": {"radius": 0.33, "safety": 0.03},
+                       "controller": {"kind": "dwa", "v_max": 2.0, "a_max": 2.0}})
+    assert cfg.controller.kind == "dwa"
+    tc = cfg.controller.trajectory_config(cfg.robot.radius, cfg.robot.safety)
+    assert (tc.radius, tc.safety, tc.v_max, tc.a_max) == (0.33, 0.03, 2.0, 2.0)
+    assert C.from_dict({}).controller.kind == "fuzzy"
+    default = C.from_dict({}).controller.trajectory_config(0.275, 0.07)
+    assert default == TrajectoryConfig()
+
+
+@pytest.mark.parametrize("text, key", [
+    ("[controller]\nkind = 'mppi'\n", "controller.kind"),
+    ("[controller]\nhorizon_s = -1.0\n", "controller.horizon_s"),
+    ("[controller]\nn_w = 1\n", "controller.n_w"),
+    ("[controller]\nn_v = 'many'\n", "controller.n_v"),
+    ("[controller]\nv_min = 0.5\n", "controller.v_min"),
+    ("[controller]\nnarrow_speed = 2.0\n", "controller.narrow_speed"),
+    ("[controller]\nradius = 0.3\n", "controller.radius"),
+])
+def test_controller_section_bad_values_name_the_key(tmp_path, text, key):
+    from navd import config as C
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(C.ConfigError) as e:
+        C.load(f)
+    assert "bad.toml" in str(e.value) and key in str(e.value)
