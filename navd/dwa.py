@@ -204,11 +204,31 @@ def _circle_dist(xs, ys, qs, k, sk, out):
         out[i] = abs(ak * qs[i] - 2.0 * sk * ys[i]) / (1.0 + np.sqrt(abs(m2)))
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _arc(xs, ys, qs, n, v, w, length, radius, sat, scratch):
-    """(free length, clearance capped at sat, exact?) of the forward arc (v > 0, w) of given length.
+@njit(cache=True, nogil=True, inline="always")
+def _on_span(ux, uy, x, phi, length, k):
+    """Whether a point projects inside the arc of turning angle phi (segment: length) from the start.
 
-    clearance is exact when below sat; points farther than radius + sat from the circle are skipped.
+    (ux, uy) is m (sin t, cos t) for the point's angle t around the circle's centre, m > 0, so the
+    test is sign arithmetic on it: no atan2.
+    """
+    if k == 0.0:
+        return 0.0 <= x <= length
+    if phi >= _TWO_PI:
+        return True
+    sp = math.sin(phi)
+    cp = math.cos(phi)
+    if phi <= math.pi:
+        return ux >= 0.0 and uy * sp - ux * cp >= 0.0
+    return not (ux < 0.0 and ux * cp - uy * sp > 0.0)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, sat, scratch):
+    """(admissible, clearance) of the forward arc (v > 0, w) for points (xs, ys), q = r^2.
+
+    Admissible: no point within radius of the arc's first ``need`` metres (first contact lies beyond
+    need). Clearance: distance minus radius along the first ``length`` <= need metres, exact below
+    sat and capped at sat; points farther than radius + sat from the arc's circle are skipped.
     """
     k = w / v
     if abs(k) < _K_STRAIGHT:
@@ -219,50 +239,39 @@ def _arc(xs, ys, qs, n, v, w, length, radius, sat, scratch):
     if k != 0.0:
         ex = math.sin(k * length) / k
         ey = (1.0 - math.cos(k * length)) / k
-        full = ak * length >= _TWO_PI
+        nx = math.sin(k * need) / k
+        ny = (1.0 - math.cos(k * need)) / k
     else:
         ex = length
         ey = 0.0
-        full = False
-    r2 = radius * radius
+        nx = need
+        ny = 0.0
+    phi_l = ak * length
+    phi_n = ak * need
+    tail = need > length
     far = radius + sat
-    free = np.inf
-    clear_d = far  # distance (centre to point), capped at radius + sat
+    clear_d = far  # centre-to-point distance, capped at radius + sat
     for i in range(n):
         d = scratch[i]
         if d >= far:
             continue
         x = xs[i]
         y = ys[i]
-        if k != 0.0:
-            th = math.atan2(ak * x, 1.0 - k * y)
-            if th < 0.0:
-                th += _TWO_PI
-            s = th / ak
-        else:
-            s = x
-        # distance from the point to the arc [0, length]
-        if full or (0.0 <= s <= length):
+        ux = ak * x
+        uy = 1.0 - k * y
+        if _on_span(ux, uy, x, phi_l, length, k):
             dist = d
         else:
-            dist = min(math.sqrt(qs[i]), math.hypot(x - ex, y - ey))
+            dist = min(rs[i], math.hypot(x - ex, y - ey))
         if dist < clear_d:
             clear_d = dist
-        if d < radius:
-            if k != 0.0:
-                m = math.sqrt(max(1.0 - 2.0 * k * y + k * k * qs[i], 1e-300))
-                arg = 0.5 * ak * math.sqrt((r2 - d * d) / m)
-                ds = (2.0 * math.asin(min(arg, 1.0))) / ak
-                # s lies in [0, circ): an interval reaching below 0 means the body overlaps the
-                # point already (up to rounding), so contact is at once
-                sc = max(0.0, s - ds)
-            else:
-                if x + math.sqrt(r2 - d * d) < 0.0:
-                    continue  # behind a straight run
-                sc = max(0.0, x - math.sqrt(r2 - d * d))
-            if sc < free:
-                free = sc
-    return free, clear_d - radius
+        if dist < radius:
+            return False, dist - radius
+        if tail and d < radius:
+            # the stopping tail beyond the horizon must be free too
+            if _on_span(ux, uy, x, phi_n, need, k) or math.hypot(x - nx, y - ny) < radius:
+                return False, clear_d - radius
+    return True, clear_d - radius
 
 
 @njit(cache=True, nogil=True)
@@ -426,10 +435,12 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     ys = buf[1, :n]
     qs = buf[2, :n]
     mx = buf[3, :n]  # mirrored x, for reversing
+    rs = buf[4, :n]
     r2 = radius * radius
     inside = False
     for i in range(n):
         qs[i] = xs[i] * xs[i] + ys[i] * ys[i]
+        rs[i] = math.sqrt(qs[i])
         mx[i] = -xs[i]
         if qs[i] < r2:
             inside = True
@@ -453,7 +464,7 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
                 # turning on the spot sweeps nothing a disc does not already cover
                 c = sat
                 for i in range(n):
-                    c = min(c, math.sqrt(qs[i]) - radius)
+                    c = min(c, rs[i] - radius)
                 ex = 0.0
                 ey = 0.0
             else:
@@ -463,12 +474,9 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
                 length = u * horizon
                 t_stop = max(u / a_max, abs(w) / alpha_max)
                 need = max(length, u * dt + 0.5 * u * t_stop)
-                free, c = _arc(px, ys, qs, n, u, wf, need, radius, sat, scratch)
-                if free < need:
+                ok, c = _arc(px, ys, qs, rs, n, u, wf, length, need, radius, sat, scratch)
+                if not ok:
                     continue
-                # clearance is scored over the horizon arc only; the stopping tail only has to be free
-                if need > length:
-                    _, c = _arc(px, ys, qs, n, u, wf, length, radius, sat, scratch)
                 if abs(w) * horizon > 1e-9:
                     ex = v * math.sin(w * horizon) / w
                     ey = v * (1.0 - math.cos(w * horizon)) / w
@@ -502,9 +510,10 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     elif bv == 0.0:
         c = np.inf
         for i in range(n):
-            c = min(c, math.sqrt(qs[i]) - radius)
+            c = min(c, rs[i] - radius)
     else:
-        _, c = _arc(xs if bv > 0.0 else mx, ys, qs, n, abs(bv), bw if bv > 0.0 else -bw, abs(bv) * horizon,
+        u = abs(bv)
+        _, c = _arc(xs if bv > 0.0 else mx, ys, qs, rs, n, u, bw if bv > 0.0 else -bw, u * horizon, u * horizon,
                     radius, np.inf, scratch)
     return bv, bw, 0, nearest, c, n_adm
 
@@ -520,7 +529,7 @@ class TrajectoryController:
             raise TypeError(f"cfg must be a TrajectoryConfig, got {type(cfg).__name__}")
         self.cfg = cfg
         self._par = np.array([float(getattr(cfg, k)) for k in _PAR])
-        self._buf = np.empty((4, 0))
+        self._buf = np.empty((5, 0))
         self._scratch = np.empty(0)
         self._vs = np.empty(cfg.n_v)
         self._ws = np.empty(cfg.n_w)
@@ -570,7 +579,7 @@ class TrajectoryController:
             raise TrajectoryInputError(f"goal_dist must be >= 0 or None, got {goal_dist!r}")
         m = r.shape[0] + obs.shape[0]
         if self._buf.shape[1] < m:
-            self._buf = np.empty((4, m))
+            self._buf = np.empty((5, m))
             self._scratch = np.empty(m)
         v, w, code, nearest, clearance, n_adm = _control(r, a, obs, p, v0, w0, g, self._par, self._buf,
                                                          self._scratch, self._vs, self._ws)
