@@ -17,22 +17,21 @@ preference). Nothing is integrated: for each obstacle point P, everything is in 
 
 * the signed distance of P from the arc's full circle, written so it stays exact as k -> 0:
   delta = (|k| q - 2 y sgn k) / (1 + sqrt(1 - 2 k y + k^2 q)), q = x^2 + y^2 (for k = 0 it is |y|);
-* where P projects on the circle (arc length s* = atan2(|k| x, 1 - k y) / |k|, wrapped to the
-  circle), hence the distance from P to the arc [0, L]: |delta| if s* lies on it, else the
-  distance to the nearer end;
-* the first contact: the disc touches P over the arc interval s* +- ds with
-  sin(|k| ds / 2) = (|k| / 2) sqrt((R^2 - delta^2) / sqrt(1 - 2ky + k^2 q)) (ds = sqrt(R^2 - delta^2)
-  on a segment), so the free length of the arc is min over points of s* - ds.
+* whether P projects onto the arc [0, L] rather than elsewhere on its circle: sign tests on
+  (|k| x, 1 - k y), which is P's direction seen from the circle's centre (no atan2), hence the
+  distance from P to the arc: |delta| if it does, else the distance to the nearer end.
 
-That is exact for a swept disc (no time steps that a thin post could slip between), and cheap: a
-point farther than radius + safety from the circle is dismissed after one square root, and the
-first pass that finds those distances is a branch-free loop the compiler vectorises.
+The disc touches P somewhere on the arc exactly when that distance is below the radius, so this
+is exact for a swept disc (no time steps that a thin post could slip between), and cheap: a point
+farther than radius + max(safety, slow_clearance) from the circle is dismissed after one square
+root, in a first pass that is branch-free so the compiler vectorises it, and an arc stops at its
+first touching point.
 
-A trajectory is **admissible** when nothing lies inside the disc now, the free length covers the
-whole horizon arc, and it covers the stopping distance v*dt + v*t_stop/2 of a command held for one
-period and then braked along the same arc (t_stop = max(v / a_max, |w| / alpha_max)). So a clear
-horizon is a stricter test than braking alone for the paper's robot, and the braking test binds for
-a fast robot with a short horizon.
+A trajectory is **admissible** when nothing lies inside the disc now and the disc touches nothing
+along the longer of the horizon arc and the stopping distance v*dt + v*t_stop/2 of a command held
+for one period and then braked along the same arc (t_stop = max(v / a_max, |w| / alpha_max)). A
+clear horizon is the stricter test for the paper's robot; braking binds for a fast robot with a
+short horizon. The laser sees only ahead: the map's points (``obstacles``) cover the sides.
 
 Admissible trajectories are scored (higher is better) on the end point of their horizon arc:
 
@@ -65,7 +64,7 @@ come as (M, 2) in the robot frame; non-finite rows are ignored. Points beyond th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit

@@ -364,3 +364,55 @@ def test_controller_section_bad_values_name_the_key(tmp_path, text, key):
     with pytest.raises(C.ConfigError) as e:
         C.load(f)
     assert "bad.toml" in str(e.value) and key in str(e.value)
+
+
+# --- BARN worlds (development set: indices not a multiple of 6) ------------------------------
+
+
+def _barn(i):
+    from tests.conftest import DATA
+    d = DATA / "barn"
+    if not (d / "grid_files").is_dir():
+        pytest.skip("BARN data absent (../shared/data/barn)")
+    grid = np.load(d / "grid_files" / f"grid_{i}.npy")
+    cells = np.load(d / "path_files" / f"path_{i}.npy").astype(float)
+    r, c = np.nonzero(grid)
+    cyl = np.column_stack((-4.425 + 0.15 * r, 5.175 + 0.15 * c, np.full(len(r), 0.075)))
+    pts = np.column_stack((-4.425 + 0.15 * cells[:, 0], 5.175 + 0.15 * cells[:, 1]))
+    pts = pts[np.r_[True, np.any(np.diff(pts, axis=0) != 0, axis=1)]]
+    # from 1 m before the field to 1 m past it, densified to 5 cm
+    pts = np.vstack((pts[0] - (0, 1.0), pts, pts[-1] + (0, 1.0)))
+    seg = np.hypot(*np.diff(pts, axis=0).T)
+    s = np.concatenate(([0], np.cumsum(seg)))
+    t = np.linspace(0, s[-1], int(s[-1] / 0.05) + 1)
+    path = np.column_stack((np.interp(t, s, pts[:, 0]), np.interp(t, s, pts[:, 1])))
+    return World(circles=cyl), path
+
+
+@pytest.mark.parametrize("index", [1, 97, 173, 251])
+def test_barn_reference_paths_without_contact(index):
+    """The paper's robot along BARN's reference path (clear of cylinders by 0.375 m), laser only."""
+    cfg = TrajectoryConfig()
+    world, path = _barn(index)
+    heading = math.atan2(path[5, 1] - path[0, 1], path[5, 0] - path[0, 0])
+    log = rollout(world, path, (path[0, 0], path[0, 1], heading), cfg, 600)
+    assert log["min_clear"] >= 0.0
+    assert log["reached"], log["poses"][-1]
+
+
+@pytest.mark.parametrize("index", [29, 283])
+def test_barn_fast_robot_with_map_points(index):
+    """The issue's fast robot (r 0.33, 2 m/s) along BARN's reference path, laser + learned map."""
+    cfg = TrajectoryConfig(radius=0.33, safety=0.03, v_max=2.0, w_max=3.0, a_max=2.0, alpha_max=6.0)
+    world, path = _barn(index)
+
+    def mapped(x, y, th):
+        c = world.c[np.hypot(world.c[:, 0] - x, world.c[:, 1] - y) < 3.0]
+        a = np.linspace(0, 2 * math.pi, 8, endpoint=False)
+        rim = (c[:, None, :2] + 0.075 * np.stack((np.cos(a), np.sin(a)), axis=1)[None]).reshape(-1, 2)
+        return to_robot(rim, x, y, th)
+
+    heading = math.atan2(path[5, 1] - path[0, 1], path[5, 0] - path[0, 0])
+    log = rollout(world, path, (path[0, 0], path[0, 1], heading), cfg, 400, obstacles=mapped)
+    assert log["min_clear"] >= 0.0
+    assert log["reached"], log["poses"][-1]
