@@ -66,9 +66,10 @@ def main() -> None:
     path = np.stack((np.linspace(0.0, 4.0, 81), 0.3 * np.sin(np.linspace(0.0, 3.0, 81))), axis=1)
     obs = rng.uniform((-0.5, -1.0), (1.5, 1.0), (200, 2))
     obs = obs[np.hypot(obs[:, 0], obs[:, 1]) > 0.4]
+    # the fast robot is the (radius 0.33, 2 m/s) with the 0.6 s horizon that suits it
     robots = {"paper robot": (TrajectoryConfig(), 0.25, 0.1),
               "fast robot": (TrajectoryConfig(radius=0.33, safety=0.03, v_max=2.0, w_max=3.0, a_max=2.0,
-                                              alpha_max=6.0), 1.2, 0.3)}
+                                              alpha_max=6.0, horizon_s=0.6), 0.8, 0.3)}
     print(f"{'case':52s} {'median':>9s} {'p99':>9s}")
     for name, (cfg, v0, w0) in robots.items():
         ctl = TrajectoryController(cfg)

@@ -252,7 +252,9 @@ def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, sat, scratch):
     clear_d = far  # centre-to-point distance, capped at radius + sat
     for i in range(n):
         d = scratch[i]
-        if d >= far:
+        # the circle's distance bounds the arc's from below: a point no nearer than the nearest
+        # found so far changes nothing (contact is below radius <= clear_d), except on the tail
+        if d >= clear_d and (not tail or d >= radius):
             continue
         x = xs[i]
         y = ys[i]
