@@ -10,6 +10,7 @@ to stop first, and the process exits non-zero after a crash so systemd restarts 
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import logging
 import os
 import signal
@@ -20,7 +21,7 @@ import numpy as np
 from scipy import ndimage
 
 from navd import config as C
-from navd import cspace, fuzzy, guard, localiser, mapper, scanfilter, wavefront
+from navd import cspace, dwa, fuzzy, guard, localiser, mapper, scanfilter, wavefront
 from navd.bus import Bus
 from navd.grid import Grid, MapError, empty, load_any
 from navd import topics as T
@@ -73,6 +74,7 @@ def warm_up() -> float:
     guard.warm_up()
     scanfilter.warm_up()
     localiser.warm_up()
+    dwa.warm_up()
     return time.perf_counter() - t0
 
 
@@ -123,8 +125,18 @@ class Daemon:
             known.update_objects(np.argwhere(core.cspace.objects), np.zeros((0, 2), np.int64), core.version)
         self.nodes = [*self.drivers, *loc_nodes, mapper_node, planner_node,
                       AvoiderNode(bus, fuzzy.Avoider(cfg.avoider), known, cfg.guard, cfg.robot.radius, pose,
-                                  cfg.robot.laser_offset),
+                                  cfg.robot.laser_offset, controller=make_controller(cfg)),
                       self.navigator]
+
+
+def make_controller(cfg: C.Config) -> dwa.TrajectoryController | None:
+    """The trajectory-scoring local controller when [controller] kind = "dwa" (else the fuzzy
+    avoider alone). Its speed and turn-rate limits are the navigator's cruise speed and max_turn_rate."""
+    if cfg.controller.kind != "dwa":
+        return None
+    tc = cfg.controller.trajectory_config(cfg.robot.radius, cfg.robot.safety)
+    tc = dataclasses.replace(tc, v_max=cfg.navigator.cruise_speed, w_max=cfg.navigator.max_turn_rate)
+    return dwa.TrajectoryController(tc)
 
 
 def build_drivers(cfg: C.Config, bus: Bus) -> list:

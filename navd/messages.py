@@ -181,6 +181,9 @@ class Avoidance(Msg, frozen=True, kw_only=True):
     nearest: float
     v_limit: float = math.inf     # the collision guard's cap on forward speed for this scan (m/s)
     rules: list[Rule] = []
+    controller: str = "fuzzy"     # whose answer: "fuzzy" (avoid only) or "dwa" (drive: follow the path and avoid)
+    ok: bool = True               # dwa: an admissible trajectory makes progress (False: blocked or stalled)
+    reason: str = ""              # dwa: ok, blocked, stalled or contact
 
 
 class State(Msg, frozen=True, kw_only=True):

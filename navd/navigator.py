@@ -222,7 +222,9 @@ class NavigatorConfig:
 
 @runtime_checkable
 class AvoidInput(Protocol):
-    """What the navigator reads of the avoider's answer (navd.fuzzy.AvoidResult fits)."""
+    """What the navigator reads of the avoider's answer (navd.fuzzy.AvoidResult fits). Optional:
+    ``v_limit`` (the guard's speed cap) and ``controller`` (anything but "fuzzy": the answer is a
+    trajectory controller's command to drive, not an avoidance request)."""
     v: float
     w: float
     active: bool
@@ -823,6 +825,14 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
     v_f, w_f, idx, remaining = _follow(pose, s.waypoints, s.wp_index, cfg, s.tails)
     s = _evolve(s, wp_index=idx, distance_remaining=remaining)
     active = avoid is not None and bool(avoid.active)
+    if avoid is not None and getattr(avoid, "controller", "fuzzy") != "fuzzy":
+        # A trajectory controller (navd.dwa) follows the path and avoids in one: its answer is the
+        # command. Without one yet (it has not seen this path), the pure-pursuit follower drives.
+        if s.state is State.AVOID_OBSTACLES:
+            s = _evolve(s, state=State.FOLLOW_PATH, settle_count=0)
+        if active:
+            return s, (_avoid_command(avoid, cfg),)
+        return s, (Command(v_f, w_f),)
 
     if s.state is State.FOLLOW_PATH:
         disagree = active and (abs(avoid.w - w_f) > cfg.avoid_enter_dw or avoid.v < v_f - cfg.avoid_enter_dv)

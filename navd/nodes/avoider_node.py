@@ -1,4 +1,11 @@
-"""Avoider node: scan + odometry + the navigator's target -> fuzzy avoider -> avoidance (one per scan)."""
+"""Avoider node: scan + pose + the navigator's target (+ the path) -> the local controller -> avoidance.
+
+One message per scan. The local controller is a seam with two implementations, chosen by
+``[controller] kind``: the paper's fuzzy avoider (navd.fuzzy; it only avoids, the navigator's pure
+pursuit follows the path) or the trajectory-scoring controller (navd.dwa), which follows the path
+and avoids in one: it gets the remaining path in the robot frame and all readings, and its (v, w)
+is what the navigator drives while following.
+"""
 from __future__ import annotations
 
 import asyncio
@@ -10,6 +17,7 @@ from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus
 from navd import guard
+from navd.dwa import TrajectoryController
 from navd.fuzzy import Avoider
 from navd.nodes.common import AngleCache
 from navd.scanfilter import KnownWalls, recentre
@@ -21,12 +29,52 @@ def to_robot_frame(pose: tuple[float, float, float], x: float, y: float) -> tupl
     return (c * dx + s * dy, -s * dx + c * dy)
 
 
+class PathWindow:
+    """The latest path of a goal, and the stretch of it ahead of the robot in the robot frame."""
+
+    def __init__(self, points: np.ndarray, goal_id: str):
+        self.goal_id = goal_id
+        self.points = points
+        seg = np.hypot(*np.diff(points, axis=0).T) if len(points) > 1 else np.zeros(0)
+        self.tail = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])   # length from each point to the end
+        self.index = 0
+
+    @classmethod
+    def from_message(cls, p: m.Path) -> "PathWindow | None":
+        pts = np.asarray(p.points if p.points else p.waypoints, dtype=np.float64).reshape(-1, 2)
+        if p.waypoints:
+            pts = np.vstack([pts, np.asarray(p.waypoints[-1:], dtype=np.float64)])   # end on the goal itself
+        if len(pts) == 0 or not np.isfinite(pts).all():
+            return None
+        return cls(pts, p.goal_id)
+
+    def ahead(self, pose: tuple[float, float, float], reach: float) -> tuple[np.ndarray, float]:
+        """(K, 2) path points from the robot's nearest one onward, `reach` m of them, in the robot
+        frame; and the path length left from there (plus the robot's distance to it)."""
+        pts = self.points
+        lo = self.index
+        hi = min(len(pts), lo + 400)          # the robot moves forward along the path; search ahead
+        d = np.hypot(pts[lo:hi, 0] - pose[0], pts[lo:hi, 1] - pose[1])
+        i = lo + int(np.argmin(d))
+        if d.min() > 1.0:                     # far from where we were: search the whole path
+            dd = np.hypot(pts[:, 0] - pose[0], pts[:, 1] - pose[1])
+            i = int(np.argmin(dd))
+        self.index = i
+        end = int(np.searchsorted(-self.tail, -(self.tail[i] - reach), side="right"))
+        seg = pts[i:max(end, i + 1) + 1]
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        dx, dy = seg[:, 0] - pose[0], seg[:, 1] - pose[1]
+        local = np.stack([c * dx + s * dy, -s * dx + c * dy], axis=1)
+        return local, float(self.tail[i] + math.hypot(pts[i, 0] - pose[0], pts[i, 1] - pose[1]))
+
+
 class AvoiderNode:
     name = "avoider"
 
     def __init__(self, bus: Bus, avoider: Avoider, known_walls: KnownWalls | None = None,
                  guard_cfg: guard.GuardConfig = guard.GuardConfig(), robot_radius: float = 0.275,
-                 pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0):
+                 pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0,
+                 controller: TrajectoryController | None = None):
         self.pose_topic = pose_topic
         self.laser_offset = laser_offset
         self.guard_cfg = guard_cfg
@@ -34,6 +82,11 @@ class AvoiderNode:
         self.bus = bus
         self.avoider = avoider
         self.known_walls = known_walls
+        self.controller = controller
+        self._path: PathWindow | None = None
+        if controller is not None:
+            c = controller.cfg
+            self._reach = c.v_max * c.horizon_s + c.lookahead + 2.0 * c.radius + 0.5
 
     def _follow_map(self, geometry, updates) -> None:
         """Keep the known-object filter in step with what the mapper reported (see scanfilter)."""
@@ -47,12 +100,34 @@ class AvoiderNode:
             except ValueError as exc:
                 self.bus.report_error(self.name, "invalid", f"map_update: {exc}")
 
+    def _take_paths(self, paths) -> None:
+        for p in paths.drain():
+            if p.status == "ok":
+                w = PathWindow.from_message(p)
+                if w is not None:
+                    self._path = w
+
+    def _trajectory(self, scan: m.Scan, odom: m.Odom | None, target: m.Target | None, ranges: np.ndarray,
+                    angs: np.ndarray, v_limit: float) -> m.Avoidance:
+        """The trajectory controller's command along the current goal's path (inactive without one)."""
+        path = self._path
+        pose = (odom.x, odom.y, odom.theta) if odom is not None else None
+        if pose is None or target is None or path is None or path.goal_id != target.goal_id:
+            return m.Avoidance(stamp=scan.stamp, v=0.0, w=0.0, active=False, nearest=math.inf, v_limit=v_limit,
+                               controller="dwa", ok=False)
+        local, left = path.ahead(pose, self._reach)
+        r = self.controller(ranges, angs, local, odom.v, odom.w, goal_dist=left)
+        return m.Avoidance(stamp=scan.stamp, v=max(0.0, float(r.v)), w=float(r.w), active=True,
+                           nearest=float(r.nearest), v_limit=v_limit, controller="dwa", ok=bool(r.ok),
+                           reason=r.reason)
+
     async def run(self, started: asyncio.Event) -> None:
         scans = self.bus.subscribe(T.SCAN)
         odoms = self.bus.subscribe(self.pose_topic)
         targets = self.bus.subscribe(T.TARGET, latest_only=True)
         updates = self.bus.subscribe(T.MAP_UPDATE)
         geometry = self.bus.subscribe(T.MAP_GEOMETRY)
+        paths = self.bus.subscribe(T.PATH)
         pub = self.bus.publisher(T.AVOIDANCE)
         angles = AngleCache()
         self.bus.declare_alive(self.name)
@@ -63,12 +138,19 @@ class AvoiderNode:
             odom = odoms.latest()
             target = targets.latest()
             pose = (odom.x, odom.y, odom.theta) if odom is not None else None
+            ranges, angs = recentre(scan.ranges, angles(scan), self.laser_offset)   # about the robot's centre
+            if self.controller is not None:
+                # The trajectory controller only commands arcs along which the true body can brake to
+                # a stop before any reading: it is its own guard. The straight-corridor guard (wider
+                # than the body, blind to curvature) would stop it in every gap it threads.
+                self._take_paths(paths)
+                pub.put(self._trajectory(scan, odom, target, ranges, angs, math.inf))
+                continue
+            v_limit = guard.limit(ranges, angs, self.robot_radius, self.guard_cfg)   # every reading counts
             if pose is not None and target is not None:
                 wp = to_robot_frame(pose, target.x, target.y)
             else:
                 wp = (1.0, 0.0)        # no goal: straight ahead
-            ranges, angs = recentre(scan.ranges, angles(scan), self.laser_offset)   # about the robot's centre
-            v_limit = guard.limit(ranges, angs, self.robot_radius, self.guard_cfg)   # every reading counts
             if self.known_walls is not None and pose is not None:
                 expected = self.known_walls.expected(pose, ranges, angs)
                 expected &= ~guard.in_way(ranges, angs, self.robot_radius, self.guard_cfg, self.avoider.cfg.v_max)

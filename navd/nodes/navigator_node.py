@@ -159,8 +159,8 @@ class NavigatorNode:
             self._apply(nav.Tick(stamp=a.stamp, pose=self._pose, avoid=a))
             if log.isEnabledFor(logging.DEBUG):
                 log.debug("tick %.2f pose (%.2f, %.2f, %.2f) avoid v=%.2f w=%.2f active=%s nearest=%.2f "
-                          "v_limit=%.2f -> %s wp %d", a.stamp, *self._pose, a.v, a.w, a.active, a.nearest,
-                          a.v_limit if a.v_limit is not None else -1, self.s.state.value, self.s.wp_index)
+                          "v_limit=%.2f %s -> %s wp %d", a.stamp, *self._pose, a.v, a.w, a.active, a.nearest,
+                          a.v_limit if a.v_limit is not None else -1, a.reason, self.s.state.value, self.s.wp_index)
 
     async def _watchdog(self):
         resent = 0.0
