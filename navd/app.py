@@ -117,7 +117,7 @@ class Daemon:
                                       planner_node, self.navigator)
             self.navigator.restored_goal = self.keeper.restore(cfg.state.age_on_restore)
         known = None
-        if cfg.scan_filter.ignore_known_walls:
+        if cfg.scan_filter.ignore_known_walls or cfg.controller.kind == "dwa":
             # Built after a restore, on the geometry the planner has now, knowing the restored objects.
             keep = cfg.scan_filter.keep_within or (cfg.robot.radius + cfg.robot.safety / 2)
             known = KnownWalls(core.cspace.walls, core.grid.resolution, core.grid.origin, keep_within=keep,

@@ -97,7 +97,7 @@ _TC = TrajectoryConfig()  # the trajectory controller's defaults live next to it
 class ControllerSection(Section, frozen=True, kw_only=True):
     """The local controller and the trajectory-scoring one's tuning (navd/dwa.py); its radius and
     soft clearance margin are robot.radius and robot.safety."""
-    kind: str = "fuzzy"                # fuzzy = the paper's avoider ([avoider]); dwa = trajectory scoring
+    kind: str = "dwa"                  # dwa = trajectory scoring (the default, from the benchmark); fuzzy = the paper's avoider ([avoider])
     v_max: float = _TC.v_max           # m/s
     w_max: float = _TC.w_max           # rad/s
     a_max: float = _TC.a_max           # m/s^2, accelerating and braking

@@ -88,7 +88,7 @@ class MapperConfig:
 
     threshold: float = 10.0
     ageing: float = 0.1
-    static_threshold: float | None = None  # None: every object ages (the paper as published)
+    static_threshold: float | None = None  # None (or 0): every object ages (the paper as published)
     max_count: float | None = None  # None: 2 x threshold
     max_hits_per_scan: int | None = 1  # None: every endpoint in a cell counts
     min_range: float = 0.0  # readings at or below it are no-returns (e.g. the robot's own body)
@@ -106,6 +106,8 @@ class MapperConfig:
             raise MapperError(f"max_count ({cap}) must be >= threshold ({thr})")
         if cap * SCALE > _MAX_Q:
             raise MapperError(f"max_count must be <= {_MAX_Q // SCALE}, got {cap}")
+        if self.static_threshold is not None and self.static_threshold == 0:
+            object.__setattr__(self, "static_threshold", None)   # 0 = off (TOML has no None)
         if self.static_threshold is not None:
             st = _finite("static_threshold", self.static_threshold)
             if not thr <= st <= cap:

@@ -90,6 +90,7 @@ class KnownWalls:
         self.resolution = float(resolution)
         self.origin = (float(origin[0]), float(origin[1]))
         self.keep_within = float(keep_within)
+        self.walls = np.ascontiguousarray(w)      # undilated, for points_near
         self.track_objects = bool(objects)
         self.objects = np.zeros(self.mask.shape, dtype=np.bool_)
         self.cover = np.zeros(self.mask.shape, dtype=np.int16)   # objects within one cell
@@ -105,11 +106,42 @@ class KnownWalls:
         """Follow the planner's map growth (new cells unknown: no walls, no objects)."""
         pads = ((bottom, top), (left, right))
         self.mask = np.ascontiguousarray(np.pad(self.mask, pads))
+        self.walls = np.ascontiguousarray(np.pad(self.walls, pads))
         self.objects = np.pad(self.objects, pads)
         self.cover = np.ascontiguousarray(np.pad(self.cover, pads))
         self.origin = (self.origin[0] - left * self.resolution, self.origin[1] - bottom * self.resolution)
         dy, dx = self._offsets[-1]
         self._offsets.append((dy + bottom, dx + left))
+
+    def points_near(self, pose: tuple[float, float, float], reach: float, min_bearing: float) -> np.ndarray:
+        """(M, 2) robot-frame points of the walls and learned objects within `reach` m of the robot
+        whose bearing is at least `min_bearing` rad off its heading: what the laser, which looks
+        ahead, cannot show but a turning body can sweep. Each cell's centre is moved half a cell
+        diagonal toward the robot, so a point never lies farther than the cell's nearest corner."""
+        res = self.resolution
+        h, w = self.walls.shape
+        cx = (pose[0] - self.origin[0]) / res
+        cy = (pose[1] - self.origin[1]) / res
+        rc = reach / res
+        if not (math.isfinite(cx) and math.isfinite(cy)):
+            return np.zeros((0, 2))
+        y0, y1 = max(0, int(cy - rc) - 1), min(h, int(cy + rc) + 2)
+        x0, x1 = max(0, int(cx - rc) - 1), min(w, int(cx + rc) + 2)
+        if y0 >= y1 or x0 >= x1:
+            return np.zeros((0, 2))
+        sub = self.walls[y0:y1, x0:x1] | self.objects[y0:y1, x0:x1]
+        iy, ix = np.nonzero(sub)
+        if len(iy) == 0:
+            return np.zeros((0, 2))
+        dx = self.origin[0] + (ix + x0 + 0.5) * res - pose[0]
+        dy = self.origin[1] + (iy + y0 + 0.5) * res - pose[1]
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        d = np.hypot(lx, ly)
+        keep = (d <= reach) & (np.abs(np.arctan2(ly, lx)) >= min_bearing) & (d > 0)
+        lx, ly, d = lx[keep], ly[keep], d[keep]
+        shrink = np.maximum(d - res * 0.7072, 0.0) / d
+        return np.stack([lx * shrink, ly * shrink], axis=1)
 
     def update_objects(self, added, removed, version: int = 0) -> None:
         """Object cells ([iy, ix] of geometry ``version``) the mapper added / removed."""

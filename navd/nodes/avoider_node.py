@@ -116,7 +116,13 @@ class AvoiderNode:
             return m.Avoidance(stamp=scan.stamp, v=0.0, w=0.0, active=False, nearest=math.inf, v_limit=v_limit,
                                controller="dwa", ok=False)
         local, left = path.ahead(pose, self._reach)
-        r = self.controller(ranges, angs, local, odom.v, odom.w, goal_dist=left)
+        obstacles = None
+        if self.known_walls is not None:
+            # the map covers what the laser (looking ahead) does not: the sides and behind
+            c = self.controller.cfg
+            obstacles = self.known_walls.points_near(pose, c.radius + max(c.safety, c.slow_clearance) + 0.3,
+                                                     math.radians(75.0))
+        r = self.controller(ranges, angs, local, odom.v, odom.w, goal_dist=left, obstacles=obstacles)
         return m.Avoidance(stamp=scan.stamp, v=max(0.0, float(r.v)), w=float(r.w), active=True,
                            nearest=float(r.nearest), v_limit=v_limit, controller="dwa", ok=bool(r.ok),
                            reason=r.reason)
@@ -135,6 +141,8 @@ class AvoiderNode:
         async for scan in scans:
             if self.known_walls is not None:
                 self._follow_map(geometry, updates)
+            else:
+                updates.drain(), geometry.drain()
             odom = odoms.latest()
             target = targets.latest()
             pose = (odom.x, odom.y, odom.theta) if odom is not None else None

@@ -36,7 +36,7 @@ log = logging.getLogger("navd.scenario")
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "configs" / "scenarios"
-OUTCOMES = ("reached", "unreachable", "timeout", "cancelled", "fault", "collision")
+OUTCOMES = ("reached", "unreachable", "timeout", "cancelled", "fault", "collision", "stuck", "aborted")
 
 
 class ScenarioError(ValueError):
@@ -149,7 +149,9 @@ def daemon_config(sc: Scenario, world: Grid, endpoint: str, workdir: Path) -> di
         "bus": {"mode": "peer", "listen": [endpoint], "connect": [], "multicast_scouting": False},
         "map": mp,
         # The paper's simulation figures: threshold 7, ageing 0.14.
-        "mapper": {"threshold": 7.0, "ageing": 0.14},
+        # Objects seen at full count are static (the paper's future work): in an exploration the
+        # walls found stay found instead of ageing away and re-opening paths through them.
+        "mapper": {"threshold": 7.0, "ageing": 0.14, "static_threshold": 14.0},
         "navigator": {"cruise_speed": sc.speed},
         "robot": {"laser_offset": sc.laser_offset},
         "avoider": {"v_max": sc.speed},
