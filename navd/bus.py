@@ -100,7 +100,7 @@ def decode(topic: T.Topic, payload: bytes, encoding: str = MSGPACK) -> Any:
     except msgspec.DecodeError as exc:
         raise DecodeError("decode", f"{topic.name}: not a {'JSON' if as_json else 'msgpack'} {topic.type.__name__} ({exc})") from None
     try:
-        msg.validate()
+        msg._check()       # the bounds were the decoder's; the cross-field rules are the type's
     except ValueError as exc:
         raise DecodeError("invalid", f"{topic.name}: {exc}") from None
     return msg
@@ -153,10 +153,10 @@ class Subscription:
 
     async def next(self, timeout: float | None = None) -> Any:
         """The next message (waits). Raises TimeoutError."""
-        async def _one():
+        async with asyncio.timeout(timeout):
             async for msg in self:
                 return msg
-        return await asyncio.wait_for(_one(), timeout)
+        raise TimeoutError("subscription closed")
 
     def drain(self) -> list[Any]:
         """Everything queued now, decoded, without waiting."""
@@ -220,6 +220,7 @@ class Bus:
         self._pubs: dict[tuple[str, str], Publisher] = {}
         self._others: list[Any] = []
         self.errors: collections.Counter = collections.Counter()
+        self.clock_rebases: collections.Counter = collections.Counter()
         self._logged: set[tuple[str, str]] = set()
         self._err_times: collections.deque = collections.deque(maxlen=20)
         self._closed = False
@@ -324,6 +325,24 @@ class Bus:
         except Exception as exc:
             log.debug("could not publish error: %s", exc)
 
+    def boundary(self, source: str, node: str = "") -> _Boundary:
+        """``with bus.boundary(topic, node):`` around the handling of one message: a value that
+        passed the schema but fails deeper (a core's ValueError, an overflow, a bad index) is
+        reported on `errors`, counted per (source, exception kind), logged once per kind with its
+        traceback, and swallowed, so the node's loop serves the next message."""
+        return _Boundary(self, source, node)
+
+    def stats(self) -> m.Stats:
+        """The rejection and clock counts, as the stats queryable answers them."""
+        rejected: dict[str, dict[str, int]] = {}
+        for (source, kind), n in self.errors.items():
+            rejected.setdefault(source[:m.MAX_ID], {})[kind[:m.MAX_LABEL]] = min(n, 2**31 - 1)
+        return m.Stats(stamp=time.monotonic(), rejected=rejected,
+                       clock_rebases={k[:m.MAX_ID]: min(n, 2**31 - 1) for k, n in self.clock_rebases.items()})
+
+    def serve_stats(self) -> None:
+        self.queryable(T.STATS, lambda params: self.stats())
+
     async def close(self) -> None:
         if self._closed:
             return
@@ -338,6 +357,33 @@ class Bus:
         for p in self._pubs.values():
             p.close()
         await asyncio.to_thread(self.session.close)
+
+
+# What a core raises for a value it cannot use; anything else (TypeError, AttributeError, ...) is a
+# bug in navd and still ends the daemon, so systemd restarts it and the bug is seen.
+BOUNDARY_ERRORS: tuple[type[BaseException], ...] = (ValueError, ArithmeticError, IndexError)
+
+
+class _Boundary:
+    __slots__ = ("bus", "source", "node")
+
+    def __init__(self, bus: Bus, source: str, node: str):
+        self.bus, self.source, self.node = bus, source, node
+
+    def __enter__(self) -> _Boundary:
+        return self
+
+    def __exit__(self, tp, exc, tb) -> bool:
+        if exc is None or not isinstance(exc, BOUNDARY_ERRORS):
+            return False
+        kind = tp.__name__
+        if (self.source, kind) not in self.bus._logged:
+            log.error("%s: one %s message failed with %s (the node goes on; logged once per kind)",
+                      self.node or "node", self.source, kind, exc_info=exc)
+            self.bus._logged.add((self.source, kind))
+        where = f"{self.node}: " if self.node else ""
+        self.bus.report_error(self.source, kind, f"{where}{kind}: {exc}")
+        return True
 
 
 def loopback_endpoint() -> str:

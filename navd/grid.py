@@ -32,6 +32,9 @@ import numpy as np
 FREE = 0
 OCCUPIED = 100
 UNKNOWN = -1
+# Cell indices beyond this are no map's (2**40 cells a side); past it a world point is refused
+# with a ValueError rather than left to overflow in floor/ceil or an int64 cast.
+_MAX_INDEX = float(2 ** 40)
 
 # PGM grey levels written by save_map_yaml (those of ROS map_saver).
 _PGM_FREE, _PGM_OCCUPIED, _PGM_UNKNOWN = 254, 0, 205
@@ -87,10 +90,14 @@ class Grid:
 
     # -- transforms ----------------------------------------------------------------------------
     def world_to_cell(self, x: float, y: float) -> tuple[int, int]:
-        """The cell containing (x, y); may lie outside the map (check with in_bounds)."""
-        ix = math.floor((x - self.origin[0]) / self.resolution)
-        iy = math.floor((y - self.origin[1]) / self.resolution)
-        return (int(iy), int(ix))
+        """The cell containing (x, y); may lie outside the map (check with in_bounds).
+        Raises ValueError for a point no cell can hold (NaN, inf, or so far that the cell index
+        overflows), instead of an OverflowError from deep inside a node."""
+        fx = (x - self.origin[0]) / self.resolution
+        fy = (y - self.origin[1]) / self.resolution
+        if not (abs(fx) < _MAX_INDEX and abs(fy) < _MAX_INDEX):
+            raise ValueError(f"point ({x}, {y}) is not a finite position within reach of any cell")
+        return (int(math.floor(fy)), int(math.floor(fx)))
 
     def world_to_cells(self, xs: np.ndarray, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         ix = np.floor((np.asarray(xs, dtype=np.float64) - self.origin[0]) / self.resolution).astype(np.int64)
@@ -112,7 +119,10 @@ class Grid:
         return 0 <= iy < self.height and 0 <= ix < self.width
 
     def contains(self, x: float, y: float) -> bool:
-        return self.in_bounds(*self.world_to_cell(x, y))
+        try:
+            return self.in_bounds(*self.world_to_cell(x, y))
+        except ValueError:      # NaN / inf / absurdly far: on no map
+            return False
 
     def copy(self) -> Grid:
         return Grid(self.data.copy(), self.resolution, self.origin, self.source)
@@ -127,15 +137,21 @@ class Grid:
 
     def growth_to_include(self, xmin: float, ymin: float, xmax: float, ymax: float,
                           margin: float) -> tuple[int, int, int, int]:
-        """Cells to add (bottom, left, top, right) so the box plus margin lies on the map."""
+        """Cells to add (bottom, left, top, right) so the box plus margin lies on the map.
+        Raises ValueError when the box is not finite or the padding could not be counted in cells."""
+        for name, v in (("xmin", xmin), ("ymin", ymin), ("xmax", xmax), ("ymax", ymax), ("margin", margin)):
+            if not math.isfinite(v):
+                raise ValueError(f"growth_to_include: {name} must be finite, got {v}")
         res = self.resolution
         x0, y0 = self.origin
         x1, y1 = x0 + self.width * res, y0 + self.height * res
-        left = max(0, math.ceil((x0 - (xmin - margin)) / res))
-        bottom = max(0, math.ceil((y0 - (ymin - margin)) / res))
-        right = max(0, math.ceil(((xmax + margin) - x1) / res))
-        top = max(0, math.ceil(((ymax + margin) - y1) / res))
-        return (int(bottom), int(left), int(top), int(right))
+        q = ((y0 - (ymin - margin)) / res, (x0 - (xmin - margin)) / res,
+             ((ymax + margin) - y1) / res, ((xmax + margin) - x1) / res)
+        if not all(abs(v) < _MAX_INDEX for v in q):
+            raise ValueError(f"growth_to_include: the box ({xmin}, {ymin}, {xmax}, {ymax}) "
+                             f"plus {margin} m is beyond any map")
+        bottom, left, top, right = (max(0, int(math.ceil(v))) for v in q)
+        return (bottom, left, top, right)
 
 
 # -- readers ---------------------------------------------------------------------------------

@@ -5,30 +5,83 @@ Theory of operation
 These Structs are the single schema of the wire. They are encoded as msgpack (compact, fast to
 decode: a 361-reading scan decodes in microseconds). Goal, Cancel and Estop are also accepted as
 JSON, so a person with a generic zenoh tool can send them; :mod:`navd.topics` says which topic
-takes which. Validation beyond types (finite numbers, sane ranges) lives in ``validate()``
-methods so that a malformed message is rejected with a sentence, not a traceback.
+takes which.
+
+Every field is bounded here, in its type, and the decoder enforces the bound (msgspec ``Meta``):
+numbers that must be finite have finite limits (NaN fails every comparison, so it is refused too),
+coordinates lie within ``WORLD_BOUND`` metres of the origin, arrays and strings have a maximum
+length, and enum-like strings are ``Literal``. A message that decodes is therefore safe to hand
+to a core: nothing downstream has to guard against 1e308 or a million-element list. Constructing
+a Struct in code does not check bounds (msgspec checks on decode); ``validate()`` does, for
+callers such as navctl that build a message from user input. Cross-field rules live in
+``_check()``, which the bus runs after decoding.
 
 Stamps are seconds on the sender's clock (the simulator's clock in lockstep, the robot's
-monotonic clock on hardware); all time-based logic of the daemon uses them.
+monotonic clock on hardware). The schema only keeps them finite: whether a stamp is plausible
+(a restarted sender, a clock far ahead) is judged by :mod:`navd.clock` against the daemon's own
+receive clock.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Annotated, Literal
 
 import msgspec
+from msgspec import Meta
+
+# -- bounds (one place) ---------------------------------------------------------------------------
+
+WORLD_BOUND = 1e4          # m: |x|, |y| of anything in the map frame (a 20 km square)
+STAMP_BOUND = 1e12         # s: finite; plausibility is the clock tracker's job
+MAX_RANGES = 4096          # readings per scan (the LMS200 gives at most 721)
+MAX_POINTS = 100_000       # waypoints / path points / cells per map update
+MAX_CELL_INDEX = 1_000_000  # a grid side, in cells
+MAX_ID = 128               # goal / device ids
+MAX_REASON = 1024          # free-text reasons and details
+MAX_LABEL = 64             # short labels (fuzzy terms, error kinds)
+MAX_LAYERS = 100_000_000   # bytes of a map snapshot (one per cell)
+
+Stamp = Annotated[float, Meta(ge=-STAMP_BOUND, le=STAMP_BOUND)]
+Coord = Annotated[float, Meta(ge=-WORLD_BOUND, le=WORLD_BOUND)]
+Angle = Annotated[float, Meta(ge=-1e6, le=1e6)]          # rad, unwrapped odometry may run up
+ScanAngle = Annotated[float, Meta(ge=-2 * math.pi, le=2 * math.pi)]
+Increment = Annotated[float, Meta(ge=-math.pi, le=math.pi)]
+Speed = Annotated[float, Meta(ge=-100.0, le=100.0)]        # m/s or rad/s
+Range = Annotated[float, Meta(ge=0.0)]                     # m; +inf = no return (NaN and < 0 refused)
+RangeMax = Annotated[float, Meta(gt=0.0, le=1000.0)]
+Distance = Annotated[float, Meta(ge=0.0)]                  # m, may be +inf ("nothing near", "no path")
+Tolerance = Annotated[float, Meta(gt=0.0, le=1000.0)]
+Resolution = Annotated[float, Meta(ge=1e-4, le=100.0)]
+Cells = Annotated[int, Meta(ge=0, le=MAX_CELL_INDEX)]
+Side = Annotated[int, Meta(ge=1, le=MAX_CELL_INDEX)]
+Count = Annotated[int, Meta(ge=0, le=2**31 - 1)]
+Fraction = Annotated[float, Meta(ge=0.0, le=1.0)]
+Id = Annotated[str, Meta(max_length=MAX_ID)]
+Reason = Annotated[str, Meta(max_length=MAX_REASON)]
+Label = Annotated[str, Meta(max_length=MAX_LABEL)]
+Point = tuple[Coord, Coord]
+Cell = tuple[Cells, Cells]
+
+PathStatus = Literal["ok", "start_off_map", "goal_off_map", "start_blocked", "goal_blocked", "no_path"]
+NavState = Literal["initialise", "prepare_map", "plan_path", "follow_path", "avoid_obstacles", "stop"]
+OutcomeName = Literal["reached", "unreachable", "timeout", "cancelled", "fault"]
 
 
 class Msg(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
     def validate(self) -> None:
-        """Raise ValueError with a readable reason if a field holds a value no robot should act on."""
-        for name in self.__struct_fields__:
-            v = getattr(self, name)
-            if isinstance(v, float) and not math.isfinite(v) and name not in _MAY_BE_INF:
-                raise ValueError(f"{type(self).__name__}.{name} must be a finite number, got {v}")
+        """Raise ValueError with a readable reason if a field holds a value no robot should act on.
 
+        Checks the declared bounds (as the decoder does) and the cross-field rules."""
+        try:
+            msgspec.convert(msgspec.to_builtins(self), type(self))
+        except msgspec.ValidationError as exc:
+            raise ValueError(f"{type(self).__name__}: {exc}") from None
+        self._check()
 
-_MAY_BE_INF = {"nearest", "eta", "min_clearance", "cost", "v_limit"}
+    def _check(self) -> None:
+        """Cross-field rules a type cannot state; run by the bus after decoding."""
+        return None
 
 
 # -- sensors and commands ---------------------------------------------------------------------
@@ -36,35 +89,35 @@ _MAY_BE_INF = {"nearest", "eta", "min_clearance", "cost", "v_limit"}
 
 class Scan(Msg, frozen=True, kw_only=True):
     """A laser scan in the laser frame; angle = angle_min + i * angle_increment (CCW, 0 ahead)."""
-    stamp: float
-    angle_min: float
-    angle_increment: float
-    range_max: float
-    ranges: list[float]          # metres; >= range_max means no return
+    stamp: Stamp
+    angle_min: ScanAngle
+    angle_increment: Increment
+    range_max: RangeMax
+    ranges: Annotated[list[Range], Meta(min_length=1, max_length=MAX_RANGES)]   # >= range_max: no return
 
-    def validate(self) -> None:
-        super().validate()
-        if not self.ranges:
-            raise ValueError("Scan.ranges is empty")
-        if self.range_max <= 0:
-            raise ValueError(f"Scan.range_max must be positive, got {self.range_max}")
+    def _check(self) -> None:
+        # the fan must stay within one turn so that every reading has a distinct bearing
+        span = abs(self.angle_increment) * (len(self.ranges) - 1)
+        if span > 2 * math.pi + 1e-6:
+            raise ValueError(f"Scan spans {span:.3g} rad: more than one turn "
+                             f"({len(self.ranges)} readings at {self.angle_increment:g} rad)")
 
 
 class Odom(Msg, frozen=True, kw_only=True):
     """The base's pose estimate in the odometry/map frame and its velocities."""
-    stamp: float
-    x: float
-    y: float
-    theta: float
-    v: float = 0.0
-    w: float = 0.0
+    stamp: Stamp
+    x: Coord
+    y: Coord
+    theta: Angle
+    v: Speed = 0.0
+    w: Speed = 0.0
 
 
 class CmdVel(Msg, frozen=True, kw_only=True):
     """Velocity command: v forward (m/s), w turn rate (rad/s, CCW positive). Stamped with its scan."""
-    stamp: float
-    v: float
-    w: float
+    stamp: Stamp
+    v: Speed
+    w: Speed
 
 
 # -- operator ------------------------------------------------------------------------------
@@ -72,23 +125,16 @@ class CmdVel(Msg, frozen=True, kw_only=True):
 
 class Goal(Msg, frozen=True, kw_only=True):
     """A destination in the map frame. theta (optional) is the final heading; tolerance in metres."""
-    id: str = ""
-    x: float
-    y: float
-    theta: float | None = None
-    tolerance: float | None = None
-
-    def validate(self) -> None:
-        super().validate()
-        if self.theta is not None and not math.isfinite(self.theta):
-            raise ValueError("Goal.theta must be a finite number or absent")
-        if self.tolerance is not None and not (math.isfinite(self.tolerance) and self.tolerance > 0):
-            raise ValueError(f"Goal.tolerance must be a positive number of metres, got {self.tolerance}")
+    id: Id = ""
+    x: Coord
+    y: Coord
+    theta: Angle | None = None
+    tolerance: Tolerance | None = None
 
 
 class Cancel(Msg, frozen=True, kw_only=True):
     """Cancel the goal with this id; no id (or empty) cancels whatever goal is active."""
-    id: str | None = None
+    id: Id | None = None
 
 
 class Estop(Msg, frozen=True, kw_only=True):
@@ -101,14 +147,14 @@ class Estop(Msg, frozen=True, kw_only=True):
 
 class PlanRequest(Msg, frozen=True, kw_only=True):
     """Navigator -> planner: plan from this pose to the goal."""
-    stamp: float
-    goal_id: str
-    start_x: float
-    start_y: float
-    start_theta: float
-    goal_x: float
-    goal_y: float
-    reason: str = "requested"
+    stamp: Stamp
+    goal_id: Id
+    start_x: Coord
+    start_y: Coord
+    start_theta: Angle
+    goal_x: Coord
+    goal_y: Coord
+    reason: Reason = "requested"
 
 
 class Path(Msg, frozen=True, kw_only=True):
@@ -117,127 +163,141 @@ class Path(Msg, frozen=True, kw_only=True):
     failure kinds: start_off_map, goal_off_map, start_blocked, goal_blocked, no_path.
     nearest_free is the closest reachable free point when start or goal lies inside obstacles.
     """
-    stamp: float
-    goal_id: str
-    status: str = "ok"
-    reason: str = ""
-    waypoints: list[tuple[float, float]] = []     # map frame, last one is the goal
-    points: list[tuple[float, float]] = []        # the full cell path (for pictures and monitoring)
-    cost: float = math.inf                        # metres
-    nearest_free: tuple[float, float] | None = None
+    stamp: Stamp
+    goal_id: Id
+    status: PathStatus = "ok"
+    reason: Reason = ""
+    waypoints: Annotated[list[Point], Meta(max_length=MAX_POINTS)] = []    # map frame, last one is the goal
+    points: Annotated[list[Point], Meta(max_length=MAX_POINTS)] = []       # the cell path (pictures, monitoring)
+    cost: Distance = math.inf                                              # metres
+    nearest_free: Point | None = None
 
 
 class MapUpdate(Msg, frozen=True, kw_only=True):
     """Mapper -> planner: object cells [iy, ix] that appeared or vanished on this scan, on the grid
     of geometry `version`; off_map_box bounds (xmin, ymin, xmax, ymax, metres) laser hits beyond it."""
-    stamp: float
-    version: int = 0
-    added: list[tuple[int, int]] = []
-    removed: list[tuple[int, int]] = []
-    off_map_hits: int = 0
-    off_map_box: tuple[float, float, float, float] | None = None
+    stamp: Stamp
+    version: Count = 0
+    added: Annotated[list[Cell], Meta(max_length=MAX_POINTS)] = []
+    removed: Annotated[list[Cell], Meta(max_length=MAX_POINTS)] = []
+    off_map_hits: Count = 0
+    off_map_box: tuple[Coord, Coord, Coord, Coord] | None = None
+
+    def _check(self) -> None:
+        b = self.off_map_box
+        if b is not None and not (b[0] <= b[2] and b[1] <= b[3]):
+            raise ValueError(f"MapUpdate.off_map_box must be (xmin, ymin, xmax, ymax), got {b}")
 
 
 class MapGeometry(Msg, frozen=True, kw_only=True):
     """Planner -> mapper (and monitors): the grid grew by `grow` = (bottom, left, top, right) cells."""
-    stamp: float
-    version: int
-    resolution: float
-    origin_x: float
-    origin_y: float
-    width: int
-    height: int
-    grow: tuple[int, int, int, int] = (0, 0, 0, 0)
+    stamp: Stamp
+    version: Count
+    resolution: Resolution
+    origin_x: Coord
+    origin_y: Coord
+    width: Side
+    height: Side
+    grow: tuple[Cells, Cells, Cells, Cells] = (0, 0, 0, 0)
 
 
 class MapSnapshot(Msg, frozen=True, kw_only=True):
     """The learned grid. layers: one byte per cell, rows from the bottom (iy = 0) up:
     0 free, 1 wall, 2 wall thickening, 3 object, 4 object thickening, 5 static object."""
-    stamp: float
-    resolution: float
-    origin_x: float
-    origin_y: float
-    width: int
-    height: int
-    layers: bytes
-    objects: int = 0
-    version: int = 0
+    stamp: Stamp
+    resolution: Resolution
+    origin_x: Coord
+    origin_y: Coord
+    width: Side
+    height: Side
+    layers: Annotated[bytes, Meta(max_length=MAX_LAYERS)]
+    objects: Count = 0
+    version: Count = 0
+
+    def _check(self) -> None:
+        if len(self.layers) != self.width * self.height:
+            raise ValueError(f"MapSnapshot.layers has {len(self.layers)} bytes for {self.width}x{self.height} cells")
 
 
 class Rule(Msg, frozen=True, kw_only=True):
-    distance: str
-    angle: str
-    speed: str
-    turn: str
-    strength: float
+    distance: Label
+    angle: Label
+    speed: Label
+    turn: Label
+    strength: Fraction
 
 
 class Avoidance(Msg, frozen=True, kw_only=True):
     """The avoider's answer and explanation for one scan."""
-    stamp: float
-    v: float
-    w: float
+    stamp: Stamp
+    v: Speed
+    w: Speed
     active: bool
-    nearest: float
-    v_limit: float = math.inf     # the collision guard's cap on forward speed for this scan (m/s)
-    rules: list[Rule] = []
+    nearest: Distance
+    v_limit: Distance = math.inf     # the collision guard's cap on forward speed for this scan (m/s)
+    rules: Annotated[list[Rule], Meta(max_length=64)] = []
 
 
 class State(Msg, frozen=True, kw_only=True):
-    """The navigator's state, at >= 2 Hz and on every transition."""
-    stamp: float
-    state: str
-    goal_id: str | None = None
-    outcome: str | None = None          # reached | unreachable | timeout | cancelled | fault
-    reason: str | None = None
+    """The navigator's state, at >= 2 Hz and on every transition. Numbers may be inf or absent."""
+    stamp: Stamp
+    state: NavState
+    goal_id: Id | None = None
+    outcome: OutcomeName | None = None
+    reason: Reason | None = None
     distance_remaining: float | None = None
     elapsed: float | None = None
     eta: float | None = None
-    replans: int = 0
-    avoidance_episodes: int = 0
+    replans: Count = 0
+    avoidance_episodes: Count = 0
     x: float | None = None
     y: float | None = None
     theta: float | None = None
     target: tuple[float, float] | None = None   # the waypoint being driven to
     estop: bool = False
-    fault: str | None = None
-
-    def validate(self) -> None:  # outputs may carry inf/None freely
-        return None
+    fault: Reason | None = None
 
 
 class Target(Msg, frozen=True, kw_only=True):
     """Navigator -> avoider: the waypoint it is driving to (map frame), so the ZE rule can pick a side."""
-    stamp: float
-    goal_id: str | None
-    x: float
-    y: float
+    stamp: Stamp
+    goal_id: Id | None
+    x: Coord
+    y: Coord
 
 
 class DeviceStatus(Msg, frozen=True, kw_only=True):
     """Health of a device (driver or simulator): ok, or a fault with its reason."""
-    stamp: float
-    device: str
+    stamp: Stamp
+    device: Id
     ok: bool
-    reason: str = ""
+    reason: Reason = ""
 
 
 class Error(Msg, frozen=True, kw_only=True):
     """Bad input the daemon refused, so the sender can learn why (published on the errors topic)."""
-    stamp: float
-    source: str           # the topic or node that saw it
-    kind: str             # decode | invalid | goal_rejected | ...
-    detail: str
-    goal_id: str | None = None
+    stamp: Stamp
+    source: Id            # the topic or node that saw it
+    kind: Label           # decode | invalid | goal_rejected | ...
+    detail: Reason
+    goal_id: Id | None = None
+
+
+class Stats(Msg, frozen=True, kw_only=True):
+    """The daemon's rejection counts (answer of the stats queryable): per source (a topic or a node)
+    and kind, e.g. {"goal": {"invalid": 3}, "planner": {"OverflowError": 1}}."""
+    stamp: Stamp
+    rejected: dict[Id, dict[Label, Count]] = {}
+    clock_rebases: dict[Id, Count] = {}      # per stamp source: restarts and jumps re-based
 
 
 class GroundTruth(Msg, frozen=True, kw_only=True):
     """Simulator only: true pose, objects and collision state (for tests and pictures)."""
-    stamp: float
-    x: float
-    y: float
-    theta: float
-    objects: list[tuple[float, float, float]] = []     # x, y, radius
-    collisions: int = 0
+    stamp: Stamp
+    x: Coord
+    y: Coord
+    theta: Angle
+    objects: Annotated[list[tuple[Coord, Coord, Distance]], Meta(max_length=MAX_POINTS)] = []   # x, y, radius
+    collisions: Count = 0
     in_contact: bool = False
-    clearance: float = math.inf
+    clearance: Distance = math.inf

@@ -32,6 +32,7 @@ cut into the c-space.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,8 +100,9 @@ class PathPlanner:
     def plan(self, goal_id: str, start_xy: tuple[float, float], goal_xy: tuple[float, float],
              reason: str = "requested") -> PlanOk | PlanError:
         g = self.grid
-        start = g.world_to_cell(*start_xy)
-        goal = g.world_to_cell(*goal_xy)
+        # a point no cell can hold (NaN, inf, 1e308) is simply off the map
+        start = g.world_to_cell(*start_xy) if g.contains(*start_xy) else (-1, -1)
+        goal = g.world_to_cell(*goal_xy) if g.contains(*goal_xy) else (-1, -1)
         if not g.in_bounds(*start):
             return PlanError(goal_id, FailureKind.START_OFF_MAP.value,
                              f"start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) is off the map")
@@ -189,9 +191,15 @@ class PathPlanner:
             return None               # nothing lies beyond the map: the margin alone is no reason
         xs = [p[0] for p in points]
         ys = [p[1] for p in points]
-        pads = self.grid.growth_to_include(min(xs), min(ys), max(xs), max(ys), margin)
+        if not all(math.isfinite(v) for v in (*xs, *ys, margin)):
+            return None               # NaN / inf: no growth brings it on the map (the plan says off map)
+        try:
+            pads = self.grid.growth_to_include(min(xs), min(ys), max(xs), max(ys), margin)
+        except ValueError:
+            return None               # farther than any map could reach
         if not any(pads):
             return None
+        # Python ints: h * w cannot overflow, however far the point was
         h = self.grid.height + pads[0] + pads[2]
         w = self.grid.width + pads[1] + pads[3]
         return pads if h * w <= max_cells else None

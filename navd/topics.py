@@ -47,9 +47,10 @@ STATE = Topic("state", m.State, reliable=False, doc="navigator state, >= 2 Hz an
 DEVICE = Topic("device", m.DeviceStatus, reliable=True, doc="driver / simulator health")
 ERRORS = Topic("errors", m.Error, reliable=True, doc="rejected input and why")
 TRUTH = Topic("truth", m.GroundTruth, reliable=False, doc="simulator ground truth")
+STATS = Topic("stats", m.Stats, reliable=False, doc="queryable: rejected input per source and kind, clock re-bases")
 
 ALL: tuple[Topic, ...] = (SCAN, ODOM, POSE, CMD_VEL, GOAL, CANCEL, ESTOP, PLAN_REQUEST, PATH, MAP_UPDATE, MAP_GEOMETRY, MAP,
-                          AVOIDANCE, TARGET, STATE, DEVICE, ERRORS, TRUTH)
+                          AVOIDANCE, TARGET, STATE, DEVICE, ERRORS, TRUTH, STATS)
 BY_NAME = {t.name: t for t in ALL}
 
 

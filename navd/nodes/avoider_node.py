@@ -44,19 +44,23 @@ class AvoiderNode:
         self.bus.declare_alive(self.name)
         started.set()
         async for scan in scans:
-            odom = odoms.latest()
-            target = targets.latest()
-            pose = (odom.x, odom.y, odom.theta) if odom is not None else None
-            if pose is not None and target is not None:
-                wp = to_robot_frame(pose, target.x, target.y)
-            else:
-                wp = (1.0, 0.0)        # no goal: straight ahead
-            ranges, angs = recentre(scan.ranges, angles(scan), self.laser_offset)   # about the robot's centre
-            v_limit = guard.limit(ranges, angs, self.robot_radius, self.guard_cfg)   # every reading counts
-            if self.known_walls is not None and pose is not None:
-                ranges = np.where(self.known_walls.expected(pose, ranges, angs), np.inf, ranges)
-            r = self.avoider(ranges, angs, wp)
-            pub.put(m.Avoidance(stamp=scan.stamp, v=float(r.v), w=float(r.w), active=bool(r.active),
-                                nearest=float(r.nearest), v_limit=v_limit,
-                                rules=[m.Rule(distance=f.distance, angle=f.angle, speed=f.speed, turn=f.turn,
-                                              strength=float(f.strength)) for f in r.rules[:8]]))
+            with self.bus.boundary(T.SCAN.name, self.name):
+                self._scan(scan, odoms, targets, pub, angles)
+
+    def _scan(self, scan: m.Scan, odoms, targets, pub, angles: AngleCache) -> None:
+        odom = odoms.latest()
+        target = targets.latest()
+        pose = (odom.x, odom.y, odom.theta) if odom is not None else None
+        if pose is not None and target is not None:
+            wp = to_robot_frame(pose, target.x, target.y)
+        else:
+            wp = (1.0, 0.0)        # no goal: straight ahead
+        ranges, angs = recentre(scan.ranges, angles(scan), self.laser_offset)   # about the robot's centre
+        v_limit = guard.limit(ranges, angs, self.robot_radius, self.guard_cfg)   # every reading counts
+        if self.known_walls is not None and pose is not None:
+            ranges = np.where(self.known_walls.expected(pose, ranges, angs), np.inf, ranges)
+        r = self.avoider(ranges, angs, wp)
+        pub.put(m.Avoidance(stamp=scan.stamp, v=float(r.v), w=float(r.w), active=bool(r.active),
+                            nearest=float(r.nearest), v_limit=v_limit,
+                            rules=[m.Rule(distance=f.distance, angle=f.angle, speed=f.speed, turn=f.turn,
+                                          strength=float(f.strength)) for f in r.rules[:8]]))

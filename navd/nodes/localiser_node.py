@@ -37,25 +37,33 @@ class LocaliserNode:
         last: list[m.Odom] = []
         self.bus.declare_alive(self.name)
 
+        def correct_one(o: m.Odom) -> None:
+            last[:] = [o]
+            x, y, th = self.loc.correct((o.x, o.y, o.theta))
+            pub.put(m.Odom(stamp=o.stamp, x=x, y=y, theta=th, v=o.v, w=o.w))
+
+        def update_one(s: m.Scan) -> None:
+            if not last:
+                return
+            o = last[0]
+            est = self.loc.update((o.x, o.y, o.theta), np.asarray(s.ranges, dtype=np.float64), angles(s),
+                                  s.range_max, s.stamp)
+            if est.lost and not self.lost_reported:
+                self.lost_reported = True
+                log.warning("localiser lost its pose; re-seeding around the estimate")
+                self.bus.report_error(self.name, "lost", "the particle filter lost the robot's pose")
+            elif not est.lost:
+                self.lost_reported = False
+
         async def correct():
             async for o in odoms:
-                last[:] = [o]
-                x, y, th = self.loc.correct((o.x, o.y, o.theta))
-                pub.put(m.Odom(stamp=o.stamp, x=x, y=y, theta=th, v=o.v, w=o.w))
+                with self.bus.boundary(T.ODOM.name, self.name):
+                    correct_one(o)
 
         async def update():
             async for s in scans:
-                if not last:
-                    continue
-                o = last[0]
-                est = self.loc.update((o.x, o.y, o.theta), np.asarray(s.ranges, dtype=np.float64), angles(s),
-                                      s.range_max, s.stamp)
-                if est.lost and not self.lost_reported:
-                    self.lost_reported = True
-                    log.warning("localiser lost its pose; re-seeding around the estimate")
-                    self.bus.report_error(self.name, "lost", "the particle filter lost the robot's pose")
-                elif not est.lost:
-                    self.lost_reported = False
+                with self.bus.boundary(T.SCAN.name, self.name):
+                    update_one(s)
 
         started.set()
         async with asyncio.TaskGroup() as tg:

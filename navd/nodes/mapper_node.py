@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 
 import numpy as np
 
 from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus
+from navd.clock import SourceClock
 from navd.mapper import ObjectMapper
 from navd.nodes.common import AngleCache
 from navd.scanfilter import hits_outside, laser_pose
@@ -30,6 +32,8 @@ class MapperNode:
         self.mapper = mapper
         self.version = 0
         self.off_map_events = 0
+        self._clock = SourceClock("scan")
+        self._clock_logged: set[str] = set()
 
     def _regrid(self, g: m.MapGeometry) -> None:
         if g.version <= self.version:
@@ -38,32 +42,60 @@ class MapperNode:
         self.version = g.version
         log.info("map grown to %dx%d cells (version %d)", g.width, g.height, g.version)
 
+    def _time(self, stamp: float) -> float:
+        """The scan's stamp on the daemon's timeline, so a restarted sensor does not stop ageing and
+        one stamp far ahead does not age every object away."""
+        r = self._clock.map(stamp, time.monotonic())
+        if r.event in ("restart", "jump"):
+            self.bus.clock_rebases[f"{self.name}/{T.SCAN.name}"] += 1
+            if r.event not in self._clock_logged:
+                self._clock_logged.add(r.event)
+                log.warning("scan clock %s at stamp %.3f: re-based", "went back" if r.event == "restart"
+                            else "jumped ahead", stamp)
+        return r.time
+
     async def run(self, started: asyncio.Event) -> None:
         scans = self.bus.subscribe(T.SCAN)
         odoms = self.bus.subscribe(self.pose_topic)
         geometry = self.bus.subscribe(T.MAP_GEOMETRY)
-        pub = self.bus.publisher(T.MAP_UPDATE)
-        angles = AngleCache()
+        self._pub = self.bus.publisher(T.MAP_UPDATE)
+        self._angles = AngleCache()
         self.bus.declare_alive(self.name)
         started.set()
         async for scan in scans:
             for g in geometry.drain():
-                self._regrid(g)
-            odom = odoms.latest()
-            if odom is None:
-                continue
-            pose = laser_pose((odom.x, odom.y, odom.theta), self.laser_offset)
-            ranges = np.asarray(scan.ranges, dtype=np.float64)
-            upd = self.mapper.update(pose, ranges, angles(scan), scan.range_max, scan.stamp)
-            box = None
-            if upd.off_map_hits:
-                if self.off_map_events == 0:
-                    log.warning("laser hits beyond the map edge (robot near or outside the map)")
-                self.off_map_events += 1
-                mp = self.mapper
-                box = hits_outside(pose, ranges, angles(scan), scan.range_max, mp.origin, mp.resolution, mp.shape)
-            if len(upd.added) or len(upd.removed) or box is not None:
-                pub.put(m.MapUpdate(stamp=scan.stamp, version=self.version,
-                                    added=[tuple(c) for c in upd.added.tolist()],
-                                    removed=[tuple(c) for c in upd.removed.tolist()],
-                                    off_map_hits=int(upd.off_map_hits), off_map_box=box))
+                with self.bus.boundary(T.MAP_GEOMETRY.name, self.name):
+                    self._regrid(g)
+            with self.bus.boundary(T.SCAN.name, self.name):
+                self._scan(scan, odoms)
+
+    def _scan(self, scan: m.Scan, odoms) -> None:
+        odom = odoms.latest()
+        if odom is None:
+            return
+        now = self._time(scan.stamp)
+        angles = self._angles
+        pose = laser_pose((odom.x, odom.y, odom.theta), self.laser_offset)
+        ranges = np.asarray(scan.ranges, dtype=np.float64)
+        upd = self.mapper.update(pose, ranges, angles(scan), scan.range_max, now)
+        box = None
+        if upd.off_map_hits:
+            if self.off_map_events == 0:
+                log.warning("laser hits beyond the map edge (robot near or outside the map)")
+            self.off_map_events += 1
+            mp = self.mapper
+            box = hits_outside(pose, ranges, angles(scan), scan.range_max, mp.origin, mp.resolution, mp.shape)
+        if box is not None:
+            # the schema bounds the world; the planner can grow at most that far anyway
+            wb = m.WORLD_BOUND
+            box = tuple(min(wb, max(-wb, v)) for v in box)
+        if len(upd.added) or len(upd.removed) or box is not None:
+            # in pieces the schema accepts (ageing may free a great many cells at once)
+            n = m.MAX_POINTS
+            added, removed = upd.added.tolist(), upd.removed.tolist()
+            for i in range(0, max(len(added), len(removed), 1), n):
+                self._pub.put(m.MapUpdate(stamp=now, version=self.version,
+                                          added=[tuple(c) for c in added[i:i + n]],
+                                          removed=[tuple(c) for c in removed[i:i + n]],
+                                          off_map_hits=int(upd.off_map_hits) if i == 0 else 0,
+                                          off_map_box=box if i == 0 else None))

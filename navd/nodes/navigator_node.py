@@ -19,6 +19,7 @@ from navd import messages as m
 from navd import navigator as nav
 from navd import topics as T
 from navd.bus import Bus, finite_or_none
+from navd.clock import SourceClock
 
 log = logging.getLogger("navd.navigator")
 
@@ -35,8 +36,11 @@ class NavigatorNode:
         self.state_period = 1.0 / state_rate_hz
         self.scan_timeout_s = scan_timeout_s
         self._ids = itertools.count(1)
-        self._last_stamp = 0.0
+        self._last_stamp = 0.0           # the daemon's timeline (navd.clock): what the core sees
         self._scan_stamp = 0.0
+        self._cmd_stamp = 0.0            # the scan's own stamp: commands answer the scan they were made for
+        self._clock = SourceClock("avoidance")
+        self._clock_logged: set[str] = set()
         self._last_scan_wall = time.monotonic()
         self._watchdog_fault = False
         self._device_faults: dict[str, str] = {}
@@ -54,7 +58,7 @@ class NavigatorNode:
             effects = exc.effects          # a bad Tick still gets its one (zero) command
         for eff in effects:
             if isinstance(eff, nav.Command):
-                self._cmd.put(m.CmdVel(stamp=self._last_stamp, v=float(eff.v), w=float(eff.w)))
+                self._cmd.put(m.CmdVel(stamp=self._cmd_stamp, v=float(eff.v), w=float(eff.w)))
                 self.commands += 1
             elif isinstance(eff, nav.RequestPlan):
                 self._plan_req.put(m.PlanRequest(stamp=self._last_stamp, goal_id=eff.goal_id,
@@ -89,6 +93,9 @@ class NavigatorNode:
             d["x"], d["y"], d["theta"] = self._pose
         if d["fault"] is None and self._device_faults:
             d["fault"] = next(iter(self._device_faults.values()))
+        for k in ("reason", "fault"):      # within the schema, so every monitor can decode it
+            if d[k] is not None:
+                d[k] = d[k][:m.MAX_REASON]
         return m.State(stamp=self._last_stamp, **d)
 
     def _publish_state(self) -> None:
@@ -100,58 +107,93 @@ class NavigatorNode:
             self._last_stamp = max(self._last_stamp, stamp)
         return self._last_stamp
 
+    def _map_scan_stamp(self, stamp: float) -> float:
+        """The avoidance (scan) stamp on the daemon's timeline; a restarted or jumping source is
+        re-based (logged once per kind), a lone stamp out of step does not move time at all."""
+        r = self._clock.map(stamp, time.monotonic())
+        if r.event in ("restart", "jump"):
+            self.bus.clock_rebases[T.AVOIDANCE.name] += 1
+            if r.event not in self._clock_logged:
+                self._clock_logged.add(r.event)
+                log.warning("scan clock %s (stamp %.3f after %.3f): re-based onto the daemon's timeline",
+                            "went back: the sensor source restarted" if r.event == "restart" else "jumped ahead",
+                            stamp, self._scan_stamp)
+        elif not r.accepted and "reject" not in self._clock_logged:
+            self._clock_logged.add("reject")
+            log.warning("scan stamp %.6g is out of step with its source's clock: not used as time", stamp)
+        return r.time
+
     async def _goals(self, sub):
         async for g in sub:
-            gid = g.id or f"g{next(self._ids)}"
-            log.info("goal %s: (%.2f, %.2f)", gid, g.x, g.y)
-            self._apply(nav.GoalReceived(stamp=self._stamp(), goal_id=gid, x=g.x, y=g.y, theta=g.theta,
-                                         tolerance=g.tolerance))
+            with self.bus.boundary(T.GOAL.name, self.name):
+                gid = g.id or f"g{next(self._ids)}"
+                log.info("goal %s: (%.2f, %.2f)", gid, g.x, g.y)
+                self._apply(nav.GoalReceived(stamp=self._stamp(), goal_id=gid, x=g.x, y=g.y, theta=g.theta,
+                                             tolerance=g.tolerance))
 
     async def _cancels(self, sub):
         async for c in sub:
-            self._apply(nav.Cancel(stamp=self._stamp(), goal_id=c.id or None))
+            with self.bus.boundary(T.CANCEL.name, self.name):
+                self._apply(nav.Cancel(stamp=self._stamp(), goal_id=c.id or None))
 
     async def _estops(self, sub):
         async for e in sub:
-            log.warning("estop %s", "ENGAGED" if e.engage else "released")
-            self._apply(nav.Estop(stamp=self._stamp(), engaged=e.engage))
+            with self.bus.boundary(T.ESTOP.name, self.name):
+                log.warning("estop %s", "ENGAGED" if e.engage else "released")
+                self._apply(nav.Estop(stamp=self._stamp(), engaged=e.engage))
 
     async def _paths(self, sub):
         async for p in sub:
-            if p.status == "ok":
-                self._apply(nav.PlanReady(stamp=self._stamp(), goal_id=p.goal_id,
-                                          waypoints=np.asarray(p.waypoints, dtype=np.float64).reshape(-1, 2),
-                                          cost=p.cost, reason=p.reason))
-            else:
-                reason = p.reason
-                if p.nearest_free is not None:
-                    reason += f"; nearest free point ({p.nearest_free[0]:.2f}, {p.nearest_free[1]:.2f})"
-                self._apply(nav.PlanFailed(stamp=self._stamp(), goal_id=p.goal_id, kind=p.status, reason=reason))
+            with self.bus.boundary(T.PATH.name, self.name):
+                self._path(p)
+
+    def _path(self, p: m.Path) -> None:
+        if p.status == "ok":
+            self._apply(nav.PlanReady(stamp=self._stamp(), goal_id=p.goal_id,
+                                      waypoints=np.asarray(p.waypoints, dtype=np.float64).reshape(-1, 2),
+                                      cost=p.cost, reason=p.reason))
+        else:
+            reason = p.reason
+            if p.nearest_free is not None:
+                reason += f"; nearest free point ({p.nearest_free[0]:.2f}, {p.nearest_free[1]:.2f})"
+            self._apply(nav.PlanFailed(stamp=self._stamp(), goal_id=p.goal_id, kind=p.status, reason=reason))
 
     async def _devices(self, sub):
         async for d in sub:
-            if not d.ok:
-                self._device_faults[d.device] = f"{d.device}: {d.reason}"
-                self._apply(nav.Fault(stamp=self._stamp(), reason=f"{d.device}: {d.reason}"))
-            elif self._device_faults.pop(d.device, None) is not None and not self._device_faults \
-                    and not self._watchdog_fault:
-                self._apply(nav.FaultCleared(stamp=self._stamp()))
+            with self.bus.boundary(T.DEVICE.name, self.name):
+                self._device(d)
+
+    def _device(self, d: m.DeviceStatus) -> None:
+        if not d.ok:
+            self._device_faults[d.device] = f"{d.device}: {d.reason}"
+            self._apply(nav.Fault(stamp=self._stamp(), reason=f"{d.device}: {d.reason}"))
+        elif self._device_faults.pop(d.device, None) is not None and not self._device_faults \
+                and not self._watchdog_fault:
+            self._apply(nav.FaultCleared(stamp=self._stamp()))
 
     async def _ticks(self, sub, odoms):
         async for a in sub:
-            self._last_scan_wall = time.monotonic()
-            odom = odoms.latest()
-            if odom is None:
-                continue
-            self._pose = (odom.x, odom.y, odom.theta)
-            self._stamp(a.stamp)
-            self._scan_stamp = a.stamp
-            if self._watchdog_fault:
-                self._watchdog_fault = False
-                log.info("scans are back")
-                if not self._device_faults:
-                    self._apply(nav.FaultCleared(stamp=a.stamp))
-            self._apply(nav.Tick(stamp=a.stamp, pose=self._pose, avoid=a))
+            with self.bus.boundary(T.AVOIDANCE.name, self.name):
+                self._tick(a, odoms)
+
+    def _tick(self, a: m.Avoidance, odoms) -> None:
+        # staleness is the receive clock's business (the watchdog); the stamp only orders events
+        self._last_scan_wall = time.monotonic()
+        odom = odoms.latest()
+        if odom is None:
+            return
+        self._pose = (odom.x, odom.y, odom.theta)
+        # the command answers this scan, in the scan's own clock (a lockstep simulator waits for it)
+        self._cmd_stamp = a.stamp
+        now = self._map_scan_stamp(a.stamp)
+        self._stamp(now)
+        self._scan_stamp = now
+        if self._watchdog_fault:
+            self._watchdog_fault = False
+            log.info("scans are back")
+            if not self._device_faults:
+                self._apply(nav.FaultCleared(stamp=self._last_stamp))
+        self._apply(nav.Tick(stamp=self._last_stamp, pose=self._pose, avoid=a))
 
     async def _watchdog(self):
         resent = 0.0
@@ -171,7 +213,7 @@ class NavigatorNode:
             resent = silent
             self._apply(nav.Fault(stamp=self._stamp(stamp), reason=f"no laser scan for {silent:.1f} s"))
             # The state machine commands zero on a fault; say it again for a base that missed it.
-            self._cmd.put(m.CmdVel(stamp=self._last_stamp, v=0.0, w=0.0))
+            self._cmd.put(m.CmdVel(stamp=self._cmd_stamp, v=0.0, w=0.0))
 
     async def _state_timer(self):
         while True:
@@ -181,7 +223,7 @@ class NavigatorNode:
     def stop_motion(self) -> None:
         """Called by the app on the way out: command zero velocity."""
         try:
-            self._cmd.put(m.CmdVel(stamp=self._last_stamp, v=0.0, w=0.0))
+            self._cmd.put(m.CmdVel(stamp=self._cmd_stamp, v=0.0, w=0.0))
         except Exception as exc:
             log.warning("could not command stop: %s", exc)
 
@@ -195,6 +237,7 @@ class NavigatorNode:
                     path=b.subscribe(T.PATH), avoid=b.subscribe(T.AVOIDANCE), odom=b.subscribe(self.pose_topic),
                     device=b.subscribe(T.DEVICE))
         b.queryable(T.STATE, lambda params: self.state_message())
+        b.serve_stats()
         b.declare_alive(self.name)
         self._last_scan_wall = time.monotonic()
         self._apply(nav.MapReady(stamp=0.0))

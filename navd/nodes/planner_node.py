@@ -9,7 +9,7 @@ import numpy as np
 
 from navd import messages as m
 from navd import topics as T
-from navd.bus import Bus
+from navd.bus import BOUNDARY_ERRORS, Bus
 from navd.planner import PathPlanner, PlanError, PlanOk
 
 log = logging.getLogger("navd.planner")
@@ -17,9 +17,14 @@ log = logging.getLogger("navd.planner")
 
 def path_message(stamp: float, result: PlanOk | PlanError) -> m.Path:
     if isinstance(result, PlanOk):
-        return m.Path(stamp=stamp, goal_id=result.goal_id, status="ok", reason=result.reason,
+        points = result.points
+        if len(points) > m.MAX_POINTS:
+            # the cell path is for pictures: thin it (keeping the end) so the message stays in bounds
+            step = -(-len(points) // (m.MAX_POINTS - 1))
+            points = np.concatenate([points[:-1:step], points[-1:]])
+        return m.Path(stamp=stamp, goal_id=result.goal_id, status="ok", reason=result.reason[:m.MAX_REASON],
                       waypoints=[tuple(p) for p in result.waypoints.tolist()],
-                      points=[tuple(p) for p in result.points.tolist()], cost=float(result.cost))
+                      points=[tuple(p) for p in points.tolist()], cost=float(result.cost))
     return m.Path(stamp=stamp, goal_id=result.goal_id, status=result.kind, reason=result.reason,
                   nearest_free=result.nearest_free)
 
@@ -76,40 +81,50 @@ class PlannerNode:
         self.bus.queryable(T.MAP, lambda params: self.snapshot())
         self.bus.declare_alive(self.name)
 
-        async def serve_requests():
-            async for req in requests:
-                self._stamp = max(self._stamp, req.stamp)
-                t0 = time.perf_counter()
+        def serve_request(req: m.PlanRequest) -> None:
+            self._stamp = max(self._stamp, req.stamp)
+            t0 = time.perf_counter()
+            try:
                 self._maybe_grow(req.stamp, [(req.start_x, req.start_y), (req.goal_x, req.goal_y)])
                 res = self.core.plan(req.goal_id, (req.start_x, req.start_y), (req.goal_x, req.goal_y),
                                      reason=req.reason)
-                log.info("plan %s for %s: %s in %.1f ms", req.reason, req.goal_id,
-                         "ok" if isinstance(res, PlanOk) else res.kind, 1e3 * (time.perf_counter() - t0))
-                path_pub.put(path_message(req.stamp, res))
+            except BOUNDARY_ERRORS as exc:
+                # the navigator waits for an answer: give it a typed failure, not silence
+                path_pub.put(m.Path(stamp=req.stamp, goal_id=req.goal_id, status="no_path",
+                                    reason=f"planner error: {type(exc).__name__}: {exc}"[:m.MAX_REASON]))
+                raise
+            log.info("plan %s for %s: %s in %.1f ms", req.reason, req.goal_id,
+                     "ok" if isinstance(res, PlanOk) else res.kind, 1e3 * (time.perf_counter() - t0))
+            path_pub.put(path_message(req.stamp, res))
+
+        async def serve_requests():
+            async for req in requests:
+                with self.bus.boundary(T.PLAN_REQUEST.name, self.name):
+                    serve_request(req)
+
+        def serve_update(upd: m.MapUpdate) -> None:
+            self._stamp = max(self._stamp, upd.stamp)
+            if upd.off_map_box is not None:
+                b = upd.off_map_box
+                self._maybe_grow(upd.stamp, [(b[0], b[1]), (b[2], b[3])])
+            change = self.core.apply_objects(np.asarray(upd.added, dtype=np.int64).reshape(-1, 2),
+                                             np.asarray(upd.removed, dtype=np.int64).reshape(-1, 2),
+                                             version=upd.version)
+            if change is not None and (len(change.newly_blocked) or len(change.newly_freed)):
+                self._dirty = True
+            odom = odoms.latest()
+            if odom is None:
+                return
+            res = self.core.check((odom.x, odom.y))
+            if res is not None:
+                log.info("replan (%s) for %s: %s", getattr(res, "reason", ""), res.goal_id,
+                         "ok" if isinstance(res, PlanOk) else res.kind)
+                path_pub.put(path_message(upd.stamp, res))
 
         async def serve_updates():
             async for upd in updates:
-                self._stamp = max(self._stamp, upd.stamp)
-                if upd.off_map_box is not None:
-                    b = upd.off_map_box
-                    self._maybe_grow(upd.stamp, [(b[0], b[1]), (b[2], b[3])])
-                try:
-                    change = self.core.apply_objects(np.asarray(upd.added, dtype=np.int64).reshape(-1, 2),
-                                                     np.asarray(upd.removed, dtype=np.int64).reshape(-1, 2),
-                                                     version=upd.version)
-                except ValueError as exc:
-                    self.bus.report_error(self.name, "invalid", f"map_update: {exc}")
-                    continue
-                if change is not None and (len(change.newly_blocked) or len(change.newly_freed)):
-                    self._dirty = True
-                odom = odoms.latest()
-                if odom is None:
-                    continue
-                res = self.core.check((odom.x, odom.y))
-                if res is not None:
-                    log.info("replan (%s) for %s: %s", getattr(res, "reason", ""), res.goal_id,
-                             "ok" if isinstance(res, PlanOk) else res.kind)
-                    path_pub.put(path_message(upd.stamp, res))
+                with self.bus.boundary(T.MAP_UPDATE.name, self.name):
+                    serve_update(upd)
 
         async def publish_map():
             pub = self.bus.publisher(T.MAP)
