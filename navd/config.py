@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import tomllib
 import typing
 from pathlib import Path
@@ -160,12 +161,100 @@ def _check_keys(data: Any, tp: Any, where: str, file: str) -> None:
         _check_keys(v, fields[k], f"{where}{k}.", file)
 
 
+# Every number in the tree is finite and within GENERIC_BOUND unless RANGES names it: a value that
+# passes check-config must also start and run (1e308 as a radius or a rate is refused here, not by
+# an overflow at the first goal). (lo, hi, lo_open, hi_open); tuples are checked element by element.
+GENERIC_BOUND = 1e6
+WORLD_BOUND = 1e4          # m, as the message schema (navd.messages.WORLD_BOUND)
+RANGES: dict[str, tuple[float, float, bool, bool]] = {
+    "robot.radius": (0.0, 5.0, True, False),
+    "robot.safety": (0.0, 5.0, False, False),
+    "robot.laser_offset": (-1.0, 1.0, True, True),
+    "map.resolution": (1e-3, 10.0, False, False),
+    "map.width": (0.0, 2 * WORLD_BOUND, True, False),
+    "map.height": (0.0, 2 * WORLD_BOUND, True, False),
+    "map.origin": (-WORLD_BOUND, WORLD_BOUND, False, False),
+    "map.grow_margin": (0.0, 100.0, False, False),
+    "map.max_cells": (1, 1e8, False, False),
+    "planner.min_step": (0.0, 100.0, False, False),
+    "planner.hysteresis": (0.0, 1.0, True, False),
+    "scan_filter.keep_within": (0.0, 10.0, False, False),
+    "monitor.state_rate_hz": (0.0, 100.0, True, False),
+    "monitor.map_rate_hz": (0.0, 100.0, True, False),
+    "monitor.scan_timeout_s": (0.0, 3600.0, True, False),
+    "drivers.initial_pose": (-WORLD_BOUND, WORLD_BOUND, False, False),
+}
+
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})$")
+
+
+def endpoint_problem(ep: Any) -> str | None:
+    """Why a zenoh endpoint string would not open, or None (`tcp/HOST:PORT`, `tls/...`, `udp/...`,
+    `quic/...`, `ws/...`, `unixsock-stream/PATH`; a `#...` or `?...` suffix of zenoh options is kept)."""
+    if not isinstance(ep, str) or not ep:
+        return "an endpoint string"
+    base = re.split(r"[#?]", ep, maxsplit=1)[0]
+    if base.startswith("unixsock-stream/"):
+        return None if len(base) > len("unixsock-stream/") else "a socket path after unixsock-stream/"
+    mt = _ENDPOINT.match(base)
+    if mt is None:
+        return "PROTO/HOST:PORT with PROTO one of tcp, udp, tls, quic, ws (or unixsock-stream/PATH)"
+    if not 0 <= int(mt.group(3)) <= 65535:
+        return "a port in 0..65535"
+    return None
+
+
+def _numbers(obj: Any, where: str):
+    """(dotted key, number) for every int/float leaf of a config tree (tuples: the key itself)."""
+    if isinstance(obj, bool) or obj is None or isinstance(obj, str):
+        return
+    if isinstance(obj, (int, float)):
+        yield where, obj
+        return
+    if isinstance(obj, (tuple, list)):
+        for v in obj:
+            yield from _numbers(v, where)
+        return
+    if isinstance(obj, msgspec.Struct):
+        names = obj.__struct_fields__
+    elif dataclasses.is_dataclass(obj):
+        names = tuple(f.name for f in dataclasses.fields(obj))
+    else:
+        return
+    for n in names:
+        yield from _numbers(getattr(obj, n), f"{where}.{n}" if where else n)
+
+
+def _check_ranges(cfg: Config, file: str) -> None:
+    for key, v in _numbers(cfg, ""):
+        lo, hi, lo_open, hi_open = RANGES.get(key, (-GENERIC_BOUND, GENERIC_BOUND, False, False))
+        ok = math.isfinite(v) and (lo < v if lo_open else lo <= v) and (v < hi if hi_open else v <= hi)
+        if not ok:
+            want = f"a number in {'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+            raise ConfigError(f"{file}: key '{key}': expected {want}, got {v!r}")
+
+
 def _check_values(cfg: Config, file: str) -> None:
     def bad(key: str, expected: str, got: Any) -> ConfigError:
         return ConfigError(f"{file}: key '{key}': expected {expected}, got {got!r}")
 
+    _check_ranges(cfg, file)
     if cfg.bus.mode not in ("peer", "client", "router"):
         raise bad("bus.mode", "peer, client or router", cfg.bus.mode)
+    if not cfg.map.file:
+        cells = (cfg.map.width / cfg.map.resolution) * (cfg.map.height / cfg.map.resolution)
+        if cells > RANGES["map.max_cells"][1]:
+            raise bad("map.width", f"an empty map of at most {RANGES['map.max_cells'][1]:g} cells "
+                      f"(width x height / resolution^2)", f"{cfg.map.width} x {cfg.map.height} m = {cells:.3g} cells")
+    if cfg.bus.mode != "client" and not cfg.bus.listen:
+        raise bad("bus.listen", f"at least one endpoint to listen on in {cfg.bus.mode} mode", cfg.bus.listen)
+    if cfg.bus.mode == "client" and not cfg.bus.connect:
+        raise bad("bus.connect", "at least one endpoint to connect to in client mode", cfg.bus.connect)
+    for key in ("listen", "connect"):
+        for ep in getattr(cfg.bus, key):
+            why = endpoint_problem(ep)
+            if why is not None:
+                raise bad(f"bus.{key}", why, ep)
     for key, v in (("robot.radius", cfg.robot.radius), ("map.resolution", cfg.map.resolution),
                    ("map.width", cfg.map.width), ("map.height", cfg.map.height),
                    ("monitor.state_rate_hz", cfg.monitor.state_rate_hz),

@@ -79,3 +79,72 @@ def test_every_key_is_in_the_shipped_configs():
             leaf = key.rsplit(".", 1)[-1]
             assert f"\n{leaf} =" in text or f"\n# {leaf} =" in text, f"{name} lacks {key}"
     assert dataclasses.is_dataclass(cfg.mapper)
+
+
+# -- issue 8: check-config validates what run validates --------------------------------------
+
+RUN_FAILURES = [
+    ("[robot]\nradius = 1e308\n", "robot.radius"),
+    ("[robot]\nradius = 6.0\n", "robot.radius"),
+    ("[map]\ngrow_margin = 1e308\n", "map.grow_margin"),
+    ("[map]\ngrow_margin = 101.0\n", "map.grow_margin"),
+    ("[bus]\nlisten = ['bogus']\n", "bus.listen"),
+    ("[bus]\nlisten = []\n", "bus.listen"),
+    ("[bus]\nlisten = ['tcp/127.0.0.1:99999']\n", "bus.listen"),
+    ("[bus]\nconnect = ['tcp/127.0.0.1']\n", "bus.connect"),
+    ("[monitor]\nstate_rate_hz = 1e308\n", "monitor.state_rate_hz"),
+    ("[monitor]\nstate_rate_hz = 101.0\n", "monitor.state_rate_hz"),
+    ("[monitor]\nscan_timeout_s = 1e308\n", "monitor.scan_timeout_s"),
+    ("[monitor]\nscan_timeout_s = 3601.0\n", "monitor.scan_timeout_s"),
+    ("[planner]\nmin_step = inf\n", "planner.min_step"),
+    ("[planner]\nmin_step = nan\n", "planner.min_step"),
+    ("[map]\nmax_cells = 1000000000000000000\n", "map.max_cells"),
+    ("[map]\norigin = [1e308, 0.0]\n", "map.origin"),
+    ("[drivers]\ninitial_pose = [0.0, nan, 0.0]\n", "drivers.initial_pose"),
+    # the generic bound reaches the cores' own sections too
+    ("[navigator]\ntimeout_margin_s = 1e308\n", "navigator.timeout_margin_s"),
+    ("[guard]\nlatency = inf\n", "guard.latency"),
+]
+
+
+@pytest.mark.parametrize("text, key", RUN_FAILURES)
+def test_values_that_fail_at_run_time_fail_the_load(tmp_path, text, key):
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    with pytest.raises(C.ConfigError) as e:
+        C.load(f)
+    assert "bad.toml" in str(e.value) and key in str(e.value), str(e.value)
+
+
+@pytest.mark.parametrize("text, key", [RUN_FAILURES[0], RUN_FAILURES[4], RUN_FAILURES[14]])
+def test_check_config_exits_2_naming_the_key(tmp_path, capsys, text, key):
+    from navd import cli
+    f = tmp_path / "bad.toml"
+    f.write_text(text)
+    assert cli.main(["check-config", "--config", str(f)]) == 2
+    assert key in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("ep", ["tcp/127.0.0.1:7447", "tcp/[::1]:7447", "tls/robot.local:7447",
+                                "udp/10.0.0.2:7447", "unixsock-stream/run/navd.sock", "tcp/0.0.0.0:0",
+                                "tcp/127.0.0.1:7447#iface=lo"])
+def test_valid_endpoints_pass(ep):
+    assert C.endpoint_problem(ep) is None
+
+
+@pytest.mark.parametrize("ep", ["bogus", "", "tcp/", "tcp/host", "tcp/host:port", "serial//dev/tty0",
+                                "unixsock-stream/", "tcp/127.0.0.1:70000"])
+def test_invalid_endpoints_are_named(ep):
+    assert C.endpoint_problem(ep) is not None
+
+
+def test_client_mode_may_have_no_listen_but_needs_connect():
+    cfg = C.from_dict({"bus": {"mode": "client", "listen": [], "connect": ["tcp/127.0.0.1:7447"]}})
+    assert cfg.bus.listen == []
+    with pytest.raises(C.ConfigError, match="bus.connect"):
+        C.from_dict({"bus": {"mode": "client", "listen": [], "connect": []}})
+
+
+def test_an_empty_map_too_big_to_allocate_is_refused():
+    with pytest.raises(C.ConfigError, match="map.width"):
+        C.from_dict({"map": {"width": 20000.0, "height": 20000.0, "resolution": 0.001}})
