@@ -38,6 +38,14 @@ class MapperNode:
     def _regrid(self, g: m.MapGeometry) -> None:
         if g.version <= self.version:
             return
+        # only a growth that leads exactly to the announced grid (and one a snapshot can hold):
+        # a forged geometry must not make the mapper allocate terabytes
+        h, w = self.mapper.shape
+        b, l, t, r = g.grow
+        if (h + b + t, w + l + r) != (g.height, g.width) or g.width * g.height > m.MAX_LAYERS \
+                or g.version != self.version + 1:
+            raise ValueError(f"map_geometry v{g.version} {g.width}x{g.height} (grow {g.grow}) does not follow "
+                             f"the mapper's v{self.version} {w}x{h}")
         self.mapper.grow(*g.grow)
         self.version = g.version
         log.info("map grown to %dx%d cells (version %d)", g.width, g.height, g.version)
