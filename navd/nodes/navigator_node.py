@@ -107,7 +107,7 @@ class NavigatorNode:
             self._last_stamp = max(self._last_stamp, stamp)
         return self._last_stamp
 
-    def _map_scan_stamp(self, stamp: float) -> float:
+    def _map_scan_stamp(self, stamp: float) -> tuple[float, bool]:
         """The avoidance (scan) stamp on the daemon's timeline; a restarted or jumping source is
         re-based (logged once per kind), a lone stamp out of step does not move time at all."""
         r = self._clock.map(stamp, time.monotonic())
@@ -121,7 +121,7 @@ class NavigatorNode:
         elif not r.accepted and "reject" not in self._clock_logged:
             self._clock_logged.add("reject")
             log.warning("scan stamp %.6g is out of step with its source's clock: not used as time", stamp)
-        return r.time
+        return r.time, r.accepted
 
     async def _goals(self, sub):
         async for g in sub:
@@ -183,9 +183,12 @@ class NavigatorNode:
         if odom is None:
             return
         self._pose = (odom.x, odom.y, odom.theta)
-        # the command answers this scan, in the scan's own clock (a lockstep simulator waits for it)
-        self._cmd_stamp = a.stamp
-        now = self._map_scan_stamp(a.stamp)
+        now, accepted = self._map_scan_stamp(a.stamp)
+        # The command answers this scan in the scan's own clock (a lockstep simulator waits for it),
+        # but never with a stamp from the future: a poisoned one would make a base or simulator
+        # ignore every later command as older.
+        if accepted or a.stamp < self._cmd_stamp:
+            self._cmd_stamp = a.stamp
         self._stamp(now)
         self._scan_stamp = now
         if self._watchdog_fault:
