@@ -187,7 +187,7 @@ class NavigatorNode:
         # The command answers this scan in the scan's own clock (a lockstep simulator waits for it),
         # but never with a stamp from the future: a poisoned one would make a base or simulator
         # ignore every later command as older.
-        if accepted or a.stamp < self._cmd_stamp:
+        if accepted or (self._clock.last_stamp is not None and a.stamp <= self._clock.last_stamp):
             self._cmd_stamp = a.stamp
         self._stamp(now)
         self._scan_stamp = now

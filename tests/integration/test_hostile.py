@@ -30,13 +30,15 @@ JSONENC = zenoh.Encoding.APPLICATION_JSON
 async def rig(tmp_path):
     daemon, ep = start_daemon(tmp_path)
     bus = await Bus.open("r1", mode="peer", connect=[ep])
-    plain = zenoh.open(zenoh_config("client", [], [ep]))
     procs = [daemon]
+    plain = None
     try:
         await wait_alive(bus, DAEMON_NODES, proc=daemon)
+        plain = zenoh.open(zenoh_config("client", [], [ep]))     # a plain zenoh user, as an attacker is
         yield tmp_path, ep, bus, plain, procs
     finally:
-        plain.close()
+        if plain is not None:
+            plain.close()
         await bus.close()
         for p in reversed(procs):
             p.stop()
@@ -84,13 +86,12 @@ async def test_reproductions_do_not_stop_the_daemon(rig):
     put(plain, T.MAP_GEOMETRY, dict(stamp=1.0, version=1, resolution=0.05, origin_x=0.0, origin_y=0.0,
                                     width=200, height=200, grow=[-1, 0, 0, 0]))
     put(plain, T.SCAN, dict(stamp=1.0, angle_min=-1.5, angle_increment=1e308, range_max=8.0, ranges=[1.0] * 361))
-    for _ in range(30):
-        put(plain, T.ODOM, dict(stamp=1.0, x=1e308, y=1.0, theta=0.0))
-    # schema-valid, but wrong deeper down: cells of a geometry the planner never had, a forged
-    # growth to a 2 million cell square; both must be caught at the node boundary
+    # schema-valid, but wrong deeper down: cells of a geometry the planner never had, a growth
+    # by a million cells a side that does not lead to the grid it announces; both must be caught
+    # at the node boundary
     put(plain, T.MAP_UPDATE, {"stamp": 1.0, "version": 7, "added": [[1, 1]]})
     put(plain, T.MAP_GEOMETRY, dict(stamp=1.0, version=1, resolution=0.05, origin_x=0.0, origin_y=0.0,
-                                    width=2_000_200, height=2_000_200, grow=[10 ** 6] * 4))
+                                    width=200, height=200, grow=[10 ** 6] * 4))
     first = await errors.next(timeout=5)
     assert first.kind in ("invalid", "ValueError")
     await asyncio.sleep(1.5)
@@ -100,17 +101,23 @@ async def test_reproductions_do_not_stop_the_daemon(rig):
     assert s.rejected["plan_request"]["invalid"] >= 1
     assert s.rejected["map_update"]["invalid"] >= 4
     assert s.rejected["map_update"]["ValueError"] >= 1      # the planner's, caught at its loop
-    assert s.rejected["map_geometry"]["invalid"] >= 1
-    # odom is a stream (a slow consumer keeps the newest), so not every one of the 30 is seen
-    assert s.rejected["odom"]["invalid"] >= 1
+    assert s.rejected["scan"]["invalid"] >= 1
 
     procs.append(start_sim(tmp, ep, "--start", "1.0,1.0,0.0"))
     states = bus.subscribe(T.STATE, latest_only=False)
     await wait_alive(bus, {"sim"})
     await asyncio.sleep(0.3)
-    # the forged geometry needs a scan to be seen (the mapper reads it between scans)
-    await reach(bus, states, "after", 3.0, 2.0)
+    # odom is a stream read at each scan (the newest sample wins): send it while the robot drives
+    bus.publish(T.GOAL, m.Goal(id="after", x=3.0, y=2.0))
+    await wait_state(states, lambda s: s.goal_id == "after" and s.state == "follow_path", 60, "follow_path")
+    for _ in range(30):
+        put(plain, T.ODOM, dict(stamp=1.0, x=1e308, y=1.0, theta=0.0))
+        await asyncio.sleep(0.02)
+    st = await wait_state(states, lambda s: s.goal_id == "after" and s.outcome is not None, 150, "outcome")
+    assert st.outcome == "reached", st
     s = await stats(bus)
+    # the mapper reads map_geometry between scans
+    assert s.rejected["map_geometry"]["invalid"] >= 1
     assert s.rejected["map_geometry"]["ValueError"] >= 1
     assert "Traceback" in daemon.text() and "logged once per kind" in daemon.text()
     assert daemon.alive()
@@ -161,11 +168,11 @@ async def test_a_goal_after_a_simulator_restart_moves_within_3_s(rig):
     moving = None
     while moving is None and time.monotonic() < end:
         c = await cmds.next(timeout=max(0.05, end - time.monotonic()))
-        if abs(c.v) > 0.02 or abs(c.w) > 0.05:
+        if c.stamp >= scan.stamp and (abs(c.v) > 0.02 or abs(c.w) > 0.05):
             moving = c
     assert moving is not None, "the robot never moved after the restart"
     wall = time.monotonic() - t_wall
-    print(f"motion {moving.stamp - scan.stamp:.2f} s (simulated) / {wall:.2f} s (wall, indicative) "
+    print(f"first new scan at {scan.stamp:.2f} s, old clock {first.stamp:.2f} s; motion {moving.stamp - scan.stamp:.2f} s (simulated) / {wall:.2f} s (wall, indicative) "
           f"after the restarted simulator's first scan")
     assert moving.stamp - scan.stamp <= 3.0
     st = await wait_state(states, lambda s: s.goal_id == "after" and s.outcome is not None, 150, "outcome")
