@@ -29,6 +29,10 @@ from navd import topics as T
 
 log = logging.getLogger("navd.bus")
 
+# A reliable topic's inbox holds this many samples at most: far more than any consumer falls behind
+# in normal work (one scan's traffic is a handful), little enough that a flood cannot exhaust memory.
+RELIABLE_INBOX = 4096
+
 MSGPACK = "application/msgpack"
 JSON = "application/json"
 
@@ -117,12 +121,16 @@ class Subscription:
         self._closed = False
         self.received = 0
         self.rejected = 0
+        self.overflowed = 0
+        self._overflow_seen = 0
         self._last: Any | None = None
         self._sub = bus.session.declare_subscriber(topic.key(robot), self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:  # zenoh thread
         if self._closed:
             return
+        if self._inbox.maxlen is not None and self._inbox.maxlen > 1 and len(self._inbox) >= self._inbox.maxlen:
+            self.overflowed += 1       # the oldest goes: a flood must not grow memory without bound
         self._inbox.append((sample.payload.to_bytes(), str(sample.encoding)))
         if len(self._inbox) == 1:
             try:
@@ -131,6 +139,11 @@ class Subscription:
                 pass
 
     def _decode(self, payload: bytes, encoding: str) -> Any | None:
+        if self.overflowed != self._overflow_seen:
+            n, self._overflow_seen = self.overflowed - self._overflow_seen, self.overflowed
+            self.bus.errors[(self.topic.name, "overflow")] += n - 1     # report_error counts one more
+            self.bus.report_error(self.topic.name, "overflow",
+                                  f"{self.topic.name}: inbox full ({self._inbox.maxlen}); {n} oldest dropped")
         try:
             msg = decode(self.topic, payload, encoding)
         except DecodeError as exc:
@@ -245,7 +258,7 @@ class Bus:
     def subscribe(self, topic: T.Topic, robot: str | None = None, latest_only: bool | None = None) -> Subscription:
         if latest_only is None:
             latest_only = not topic.reliable
-        sub = Subscription(self, topic, robot or self.robot, maxlen=1 if latest_only else None)
+        sub = Subscription(self, topic, robot or self.robot, maxlen=1 if latest_only else RELIABLE_INBOX)
         self._subs.append(sub)
         return sub
 

@@ -118,12 +118,23 @@ async def _ask(args, topic):
 
 
 async def _status(args) -> int:
-    st = await _ask(args, T.STATE)
+    bus = await _open(args)
+    try:
+        await asyncio.sleep(0.2)
+        st = await bus.query(T.STATE, timeout=args.timeout)
+        # the rejection counts (per source and kind) ride along in --json; absent from an older daemon
+        stats = await bus.query(T.STATS, timeout=args.timeout) if (st is not None and args.json) else None
+    finally:
+        await bus.close()
     if st is None:
+        print(f"navctl: no {T.STATE.name} from robot {args.robot} at {args.connect}", file=sys.stderr)
         return 1
     if args.json:
         import msgspec
-        print(msgspec.json.encode(st).decode())
+        out = msgspec.to_builtins(st)
+        if stats is not None:
+            out["stats"] = {"rejected": stats.rejected, "clock_rebases": stats.clock_rebases}
+        print(msgspec.json.encode(out).decode())
     else:
         print(_fmt_state(st))
     return 0

@@ -70,12 +70,25 @@ class MapperNode:
         self._angles = AngleCache()
         self.bus.declare_alive(self.name)
         started.set()
-        async for scan in scans:
-            for g in geometry.drain():
+
+        async def regrid():
+            # its own loop, not drained between scans: with no valid scan coming a reliable inbox
+            # would otherwise only grow
+            async for g in geometry:
                 with self.bus.boundary(T.MAP_GEOMETRY.name, self.name):
                     self._regrid(g)
-            with self.bus.boundary(T.SCAN.name, self.name):
-                self._scan(scan, odoms)
+
+        async def serve_scans():
+            async for scan in scans:
+                for g in geometry.drain():     # a growth announced just before this scan comes first
+                    with self.bus.boundary(T.MAP_GEOMETRY.name, self.name):
+                        self._regrid(g)
+                with self.bus.boundary(T.SCAN.name, self.name):
+                    self._scan(scan, odoms)
+
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(regrid())
+            tg.create_task(serve_scans())
 
     def _scan(self, scan: m.Scan, odoms) -> None:
         odom = odoms.latest()

@@ -6,6 +6,8 @@ from __future__ import annotations
 import asyncio
 import json
 import random
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -120,7 +122,13 @@ async def test_reproductions_do_not_stop_the_daemon(rig):
     assert s.rejected["map_geometry"]["invalid"] >= 1
     assert s.rejected["map_geometry"]["ValueError"] >= 1
     assert "Traceback" in daemon.text() and "logged once per kind" in daemon.text()
+    assert daemon.text().count("failed with ValueError") == 2     # once per (source, kind)
     assert daemon.alive()
+    # the same counts in `navctl status --json`
+    out = await asyncio.to_thread(subprocess.run, [sys.executable, "-m", "navd.navctl", "--connect", ep,
+                                                   "status", "--json"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["stats"]["rejected"]["map_update"]["ValueError"] >= 1
 
 
 # -- 2. poisoned stamps ------------------------------------------------------------------------
