@@ -169,7 +169,7 @@ class Subscription:
         async with asyncio.timeout(timeout):
             async for msg in self:
                 return msg
-        raise TimeoutError("subscription closed")
+        return None      # closed
 
     def drain(self) -> list[Any]:
         """Everything queued now, decoded, without waiting."""
