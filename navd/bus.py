@@ -29,6 +29,10 @@ from navd import topics as T
 
 log = logging.getLogger("navd.bus")
 
+# A reliable topic's inbox holds this many samples at most: far more than any consumer falls behind
+# in normal work (one scan's traffic is a handful), little enough that a flood cannot exhaust memory.
+RELIABLE_INBOX = 4096
+
 MSGPACK = "application/msgpack"
 JSON = "application/json"
 
@@ -100,7 +104,7 @@ def decode(topic: T.Topic, payload: bytes, encoding: str = MSGPACK) -> Any:
     except msgspec.DecodeError as exc:
         raise DecodeError("decode", f"{topic.name}: not a {'JSON' if as_json else 'msgpack'} {topic.type.__name__} ({exc})") from None
     try:
-        msg.validate()
+        msg._check()       # the bounds were the decoder's; the cross-field rules are the type's
     except ValueError as exc:
         raise DecodeError("invalid", f"{topic.name}: {exc}") from None
     return msg
@@ -117,12 +121,16 @@ class Subscription:
         self._closed = False
         self.received = 0
         self.rejected = 0
+        self.overflowed = 0
+        self._overflow_seen = 0
         self._last: Any | None = None
         self._sub = bus.session.declare_subscriber(topic.key(robot), self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:  # zenoh thread
         if self._closed:
             return
+        if self._inbox.maxlen is not None and self._inbox.maxlen > 1 and len(self._inbox) >= self._inbox.maxlen:
+            self.overflowed += 1       # the oldest goes: a flood must not grow memory without bound
         self._inbox.append((sample.payload.to_bytes(), str(sample.encoding)))
         if len(self._inbox) == 1:
             try:
@@ -131,6 +139,11 @@ class Subscription:
                 pass
 
     def _decode(self, payload: bytes, encoding: str) -> Any | None:
+        if self.overflowed != self._overflow_seen:
+            n, self._overflow_seen = self.overflowed - self._overflow_seen, self.overflowed
+            self.bus.errors[(self.topic.name, "overflow")] += n - 1     # report_error counts one more
+            self.bus.report_error(self.topic.name, "overflow",
+                                  f"{self.topic.name}: inbox full ({self._inbox.maxlen}); {n} oldest dropped")
         try:
             msg = decode(self.topic, payload, encoding)
         except DecodeError as exc:
@@ -153,10 +166,10 @@ class Subscription:
 
     async def next(self, timeout: float | None = None) -> Any:
         """The next message (waits). Raises TimeoutError."""
-        async def _one():
+        async with asyncio.timeout(timeout):
             async for msg in self:
                 return msg
-        return await asyncio.wait_for(_one(), timeout)
+        return None      # closed
 
     def drain(self) -> list[Any]:
         """Everything queued now, decoded, without waiting."""
@@ -220,6 +233,7 @@ class Bus:
         self._pubs: dict[tuple[str, str], Publisher] = {}
         self._others: list[Any] = []
         self.errors: collections.Counter = collections.Counter()
+        self.clock_rebases: collections.Counter = collections.Counter()
         self._logged: set[tuple[str, str]] = set()
         self._err_times: collections.deque = collections.deque(maxlen=20)
         self._closed = False
@@ -244,7 +258,7 @@ class Bus:
     def subscribe(self, topic: T.Topic, robot: str | None = None, latest_only: bool | None = None) -> Subscription:
         if latest_only is None:
             latest_only = not topic.reliable
-        sub = Subscription(self, topic, robot or self.robot, maxlen=1 if latest_only else None)
+        sub = Subscription(self, topic, robot or self.robot, maxlen=1 if latest_only else RELIABLE_INBOX)
         self._subs.append(sub)
         return sub
 
@@ -324,6 +338,24 @@ class Bus:
         except Exception as exc:
             log.debug("could not publish error: %s", exc)
 
+    def boundary(self, source: str, node: str = "") -> _Boundary:
+        """``with bus.boundary(topic, node):`` around the handling of one message: a value that
+        passed the schema but fails deeper (a core's ValueError, an overflow, a bad index) is
+        reported on `errors`, counted per (source, exception kind), logged once per kind with its
+        traceback, and swallowed, so the node's loop serves the next message."""
+        return _Boundary(self, source, node)
+
+    def stats(self) -> m.Stats:
+        """The rejection and clock counts, as the stats queryable answers them."""
+        rejected: dict[str, dict[str, int]] = {}
+        for (source, kind), n in self.errors.items():
+            rejected.setdefault(source[:m.MAX_ID], {})[kind[:m.MAX_LABEL]] = min(n, 2**31 - 1)
+        return m.Stats(stamp=time.monotonic(), rejected=rejected,
+                       clock_rebases={k[:m.MAX_ID]: min(n, 2**31 - 1) for k, n in self.clock_rebases.items()})
+
+    def serve_stats(self) -> None:
+        self.queryable(T.STATS, lambda params: self.stats())
+
     async def close(self) -> None:
         if self._closed:
             return
@@ -338,6 +370,33 @@ class Bus:
         for p in self._pubs.values():
             p.close()
         await asyncio.to_thread(self.session.close)
+
+
+# What a core raises for a value it cannot use; anything else (TypeError, AttributeError, ...) is a
+# bug in navd and still ends the daemon, so systemd restarts it and the bug is seen.
+BOUNDARY_ERRORS: tuple[type[BaseException], ...] = (ValueError, ArithmeticError, IndexError)
+
+
+class _Boundary:
+    __slots__ = ("bus", "source", "node")
+
+    def __init__(self, bus: Bus, source: str, node: str):
+        self.bus, self.source, self.node = bus, source, node
+
+    def __enter__(self) -> _Boundary:
+        return self
+
+    def __exit__(self, tp, exc, tb) -> bool:
+        if exc is None or not isinstance(exc, BOUNDARY_ERRORS):
+            return False
+        kind = tp.__name__
+        if (self.source, kind) not in self.bus._logged:
+            log.error("%s: one %s message failed with %s (the node goes on; logged once per kind)",
+                      self.node or "node", self.source, kind, exc_info=exc)
+            self.bus._logged.add((self.source, kind))
+        where = f"{self.node}: " if self.node else ""
+        self.bus.report_error(self.source, kind, f"{where}{kind}: {exc}")
+        return True
 
 
 def loopback_endpoint() -> str:

@@ -139,32 +139,36 @@ class AvoiderNode:
         self.bus.declare_alive(self.name)
         started.set()
         async for scan in scans:
-            if self.known_walls is not None:
-                self._follow_map(geometry, updates)
-            else:
-                updates.drain(), geometry.drain()
-            odom = odoms.latest()
-            target = targets.latest()
-            pose = (odom.x, odom.y, odom.theta) if odom is not None else None
-            ranges, angs = recentre(scan.ranges, angles(scan), self.laser_offset)   # about the robot's centre
-            if self.controller is not None:
-                # The trajectory controller only commands arcs along which the true body can brake to
-                # a stop before any reading: it is its own guard. The straight-corridor guard (wider
-                # than the body, blind to curvature) would stop it in every gap it threads.
-                self._take_paths(paths)
-                pub.put(self._trajectory(scan, odom, target, ranges, angs, math.inf))
-                continue
-            v_limit = guard.limit(ranges, angs, self.robot_radius, self.guard_cfg)   # every reading counts
-            if pose is not None and target is not None:
-                wp = to_robot_frame(pose, target.x, target.y)
-            else:
-                wp = (1.0, 0.0)        # no goal: straight ahead
-            if self.known_walls is not None and pose is not None:
-                expected = self.known_walls.expected(pose, ranges, angs)
-                expected &= ~guard.in_way(ranges, angs, self.robot_radius, self.guard_cfg, self.avoider.cfg.v_max)
-                ranges = np.where(expected, np.inf, ranges)
-            r = self.avoider(ranges, angs, wp)
-            pub.put(m.Avoidance(stamp=scan.stamp, v=float(r.v), w=float(r.w), active=bool(r.active),
-                                nearest=float(r.nearest), v_limit=v_limit,
-                                rules=[m.Rule(distance=f.distance, angle=f.angle, speed=f.speed, turn=f.turn,
-                                              strength=float(f.strength)) for f in r.rules[:8]]))
+            with self.bus.boundary(T.SCAN.name, self.name):
+                self._scan(scan, odoms, targets, pub, angles, geometry, updates, paths)
+
+    def _scan(self, scan: m.Scan, odoms, targets, pub, angles: AngleCache, geometry, updates, paths) -> None:
+        if self.known_walls is not None:
+            self._follow_map(geometry, updates)
+        else:
+            updates.drain(), geometry.drain()
+        odom = odoms.latest()
+        target = targets.latest()
+        pose = (odom.x, odom.y, odom.theta) if odom is not None else None
+        ranges, angs = recentre(scan.ranges, angles(scan), self.laser_offset)   # about the robot's centre
+        if self.controller is not None:
+            # The trajectory controller only commands arcs along which the true body can brake to
+            # a stop before any reading: it is its own guard. The straight-corridor guard (wider
+            # than the body, blind to curvature) would stop it in every gap it threads.
+            self._take_paths(paths)
+            pub.put(self._trajectory(scan, odom, target, ranges, angs, math.inf))
+            return
+        v_limit = guard.limit(ranges, angs, self.robot_radius, self.guard_cfg)   # every reading counts
+        if pose is not None and target is not None:
+            wp = to_robot_frame(pose, target.x, target.y)
+        else:
+            wp = (1.0, 0.0)        # no goal: straight ahead
+        if self.known_walls is not None and pose is not None:
+            expected = self.known_walls.expected(pose, ranges, angs)
+            expected &= ~guard.in_way(ranges, angs, self.robot_radius, self.guard_cfg, self.avoider.cfg.v_max)
+            ranges = np.where(expected, np.inf, ranges)
+        r = self.avoider(ranges, angs, wp)
+        pub.put(m.Avoidance(stamp=scan.stamp, v=float(r.v), w=float(r.w), active=bool(r.active),
+                            nearest=float(r.nearest), v_limit=v_limit,
+                            rules=[m.Rule(distance=f.distance, angle=f.angle, speed=f.speed, turn=f.turn,
+                                          strength=float(f.strength)) for f in r.rules[:8]]))

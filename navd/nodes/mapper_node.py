@@ -7,12 +7,14 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 
 import numpy as np
 
 from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus
+from navd.clock import SourceClock
 from navd.mapper import ObjectMapper
 from navd.nodes.common import AngleCache
 from navd.scanfilter import hits_outside, laser_pose
@@ -34,10 +36,20 @@ class MapperNode:
         self.off_map_events = 0
         self.scan_period: float | None = None    # smoothed seconds between scans (for ageing on restore)
         self._last_stamp: float | None = None
+        self._clock = SourceClock("scan")
+        self._clock_logged: set[str] = set()
 
     def _regrid(self, g: m.MapGeometry) -> None:
         if g.version <= self.version:
             return
+        # only a growth that leads exactly to the announced grid (and one a snapshot can hold):
+        # a forged geometry must not make the mapper allocate terabytes
+        h, w = self.mapper.shape
+        b, l, t, r = g.grow
+        if (h + b + t, w + l + r) != (g.height, g.width) or g.width * g.height > m.MAX_LAYERS \
+                or g.version != self.version + 1:
+            raise ValueError(f"map_geometry v{g.version} {g.width}x{g.height} (grow {g.grow}) does not follow "
+                             f"the mapper's v{self.version} {w}x{h}")
         self.mapper.grow(*g.grow)
         self.version = g.version
         log.info("map grown to %dx%d cells (version %d)", g.width, g.height, g.version)
@@ -50,42 +62,87 @@ class MapperNode:
         if 0.0 < dt < 10.0:                  # a restarted source or a gap says nothing of the rate
             self.scan_period = dt if self.scan_period is None else 0.95 * self.scan_period + 0.05 * dt
 
+    def _time(self, stamp: float) -> float:
+        """The scan's stamp on the daemon's timeline, so a restarted sensor does not stop ageing and
+        one stamp far ahead does not age every object away."""
+        r = self._clock.map(stamp, time.monotonic())
+        if r.event in ("restart", "jump"):
+            self.bus.clock_rebases[f"{self.name}/{T.SCAN.name}"] += 1
+            if r.event not in self._clock_logged:
+                self._clock_logged.add(r.event)
+                log.warning("scan clock %s at stamp %.3f: re-based", "went back" if r.event == "restart"
+                            else "jumped ahead", stamp)
+        return r.time
+
     async def run(self, started: asyncio.Event) -> None:
         scans = self.bus.subscribe(T.SCAN)
         odoms = self.bus.subscribe(self.pose_topic)
         geometry = self.bus.subscribe(T.MAP_GEOMETRY)
         requests = self.bus.subscribe(T.PLAN_REQUEST)
-        pub = self.bus.publisher(T.MAP_UPDATE)
-        angles = AngleCache()
+        self._pub = self.bus.publisher(T.MAP_UPDATE)
+        self._angles = AngleCache()
         self.bus.declare_alive(self.name)
         started.set()
-        async for scan in scans:
-            for g in geometry.drain():
-                self._regrid(g)
-            self._track_period(scan.stamp)
-            for req in requests.drain():
-                if req.reason == "clear":   # the navigator's recovery: forget what is near the robot
-                    upd = self.mapper.clear_near(req.start_x, req.start_y, self.clear_radius)
-                    log.info("recovery: %d object cells near (%.2f, %.2f) forgotten", len(upd.removed),
-                             req.start_x, req.start_y)
-                    if len(upd.removed):
-                        pub.put(m.MapUpdate(stamp=scan.stamp, version=self.version, added=[],
-                                            removed=[tuple(c) for c in upd.removed.tolist()]))
-            odom = odoms.latest()
-            if odom is None:
-                continue
-            pose = laser_pose((odom.x, odom.y, odom.theta), self.laser_offset)
-            ranges = np.asarray(scan.ranges, dtype=np.float64)
-            upd = self.mapper.update(pose, ranges, angles(scan), scan.range_max, scan.stamp)
-            box = None
-            if upd.off_map_hits:
-                if self.off_map_events == 0:
-                    log.warning("laser hits beyond the map edge (robot near or outside the map)")
-                self.off_map_events += 1
-                mp = self.mapper
-                box = hits_outside(pose, ranges, angles(scan), scan.range_max, mp.origin, mp.resolution, mp.shape)
-            if len(upd.added) or len(upd.removed) or box is not None:
-                pub.put(m.MapUpdate(stamp=scan.stamp, version=self.version,
-                                    added=[tuple(c) for c in upd.added.tolist()],
-                                    removed=[tuple(c) for c in upd.removed.tolist()],
-                                    off_map_hits=int(upd.off_map_hits), off_map_box=box))
+
+        async def regrid():
+            # its own loop, not drained between scans: with no valid scan coming a reliable inbox
+            # would otherwise only grow
+            async for g in geometry:
+                with self.bus.boundary(T.MAP_GEOMETRY.name, self.name):
+                    self._regrid(g)
+
+        async def serve_scans():
+            async for scan in scans:
+                for g in geometry.drain():     # a growth announced just before this scan comes first
+                    with self.bus.boundary(T.MAP_GEOMETRY.name, self.name):
+                        self._regrid(g)
+                self._track_period(scan.stamp)
+                for req in requests.drain():
+                    if req.reason == "clear":   # the navigator's recovery: forget what is near the robot
+                        with self.bus.boundary(T.PLAN_REQUEST.name, self.name):
+                            self._clear(req, scan.stamp)
+                with self.bus.boundary(T.SCAN.name, self.name):
+                    self._scan(scan, odoms)
+
+        async with asyncio.TaskGroup() as tg:
+            tg.create_task(regrid())
+            tg.create_task(serve_scans())
+
+    def _clear(self, req: m.PlanRequest, stamp: float) -> None:
+        upd = self.mapper.clear_near(req.start_x, req.start_y, self.clear_radius)
+        log.info("recovery: %d object cells near (%.2f, %.2f) forgotten", len(upd.removed), req.start_x, req.start_y)
+        removed = upd.removed.tolist()
+        for i in range(0, len(removed), m.MAX_POINTS):
+            self._pub.put(m.MapUpdate(stamp=self._time(stamp), version=self.version, added=[],
+                                      removed=[tuple(c) for c in removed[i:i + m.MAX_POINTS]]))
+
+    def _scan(self, scan: m.Scan, odoms) -> None:
+        odom = odoms.latest()
+        if odom is None:
+            return
+        now = self._time(scan.stamp)
+        angles = self._angles
+        pose = laser_pose((odom.x, odom.y, odom.theta), self.laser_offset)
+        ranges = np.asarray(scan.ranges, dtype=np.float64)
+        upd = self.mapper.update(pose, ranges, angles(scan), scan.range_max, now)
+        box = None
+        if upd.off_map_hits:
+            if self.off_map_events == 0:
+                log.warning("laser hits beyond the map edge (robot near or outside the map)")
+            self.off_map_events += 1
+            mp = self.mapper
+            box = hits_outside(pose, ranges, angles(scan), scan.range_max, mp.origin, mp.resolution, mp.shape)
+        if box is not None:
+            # the schema bounds the world; the planner can grow at most that far anyway
+            wb = m.WORLD_BOUND
+            box = tuple(min(wb, max(-wb, v)) for v in box)
+        if len(upd.added) or len(upd.removed) or box is not None:
+            # in pieces the schema accepts (ageing may free a great many cells at once)
+            n = m.MAX_POINTS
+            added, removed = upd.added.tolist(), upd.removed.tolist()
+            for i in range(0, max(len(added), len(removed), 1), n):
+                self._pub.put(m.MapUpdate(stamp=now, version=self.version,
+                                          added=[tuple(c) for c in added[i:i + n]],
+                                          removed=[tuple(c) for c in removed[i:i + n]],
+                                          off_map_hits=int(upd.off_map_hits) if i == 0 else 0,
+                                          off_map_box=box if i == 0 else None))

@@ -343,7 +343,7 @@ def test_controller_section_defaults_and_derived_geometry():
     assert cfg.controller.kind == "dwa"
     tc = cfg.controller.trajectory_config(cfg.robot.radius, cfg.robot.safety)
     assert (tc.radius, tc.safety, tc.v_max, tc.a_max) == (0.33, 0.03, 2.0, 2.0)
-    assert C.from_dict({}).controller.kind == "fuzzy"
+    assert C.from_dict({}).controller.kind == "dwa"          # the default, from the benchmark
     default = C.from_dict({}).controller.trajectory_config(0.275, 0.07)
     assert default == TrajectoryConfig()
 

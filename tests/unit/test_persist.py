@@ -188,7 +188,8 @@ def test_keeper_restores_grown_map_objects_cspace_and_goal(tmp_path):
     k1, core, om, mn, navn = _daemon(prior, tmp_path)
     for pads in ((0, 5, 0, 0), (3, 0, 0, 2)):          # two growths while running, as the planner does
         core.grow(*pads)
-        mn._regrid(type("G", (), {"version": core.version, "grow": pads, "width": 0, "height": 0})())
+        g = core.grid
+        mn._regrid(type("G", (), {"version": core.version, "grow": pads, "width": g.width, "height": g.height})())
     ang = np.linspace(-1.5, 1.5, 91)
     for k in range(10):
         om.update((2.0, 2.0, 0.0), np.full(91, 1.0), ang, 8.0, float(k))
