@@ -431,7 +431,6 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     t_stop = max(u_hi / a_max, w_max / alpha_max)
     reach = max(u_hi * horizon, u_hi * dt + 0.5 * u_hi * t_stop) + radius + max(safety, slow_clear)
     n, nearest = _points(ranges, angles, range_max, obs, reach, buf)
-    m = buf.shape[1]
     xs = buf[0, :n]
     ys = buf[1, :n]
     qs = buf[2, :n]
