@@ -113,6 +113,7 @@ class ControllerSection(Section, frozen=True, kw_only=True):
     w_heading: float = _TC.w_heading    # end heading's error,
     w_clearance: float = _TC.w_clearance  # clearance (saturating at robot.safety),
     w_speed: float = _TC.w_speed        # speed
+    contact_margin: float = _TC.contact_margin  # m kept from every point, [0, 0.1]
 
     def trajectory_config(self, radius: float, safety: float) -> TrajectoryConfig:
         kw = {k: getattr(self, k) for k in self.__struct_fields__ if k != "kind"}

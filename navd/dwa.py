@@ -27,11 +27,13 @@ farther than radius + max(safety, slow_clearance) from the circle is dismissed a
 root, in a first pass that is branch-free so the compiler vectorises it, and an arc stops at its
 first touching point.
 
-A trajectory is **admissible** when nothing lies inside the disc now and the disc touches nothing
-along the longer of the horizon arc and the stopping distance v*dt + v*t_stop/2 of a command held
+A trajectory is **admissible** when nothing lies inside the disc now and the disc, grown by
+``contact_margin`` (a few mm: readings sample surfaces, which bulge nearer between two readings),
+touches nothing along the longer of the horizon arc and the stopping distance v*dt + v*t_stop/2 of a command held
 for one period and then braked along the same arc (t_stop = max(v / a_max, |w| / alpha_max)). A
 clear horizon is the stricter test for the paper's robot; braking binds for a fast robot with a
-short horizon. The laser sees only ahead: the map's points (``obstacles``) cover the sides.
+short horizon. A point already inside the margin only must not come nearer, so the margin never
+traps the robot. The laser sees only ahead: the map's points (``obstacles``) cover the sides.
 
 Admissible trajectories are scored (higher is better) on the end point of their horizon arc:
 
@@ -40,8 +42,10 @@ Admissible trajectories are scored (higher is better) on the end point of their 
   of v_max * horizon_s;
 * path distance: the end point's distance from the path, in units of the radius;
 * heading: the end heading's difference from the path's direction there, in units of pi;
-* clearance: the arc's clearance (distance minus radius) saturating at ``safety``: among gaps wider
-  than the body it prefers the middle, but a gap only a little wider than the body still scores;
+* clearance: the arc's clearance (distance minus radius) saturating at ``safety``, counted against
+  the best clearance among the arcs of the same speed: it picks the turn rate that keeps to the
+  middle of a gap, but never makes standing still beat entering a gap only a little wider than
+  the body (every arc into it loses clearance; at low speed no progress would outweigh that);
 * speed: v / v_max.
 
 A speed cap comes from the clearance, so the robot slows where it is tight: v_max at
@@ -113,6 +117,7 @@ class TrajectoryConfig:
     w_heading: float = 0.3         # weight of the end heading's error (per pi)
     w_clearance: float = 0.3       # weight of clearance (per safety, saturating)
     w_speed: float = 0.2           # weight of speed (per v_max)
+    contact_margin: float = 0.005  # m: hard gap kept to points (readings sample surfaces, which bulge between them)
 
     def __post_init__(self) -> None:
         def num(name: str) -> float:
@@ -130,6 +135,8 @@ class TrajectoryConfig:
                 raise TrajectoryConfigError(name, f"must be >= 0, got {getattr(self, name)!r}")
         if not -self.v_max <= num("v_min") <= 0:
             raise TrajectoryConfigError("v_min", f"must be in [-v_max, 0], got {self.v_min!r}")
+        if not 0 <= num("contact_margin") <= 0.1:
+            raise TrajectoryConfigError("contact_margin", f"must be in [0, 0.1] m, got {self.contact_margin!r}")
         if not 0 < num("narrow_speed") <= 1:
             raise TrajectoryConfigError("narrow_speed", f"must be a fraction in (0, 1], got {self.narrow_speed!r}")
         if self.horizon_s < self.dt:
@@ -222,12 +229,13 @@ def _on_span(ux, uy, x, phi, length, k):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, sat, scratch):
+def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, hard, sat, scratch):
     """(admissible, clearance) of the forward arc (v > 0, w) for points (xs, ys), q = r^2.
 
-    Admissible: no point within radius of the arc's first ``need`` metres (first contact lies beyond
-    need). Clearance: distance minus radius along the first ``length`` <= need metres, exact below
-    sat and capped at sat; points farther than radius + sat from the arc's circle are skipped.
+    Admissible: no point within radius + hard of the arc's first ``need`` metres, except that a
+    point already that near only must not come nearer. Clearance: distance minus radius along the
+    first ``length`` <= need metres, exact below sat (>= hard) and capped at sat; points farther
+    than radius + sat from the arc's circle are skipped.
     """
     k = w / v
     if abs(k) < _K_STRAIGHT:
@@ -248,13 +256,13 @@ def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, sat, scratch):
     phi_l = ak * length
     phi_n = ak * need
     tail = need > length
-    far = radius + sat
-    clear_d = far  # centre-to-point distance, capped at radius + sat
+    rh = radius + hard
+    clear_d = radius + sat  # centre-to-point distance, capped at radius + sat
     for i in range(n):
         d = scratch[i]
         # the circle's distance bounds the arc's from below: a point no nearer than the nearest
-        # found so far changes nothing (contact is below radius <= clear_d), except on the tail
-        if d >= clear_d and (not tail or d >= radius):
+        # found so far changes nothing (contact is below rh <= clear_d), except on the tail
+        if d >= clear_d and (not tail or d >= rh):
             continue
         x = xs[i]
         y = ys[i]
@@ -266,11 +274,13 @@ def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, sat, scratch):
             dist = min(rs[i], math.hypot(x - ex, y - ey))
         if dist < clear_d:
             clear_d = dist
-        if dist < radius:
+        # the margin must not trap the robot: a point already inside it must only not come nearer
+        lim = min(rh, rs[i] - 1e-7)
+        if dist < lim:
             return False, dist - radius
-        if tail and d < radius:
+        if tail and d < lim:
             # the stopping tail beyond the horizon must be free too
-            if _on_span(ux, uy, x, phi_n, need, k) or math.hypot(x - nx, y - ny) < radius:
+            if _on_span(ux, uy, x, phi_n, need, k) or math.hypot(x - nx, y - ny) < lim:
                 return False, clear_d - radius
     return True, clear_d - radius
 
@@ -305,7 +315,7 @@ def _path_terms(ex, ey, eth, pts, dirs):
 # function's dispatch cost grows with its argument count).
 _PAR = ("radius", "safety", "v_max", "w_max", "a_max", "alpha_max", "v_min", "dt", "horizon_s", "n_v",
         "n_w", "lookahead", "narrow_speed", "slow_clearance", "range_max", "w_progress", "w_path",
-        "w_heading", "w_clearance", "w_speed")
+        "w_heading", "w_clearance", "w_speed", "contact_margin")
 
 
 @njit(cache=True, nogil=True)
@@ -421,6 +431,7 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     wh = par[17]
     wc = par[18]
     wsp = par[19]
+    hard = par[20]
 
     pts, dirs, cx, cy, remaining = _path_prep(path, v_max, horizon, lookahead, radius, goal_dist)
     v_goal = math.sqrt(a_max * max(remaining, 0.0))  # stops at the goal braking with a_max / 2
@@ -429,7 +440,9 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
 
     u_hi = max(abs(vs[0]), abs(vs[nv - 1]))
     t_stop = max(u_hi / a_max, w_max / alpha_max)
-    reach = max(u_hi * horizon, u_hi * dt + 0.5 * u_hi * t_stop) + radius + max(safety, slow_clear)
+    # clearance matters up to the largest of the score's saturation, the speed cap's ramp and the margin
+    sat = max(safety, slow_clear, hard)
+    reach = max(u_hi * horizon, u_hi * dt + 0.5 * u_hi * t_stop) + radius + sat
     n, nearest = _points(ranges, angles, range_max, obs, reach, buf)
     xs = buf[0, :n]
     ys = buf[1, :n]
@@ -447,13 +460,10 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
 
     d0 = math.hypot(cx, cy)
     unit = max(v_max * horizon, 1e-9)
-    # clearance matters up to the larger of the score's saturation and the speed cap's ramp
-    sat = max(safety, slow_clear)
     n_adm = 0
     n_fwd = 0
-    best = -np.inf
-    bv = 0.0
-    bw = 0.0
+    base = np.full((nv, nw), -np.inf)  # score without the clearance term
+    ccs = np.zeros((nv, nw))
     for iv in range(nv):
         v = vs[iv]
         for iw in range(nw):
@@ -474,7 +484,7 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
                 length = u * horizon
                 t_stop = max(u / a_max, abs(w) / alpha_max)
                 need = max(length, u * dt + 0.5 * u * t_stop)
-                ok, c = _arc(px, ys, qs, rs, n, u, wf, length, need, radius, sat, scratch)
+                ok, c = _arc(px, ys, qs, rs, n, u, wf, length, need, radius, hard, sat, scratch)
                 if not ok:
                     continue
                 if abs(w) * horizon > 1e-9:
@@ -492,12 +502,26 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
             cap = v_max * (narrow + (1.0 - narrow) * min(1.0, max(c, 0.0) / slow_clear)) \
                 if slow_clear > 0.0 else v_max
             over = max(0.0, abs(v) - cap)
-            sc = (wp * prog - wpa * pd / radius - wh * he / math.pi + wc * cc
-                  + wsp * v / v_max - _CAP_PENALTY * over / v_max)
+            base[iv, iw] = (wp * prog - wpa * pd / radius - wh * he / math.pi
+                            + wsp * v / v_max - _CAP_PENALTY * over / v_max)
+            ccs[iv, iw] = cc
+    # Clearance ranks the turn rates of one speed against the best clearance at that speed, so it
+    # steers toward the middle of a gap but is no reason to stop short of one: every arc into a
+    # gap loses clearance against standing still, and at low speed no progress outweighs that.
+    best = -np.inf
+    bv = 0.0
+    bw = 0.0
+    for iv in range(nv):
+        top = -np.inf
+        for iw in range(nw):
+            if base[iv, iw] > -np.inf and ccs[iv, iw] > top:
+                top = ccs[iv, iw]
+        for iw in range(nw):
+            sc = base[iv, iw] + wc * (ccs[iv, iw] - top)
             if sc > best:
                 best = sc
-                bv = v
-                bw = w
+                bv = vs[iv]
+                bw = ws[iw]
     if n_fwd == 0 or (bv == 0.0 and bw == 0.0):
         if inside:
             return 0.0, 0.0, 2, nearest, nearest - radius, n_adm
@@ -514,7 +538,7 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     else:
         u = abs(bv)
         _, c = _arc(xs if bv > 0.0 else mx, ys, qs, rs, n, u, bw if bv > 0.0 else -bw, u * horizon, u * horizon,
-                    radius, np.inf, scratch)
+                    radius, hard, np.inf, scratch)
     return bv, bw, 0, nearest, c, n_adm
 
 
