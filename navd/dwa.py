@@ -444,18 +444,25 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     sat = max(safety, slow_clear, hard)
     reach = max(u_hi * horizon, u_hi * dt + 0.5 * u_hi * t_stop) + radius + sat
     n, nearest = _points(ranges, angles, range_max, obs, reach, buf)
-    xs = buf[0, :n]
-    ys = buf[1, :n]
-    qs = buf[2, :n]
-    mx = buf[3, :n]  # mirrored x, for reversing
-    rs = buf[4, :n]
+    # Nearest points first: a touching arc is rejected sooner, and the clearance found early lets
+    # later points be skipped on their circle distance alone.
+    q0 = buf[0, :n] * buf[0, :n] + buf[1, :n] * buf[1, :n]
+    order = np.argsort(q0)
+    xs = buf[2, :n]
+    ys = buf[3, :n]
+    qs = buf[4, :n]
+    mx = buf[5, :n]  # mirrored x, for reversing
+    rs = buf[6, :n]
     r2 = radius * radius
     inside = False
-    for i in range(n):
-        qs[i] = xs[i] * xs[i] + ys[i] * ys[i]
-        rs[i] = math.sqrt(qs[i])
-        mx[i] = -xs[i]
-        if qs[i] < r2:
+    for j in range(n):
+        i = order[j]
+        xs[j] = buf[0, i]
+        ys[j] = buf[1, i]
+        qs[j] = q0[i]
+        rs[j] = math.sqrt(q0[i])
+        mx[j] = -xs[j]
+        if qs[j] < r2:
             inside = True
 
     d0 = math.hypot(cx, cy)
@@ -553,7 +560,7 @@ class TrajectoryController:
             raise TypeError(f"cfg must be a TrajectoryConfig, got {type(cfg).__name__}")
         self.cfg = cfg
         self._par = np.array([float(getattr(cfg, k)) for k in _PAR])
-        self._buf = np.empty((5, 0))
+        self._buf = np.empty((7, 0))
         self._scratch = np.empty(0)
         self._vs = np.empty(cfg.n_v)
         self._ws = np.empty(cfg.n_w)
@@ -603,7 +610,7 @@ class TrajectoryController:
             raise TrajectoryInputError(f"goal_dist must be >= 0 or None, got {goal_dist!r}")
         m = r.shape[0] + obs.shape[0]
         if self._buf.shape[1] < m:
-            self._buf = np.empty((5, m))
+            self._buf = np.empty((7, m))
             self._scratch = np.empty(m)
         v, w, code, nearest, clearance, n_adm = _control(r, a, obs, p, v0, w0, g, self._par, self._buf,
                                                          self._scratch, self._vs, self._ws)
