@@ -56,14 +56,16 @@ a_max instead of finding none.
 If no admissible trajectory moves forward, the result has ``ok`` False, v = 0 (a stop, even when
 the window could not reach it in one period) and a rotation toward the carrot when turning in place
 is safe for a disc (nothing inside the body), else w = 0; the navigator's recovery acts on it.
-The same holds when standing still scores best (reason "stalled"): a path that runs into a wall
-ends with the robot parked about ``safety`` from it, and a robot that stands still must not look
-as if it were making its way. A turn on the spot that scores best (the path lies behind) is ok.
+The same holds when standing still scores best (reason "stalled"): a robot that stands still must
+not look as if it were making its way. A path that runs into a wall ends with the robot creeping
+up to ``contact_margin`` from it (each step admits a fraction of the clear distance) and then
+"blocked". A turn on the spot that scores best (the path lies behind) is ok.
 
 Laser readings come recentred on the robot (angle 0 ahead, CCW +); readings that are not finite,
 <= 0 or >= range_max are no returns and are ignored. Extra obstacle points (learned map cells)
 come as (M, 2) in the robot frame; non-finite rows are ignored. Points beyond the horizon's reach
-(the longest stopping or horizon arc plus radius + safety) cannot matter and are dropped first.
+(the longest stopping or horizon arc plus radius + max(safety, slow_clearance)) cannot matter and
+are dropped first.
 """
 from __future__ import annotations
 
@@ -115,7 +117,7 @@ class TrajectoryConfig:
     w_progress: float = 1.0        # weight of progress toward the carrot
     w_path: float = 0.4            # weight of the end point's distance from the path (per radius)
     w_heading: float = 0.3         # weight of the end heading's error (per pi)
-    w_clearance: float = 0.3       # weight of clearance (per safety, saturating)
+    w_clearance: float = 0.3       # weight of clearance (per safety, saturating; against the best at that speed)
     w_speed: float = 0.2           # weight of speed (per v_max)
     contact_margin: float = 0.005  # m: hard gap kept to points (readings sample surfaces, which bulge between them)
 
@@ -261,8 +263,8 @@ def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, hard, sat, scratch):
     for i in range(n):
         d = scratch[i]
         # the circle's distance bounds the arc's from below: a point no nearer than the nearest
-        # found so far changes nothing (contact is below rh <= clear_d), except on the tail
-        if d >= clear_d and (not tail or d >= rh):
+        # found so far, nor than radius + hard, changes nothing (on the tail either)
+        if d >= clear_d and d >= rh:
             continue
         x = xs[i]
         y = ys[i]
@@ -399,11 +401,22 @@ def _path_prep(path, v_max, horizon, lookahead, radius, goal_dist):
         pts[i, 0] = path[i0 + i, 0]
         pts[i, 1] = path[i0 + i, 1]
     dirs = np.empty(m - 1)
+    zero = np.empty(m - 1, dtype=np.bool_)
     for i in range(m - 1):
-        dirs[i] = math.atan2(pts[i + 1, 1] - pts[i, 1], pts[i + 1, 0] - pts[i, 0])
-    # a zero-length first piece (the robot sits on a vertex) takes the next piece's direction
-    if m > 2 and pts[1, 0] == pts[0, 0] and pts[1, 1] == pts[0, 1]:
-        dirs[0] = dirs[1]
+        dx = pts[i + 1, 0] - pts[i, 0]
+        dy = pts[i + 1, 1] - pts[i, 1]
+        zero[i] = dx == 0.0 and dy == 0.0
+        dirs[i] = math.atan2(dy, dx)
+    # a zero-length piece (the robot on a vertex, a repeated point) has no direction of its own:
+    # it takes the next piece's, or the previous one's at the end
+    for i in range(m - 3, -1, -1):
+        if zero[i] and not zero[i + 1]:
+            dirs[i] = dirs[i + 1]
+            zero[i] = False
+    for i in range(1, m - 1):
+        if zero[i] and not zero[i - 1]:
+            dirs[i] = dirs[i - 1]
+            zero[i] = False
     return pts, dirs, cx, cy, remaining
 
 
@@ -523,6 +536,8 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
         for iw in range(nw):
             if base[iv, iw] > -np.inf and ccs[iv, iw] > top:
                 top = ccs[iv, iw]
+        if top == -np.inf:
+            continue  # nothing admissible at this speed
         for iw in range(nw):
             sc = base[iv, iw] + wc * (ccs[iv, iw] - top)
             if sc > best:

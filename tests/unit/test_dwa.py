@@ -255,6 +255,15 @@ def test_blocked_rotates_toward_the_path_and_contact_stops():
     assert not res.ok and res.reason == "contact" and res.v == 0.0 and res.w == 0.0
 
 
+def test_repeated_path_points_keep_the_path_direction():
+    cfg = TrajectoryConfig()
+    path = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [1.0, 1.0], [1.0, 1.0], [3.0, 3.0], [3.0, 3.0]])
+    res = TrajectoryController(cfg)(np.full(361, np.inf), ANGLES, path, 0.2, 0.0)
+    assert res.ok and res.w > 0.1  # turns left toward the 45-degree path
+    same = TrajectoryController(cfg)(np.full(361, np.inf), ANGLES, np.array([[0.0, 0.0], [3.0, 3.0]]), 0.2, 0.0)
+    assert (res.v, res.w) == pytest.approx((same.v, same.w))
+
+
 def test_reverse_allowed_when_configured():
     cfg = TrajectoryConfig(v_min=-0.1)
     ctl = TrajectoryController(cfg)
