@@ -425,3 +425,40 @@ def test_barn_fast_robot_with_map_points(index):
     log = rollout(world, path, (path[0, 0], path[0, 1], heading), cfg, 400, obstacles=mapped)
     assert log["min_clear"] >= 0.0
     assert log["reached"], log["poses"][-1]
+
+
+# --- in navd-sim's world (grid walls, its laser, its acceleration-limited body) ----------------
+
+
+@pytest.mark.parametrize("door_cells", [12, 17])  # 0.60 m (2R + 5 cm) and 0.85 m
+def test_through_a_door_in_the_simulator_world(door_cells):
+    from services.sim.world import Pose, World as SimWorld
+    res_m = 0.05
+    occ = np.zeros((120, 120), bool)              # 6 m x 6 m
+    occ[:, 60:62] = True                          # a wall at x = 3.0 .. 3.1
+    mid = 60
+    occ[mid - door_cells // 2: mid - door_cells // 2 + door_cells, 60:62] = False
+    door_y = (mid - door_cells // 2 + door_cells / 2) * res_m
+    sim = SimWorld(occ, res_m, (0.0, 0.0))
+    sim.add_robot("r", Pose(1.0, door_y - 0.8, 0.6))
+    sim.add_person(4.2, door_y + 0.25)             # someone standing just past the door
+    cfg = TrajectoryConfig()
+    ctl = TrajectoryController(cfg)
+    path = np.array([[1.0, door_y - 0.8], [2.4, door_y], [3.8, door_y], [5.2, door_y]])
+    seg = np.hypot(*np.diff(path, axis=0).T)
+    s = np.concatenate(([0], np.cumsum(seg)))
+    t = np.linspace(0, s[-1], 120)
+    path = np.column_stack((np.interp(t, s, path[:, 0]), np.interp(t, s, path[:, 1])))
+    angles = np.asarray(sim.laser_angles("r"))
+    reached = False
+    for _ in range(500):
+        p = sim.true_pose("r")
+        if math.hypot(path[-1, 0] - p.x, path[-1, 1] - p.y) < 0.2:
+            reached = True
+            break
+        v_now, w_now = sim.true_velocity("r")
+        res = ctl(sim.scan("r"), angles, to_robot(path, p.x, p.y, p.theta), v_now, w_now)
+        sim.set_command("r", res.v, res.w)
+        sim.step(cfg.dt)
+    assert sim.collisions("r") == 0
+    assert reached, sim.true_pose("r")
