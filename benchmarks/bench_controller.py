@@ -1,6 +1,6 @@
 """Time per call of the trajectory-scoring local controller (navd/dwa.py), next to the fuzzy avoider.
 
-Prints the median and p99 of single calls (time.perf_counter) for
+Prints the median and p99 of single calls, wall time and the thread's CPU time, for
   * 361 readings (LMS200, 0.5 deg) and 720 readings (0.25 deg) in a cluttered scene: a corridor
     wall on the right at 0.45 m, posts ahead, a wall 1.5 m ahead-left, so many points are in reach,
   * the same with 200 learned-map obstacle points,
@@ -46,15 +46,25 @@ def scene(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     return r, a
 
 
-def timed(fn, calls: int) -> tuple[float, float]:
+def timed(fn, calls: int) -> tuple[float, float, float, float]:
+    """(median, p99) of wall time and of this thread's CPU time per call, in us. On a shared machine
+    the wall figures include time the scheduler gave to other work; the CPU figures do not."""
     for _ in range(min(200, calls // 5)):
         fn()
     ts = np.empty(calls)
+    cs = np.empty(calls)
     for i in range(calls):
-        t0 = time.perf_counter()
+        c0 = time.thread_time_ns()
+        t0 = time.perf_counter_ns()
         fn()
-        ts[i] = time.perf_counter() - t0
-    return float(np.median(ts) * 1e6), float(np.percentile(ts, 99) * 1e6)
+        ts[i] = time.perf_counter_ns() - t0
+        cs[i] = time.thread_time_ns() - c0
+    return (float(np.median(ts) / 1e3), float(np.percentile(ts, 99) / 1e3),
+            float(np.median(cs) / 1e3), float(np.percentile(cs, 99) / 1e3))
+
+
+def row(name: str, t: tuple[float, float, float, float]) -> None:
+    print(f"{name:52s} {t[0]:8.1f} {t[1]:8.1f} {t[2]:8.1f} {t[3]:8.1f}")
 
 
 def main() -> None:
@@ -70,22 +80,20 @@ def main() -> None:
     robots = {"paper robot": (TrajectoryConfig(), 0.25, 0.1),
               "fast robot": (TrajectoryConfig(radius=0.33, safety=0.03, v_max=2.0, w_max=3.0, a_max=2.0,
                                               alpha_max=6.0, horizon_s=0.6), 0.8, 0.3)}
-    print(f"{'case':52s} {'median':>9s} {'p99':>9s}")
+    print(f"{'case':52s} {'wall us':>8s} {'p99':>8s} {'cpu us':>8s} {'p99':>8s}")
     for name, (cfg, v0, w0) in robots.items():
         ctl = TrajectoryController(cfg)
         for n in (361, 720):
             r, a = scene(n, rng)
             res = ctl(r, a, path, v0, w0)
-            med, p99 = timed(lambda: ctl(r, a, path, v0, w0), args.calls)
-            print(f"dwa, {name}, {n} readings ({res.n_admissible} admissible)".ljust(52)
-                  + f" {med:7.1f}us {p99:7.1f}us")
-            med, p99 = timed(lambda: ctl(r, a, path, v0, w0, obstacles=obs), args.calls)
-            print(f"dwa, {name}, {n} readings + {len(obs)} map points".ljust(52) + f" {med:7.1f}us {p99:7.1f}us")
+            row(f"dwa, {name}, {n} readings ({res.n_admissible} admissible)",
+                timed(lambda: ctl(r, a, path, v0, w0), args.calls))
+            row(f"dwa, {name}, {n} readings + {len(obs)} map points",
+                timed(lambda: ctl(r, a, path, v0, w0, obstacles=obs), args.calls))
     av = Avoider()
     r, a = scene(361, rng)
-    med, p99 = timed(lambda: av(r, a, (1.0, 0.3)), args.calls)
-    print("fuzzy avoider, 361 readings (for scale)".ljust(52) + f" {med:7.1f}us {p99:7.1f}us")
-    print("(single calls, time.perf_counter; shared CPU: indicative)")
+    row("fuzzy avoider, 361 readings (for scale)", timed(lambda: av(r, a, (1.0, 0.3)), args.calls))
+    print("(single calls: wall = perf_counter, cpu = thread_time; shared CPU: indicative)")
 
 
 if __name__ == "__main__":

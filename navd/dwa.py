@@ -104,7 +104,7 @@ class TrajectoryConfig:
     v_max: float = 0.3             # m/s (the paper's simulation speed)
     w_max: float = 1.0             # rad/s
     a_max: float = 0.3             # m/s^2: the Pioneer 2DX's braking/acceleration
-    alpha_max: float = 1.75        # rad/s^2 (~100 deg/s^2, P2OS default)
+    alpha_max: float = 1.745       # rad/s^2 (100 deg/s^2, the P2OS default, as navd-sim's body)
     v_min: float = 0.0             # m/s: <= 0; a negative value allows reversing that slowly
     dt: float = 0.1                # s: control period (one scan)
     horizon_s: float = 1.5         # s each (v, w) is held in the rollout
