@@ -27,11 +27,13 @@ farther than radius + max(safety, slow_clearance) from the circle is dismissed a
 root, in a first pass that is branch-free so the compiler vectorises it, and an arc stops at its
 first touching point.
 
-A trajectory is **admissible** when nothing lies inside the disc now and the disc touches nothing
-along the longer of the horizon arc and the stopping distance v*dt + v*t_stop/2 of a command held
+A trajectory is **admissible** when nothing lies inside the disc now and the disc, grown by
+``contact_margin`` (a few mm: readings sample surfaces, which bulge nearer between two readings),
+touches nothing along the longer of the horizon arc and the stopping distance v*dt + v*t_stop/2 of a command held
 for one period and then braked along the same arc (t_stop = max(v / a_max, |w| / alpha_max)). A
 clear horizon is the stricter test for the paper's robot; braking binds for a fast robot with a
-short horizon. The laser sees only ahead: the map's points (``obstacles``) cover the sides.
+short horizon. A point already inside the margin only must not come nearer, so the margin never
+traps the robot. The laser sees only ahead: the map's points (``obstacles``) cover the sides.
 
 Admissible trajectories are scored (higher is better) on the end point of their horizon arc:
 
@@ -40,8 +42,10 @@ Admissible trajectories are scored (higher is better) on the end point of their 
   of v_max * horizon_s;
 * path distance: the end point's distance from the path, in units of the radius;
 * heading: the end heading's difference from the path's direction there, in units of pi;
-* clearance: the arc's clearance (distance minus radius) saturating at ``safety``: among gaps wider
-  than the body it prefers the middle, but a gap only a little wider than the body still scores;
+* clearance: the arc's clearance (distance minus radius) saturating at ``safety``, counted against
+  the best clearance among the arcs of the same speed: it picks the turn rate that keeps to the
+  middle of a gap, but never makes standing still beat entering a gap only a little wider than
+  the body (every arc into it loses clearance; at low speed no progress would outweigh that);
 * speed: v / v_max.
 
 A speed cap comes from the clearance, so the robot slows where it is tight: v_max at
@@ -52,14 +56,16 @@ a_max instead of finding none.
 If no admissible trajectory moves forward, the result has ``ok`` False, v = 0 (a stop, even when
 the window could not reach it in one period) and a rotation toward the carrot when turning in place
 is safe for a disc (nothing inside the body), else w = 0; the navigator's recovery acts on it.
-The same holds when standing still scores best (reason "stalled"): a path that runs into a wall
-ends with the robot parked about ``safety`` from it, and a robot that stands still must not look
-as if it were making its way. A turn on the spot that scores best (the path lies behind) is ok.
+The same holds when standing still scores best (reason "stalled"): a robot that stands still must
+not look as if it were making its way. A path that runs into a wall ends with the robot creeping
+up to ``contact_margin`` from it (each step admits a fraction of the clear distance) and then
+"blocked". A turn on the spot that scores best (the path lies behind) is ok.
 
 Laser readings come recentred on the robot (angle 0 ahead, CCW +); readings that are not finite,
 <= 0 or >= range_max are no returns and are ignored. Extra obstacle points (learned map cells)
 come as (M, 2) in the robot frame; non-finite rows are ignored. Points beyond the horizon's reach
-(the longest stopping or horizon arc plus radius + safety) cannot matter and are dropped first.
+(the longest stopping or horizon arc plus radius + max(safety, slow_clearance)) cannot matter and
+are dropped first.
 """
 from __future__ import annotations
 
@@ -98,7 +104,7 @@ class TrajectoryConfig:
     v_max: float = 0.3             # m/s (the paper's simulation speed)
     w_max: float = 1.0             # rad/s
     a_max: float = 0.3             # m/s^2: the Pioneer 2DX's braking/acceleration
-    alpha_max: float = 1.75        # rad/s^2 (~100 deg/s^2, P2OS default)
+    alpha_max: float = 1.745       # rad/s^2 (100 deg/s^2, the P2OS default, as navd-sim's body)
     v_min: float = 0.0             # m/s: <= 0; a negative value allows reversing that slowly
     dt: float = 0.1                # s: control period (one scan)
     horizon_s: float = 1.5         # s each (v, w) is held in the rollout
@@ -111,8 +117,9 @@ class TrajectoryConfig:
     w_progress: float = 1.0        # weight of progress toward the carrot
     w_path: float = 0.4            # weight of the end point's distance from the path (per radius)
     w_heading: float = 0.3         # weight of the end heading's error (per pi)
-    w_clearance: float = 0.3       # weight of clearance (per safety, saturating)
+    w_clearance: float = 0.3       # weight of clearance (per safety, saturating; against the best at that speed)
     w_speed: float = 0.2           # weight of speed (per v_max)
+    contact_margin: float = 0.005  # m: hard gap kept to points (readings sample surfaces, which bulge between them)
 
     def __post_init__(self) -> None:
         def num(name: str) -> float:
@@ -130,6 +137,8 @@ class TrajectoryConfig:
                 raise TrajectoryConfigError(name, f"must be >= 0, got {getattr(self, name)!r}")
         if not -self.v_max <= num("v_min") <= 0:
             raise TrajectoryConfigError("v_min", f"must be in [-v_max, 0], got {self.v_min!r}")
+        if not 0 <= num("contact_margin") <= 0.1:
+            raise TrajectoryConfigError("contact_margin", f"must be in [0, 0.1] m, got {self.contact_margin!r}")
         if not 0 < num("narrow_speed") <= 1:
             raise TrajectoryConfigError("narrow_speed", f"must be a fraction in (0, 1], got {self.narrow_speed!r}")
         if self.horizon_s < self.dt:
@@ -222,12 +231,13 @@ def _on_span(ux, uy, x, phi, length, k):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, sat, scratch):
+def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, hard, sat, scratch):
     """(admissible, clearance) of the forward arc (v > 0, w) for points (xs, ys), q = r^2.
 
-    Admissible: no point within radius of the arc's first ``need`` metres (first contact lies beyond
-    need). Clearance: distance minus radius along the first ``length`` <= need metres, exact below
-    sat and capped at sat; points farther than radius + sat from the arc's circle are skipped.
+    Admissible: no point within radius + hard of the arc's first ``need`` metres, except that a
+    point already that near only must not come nearer. Clearance: distance minus radius along the
+    first ``length`` <= need metres, exact below sat (>= hard) and capped at sat; points farther
+    than radius + sat from the arc's circle are skipped.
     """
     k = w / v
     if abs(k) < _K_STRAIGHT:
@@ -248,13 +258,13 @@ def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, sat, scratch):
     phi_l = ak * length
     phi_n = ak * need
     tail = need > length
-    far = radius + sat
-    clear_d = far  # centre-to-point distance, capped at radius + sat
+    rh = radius + hard
+    clear_d = radius + sat  # centre-to-point distance, capped at radius + sat
     for i in range(n):
         d = scratch[i]
         # the circle's distance bounds the arc's from below: a point no nearer than the nearest
-        # found so far changes nothing (contact is below radius <= clear_d), except on the tail
-        if d >= clear_d and (not tail or d >= radius):
+        # found so far, nor than radius + hard, changes nothing (on the tail either)
+        if d >= clear_d and d >= rh:
             continue
         x = xs[i]
         y = ys[i]
@@ -266,11 +276,13 @@ def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, sat, scratch):
             dist = min(rs[i], math.hypot(x - ex, y - ey))
         if dist < clear_d:
             clear_d = dist
-        if dist < radius:
+        # the margin must not trap the robot: a point already inside it must only not come nearer
+        lim = min(rh, rs[i] - 1e-7)
+        if dist < lim:
             return False, dist - radius
-        if tail and d < radius:
+        if tail and d < lim:
             # the stopping tail beyond the horizon must be free too
-            if _on_span(ux, uy, x, phi_n, need, k) or math.hypot(x - nx, y - ny) < radius:
+            if _on_span(ux, uy, x, phi_n, need, k) or math.hypot(x - nx, y - ny) < lim:
                 return False, clear_d - radius
     return True, clear_d - radius
 
@@ -305,7 +317,7 @@ def _path_terms(ex, ey, eth, pts, dirs):
 # function's dispatch cost grows with its argument count).
 _PAR = ("radius", "safety", "v_max", "w_max", "a_max", "alpha_max", "v_min", "dt", "horizon_s", "n_v",
         "n_w", "lookahead", "narrow_speed", "slow_clearance", "range_max", "w_progress", "w_path",
-        "w_heading", "w_clearance", "w_speed")
+        "w_heading", "w_clearance", "w_speed", "contact_margin")
 
 
 @njit(cache=True, nogil=True)
@@ -389,11 +401,22 @@ def _path_prep(path, v_max, horizon, lookahead, radius, goal_dist):
         pts[i, 0] = path[i0 + i, 0]
         pts[i, 1] = path[i0 + i, 1]
     dirs = np.empty(m - 1)
+    zero = np.empty(m - 1, dtype=np.bool_)
     for i in range(m - 1):
-        dirs[i] = math.atan2(pts[i + 1, 1] - pts[i, 1], pts[i + 1, 0] - pts[i, 0])
-    # a zero-length first piece (the robot sits on a vertex) takes the next piece's direction
-    if m > 2 and pts[1, 0] == pts[0, 0] and pts[1, 1] == pts[0, 1]:
-        dirs[0] = dirs[1]
+        dx = pts[i + 1, 0] - pts[i, 0]
+        dy = pts[i + 1, 1] - pts[i, 1]
+        zero[i] = dx == 0.0 and dy == 0.0
+        dirs[i] = math.atan2(dy, dx)
+    # a zero-length piece (the robot on a vertex, a repeated point) has no direction of its own:
+    # it takes the next piece's, or the previous one's at the end
+    for i in range(m - 3, -1, -1):
+        if zero[i] and not zero[i + 1]:
+            dirs[i] = dirs[i + 1]
+            zero[i] = False
+    for i in range(1, m - 1):
+        if zero[i] and not zero[i - 1]:
+            dirs[i] = dirs[i - 1]
+            zero[i] = False
     return pts, dirs, cx, cy, remaining
 
 
@@ -421,6 +444,7 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     wh = par[17]
     wc = par[18]
     wsp = par[19]
+    hard = par[20]
 
     pts, dirs, cx, cy, remaining = _path_prep(path, v_max, horizon, lookahead, radius, goal_dist)
     v_goal = math.sqrt(a_max * max(remaining, 0.0))  # stops at the goal braking with a_max / 2
@@ -429,32 +453,37 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
 
     u_hi = max(abs(vs[0]), abs(vs[nv - 1]))
     t_stop = max(u_hi / a_max, w_max / alpha_max)
-    reach = max(u_hi * horizon, u_hi * dt + 0.5 * u_hi * t_stop) + radius + max(safety, slow_clear)
+    # clearance matters up to the largest of the score's saturation, the speed cap's ramp and the margin
+    sat = max(safety, slow_clear, hard)
+    reach = max(u_hi * horizon, u_hi * dt + 0.5 * u_hi * t_stop) + radius + sat
     n, nearest = _points(ranges, angles, range_max, obs, reach, buf)
-    m = buf.shape[1]
-    xs = buf[0, :n]
-    ys = buf[1, :n]
-    qs = buf[2, :n]
-    mx = buf[3, :n]  # mirrored x, for reversing
-    rs = buf[4, :n]
+    # Nearest points first: a touching arc is rejected sooner, and the clearance found early lets
+    # later points be skipped on their circle distance alone.
+    q0 = buf[0, :n] * buf[0, :n] + buf[1, :n] * buf[1, :n]
+    order = np.argsort(q0)
+    xs = buf[2, :n]
+    ys = buf[3, :n]
+    qs = buf[4, :n]
+    mx = buf[5, :n]  # mirrored x, for reversing
+    rs = buf[6, :n]
     r2 = radius * radius
     inside = False
-    for i in range(n):
-        qs[i] = xs[i] * xs[i] + ys[i] * ys[i]
-        rs[i] = math.sqrt(qs[i])
-        mx[i] = -xs[i]
-        if qs[i] < r2:
+    for j in range(n):
+        i = order[j]
+        xs[j] = buf[0, i]
+        ys[j] = buf[1, i]
+        qs[j] = q0[i]
+        rs[j] = math.sqrt(q0[i])
+        mx[j] = -xs[j]
+        if qs[j] < r2:
             inside = True
 
     d0 = math.hypot(cx, cy)
     unit = max(v_max * horizon, 1e-9)
-    # clearance matters up to the larger of the score's saturation and the speed cap's ramp
-    sat = max(safety, slow_clear)
     n_adm = 0
     n_fwd = 0
-    best = -np.inf
-    bv = 0.0
-    bw = 0.0
+    base = np.full((nv, nw), -np.inf)  # score without the clearance term
+    ccs = np.zeros((nv, nw))
     for iv in range(nv):
         v = vs[iv]
         for iw in range(nw):
@@ -475,7 +504,7 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
                 length = u * horizon
                 t_stop = max(u / a_max, abs(w) / alpha_max)
                 need = max(length, u * dt + 0.5 * u * t_stop)
-                ok, c = _arc(px, ys, qs, rs, n, u, wf, length, need, radius, sat, scratch)
+                ok, c = _arc(px, ys, qs, rs, n, u, wf, length, need, radius, hard, sat, scratch)
                 if not ok:
                     continue
                 if abs(w) * horizon > 1e-9:
@@ -493,12 +522,28 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
             cap = v_max * (narrow + (1.0 - narrow) * min(1.0, max(c, 0.0) / slow_clear)) \
                 if slow_clear > 0.0 else v_max
             over = max(0.0, abs(v) - cap)
-            sc = (wp * prog - wpa * pd / radius - wh * he / math.pi + wc * cc
-                  + wsp * v / v_max - _CAP_PENALTY * over / v_max)
+            base[iv, iw] = (wp * prog - wpa * pd / radius - wh * he / math.pi
+                            + wsp * v / v_max - _CAP_PENALTY * over / v_max)
+            ccs[iv, iw] = cc
+    # Clearance ranks the turn rates of one speed against the best clearance at that speed, so it
+    # steers toward the middle of a gap but is no reason to stop short of one: every arc into a
+    # gap loses clearance against standing still, and at low speed no progress outweighs that.
+    best = -np.inf
+    bv = 0.0
+    bw = 0.0
+    for iv in range(nv):
+        top = -np.inf
+        for iw in range(nw):
+            if base[iv, iw] > -np.inf and ccs[iv, iw] > top:
+                top = ccs[iv, iw]
+        if top == -np.inf:
+            continue  # nothing admissible at this speed
+        for iw in range(nw):
+            sc = base[iv, iw] + wc * (ccs[iv, iw] - top)
             if sc > best:
                 best = sc
-                bv = v
-                bw = w
+                bv = vs[iv]
+                bw = ws[iw]
     if n_fwd == 0 or (bv == 0.0 and bw == 0.0):
         if inside:
             return 0.0, 0.0, 2, nearest, nearest - radius, n_adm
@@ -515,7 +560,7 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     else:
         u = abs(bv)
         _, c = _arc(xs if bv > 0.0 else mx, ys, qs, rs, n, u, bw if bv > 0.0 else -bw, u * horizon, u * horizon,
-                    radius, np.inf, scratch)
+                    radius, hard, np.inf, scratch)
     return bv, bw, 0, nearest, c, n_adm
 
 
@@ -530,7 +575,7 @@ class TrajectoryController:
             raise TypeError(f"cfg must be a TrajectoryConfig, got {type(cfg).__name__}")
         self.cfg = cfg
         self._par = np.array([float(getattr(cfg, k)) for k in _PAR])
-        self._buf = np.empty((5, 0))
+        self._buf = np.empty((7, 0))
         self._scratch = np.empty(0)
         self._vs = np.empty(cfg.n_v)
         self._ws = np.empty(cfg.n_w)
@@ -580,7 +625,7 @@ class TrajectoryController:
             raise TrajectoryInputError(f"goal_dist must be >= 0 or None, got {goal_dist!r}")
         m = r.shape[0] + obs.shape[0]
         if self._buf.shape[1] < m:
-            self._buf = np.empty((5, m))
+            self._buf = np.empty((7, m))
             self._scratch = np.empty(m)
         v, w, code, nearest, clearance, n_adm = _control(r, a, obs, p, v0, w0, g, self._par, self._buf,
                                                          self._scratch, self._vs, self._ws)
