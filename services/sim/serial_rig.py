@@ -120,3 +120,117 @@ class SerialRig:
             if dev is not None:
                 await dev.close()
         self._tmp.cleanup()
+
+
+# --------------------------------------------------------------------------------------------
+# the daemon as its own process on pty devices, for shutdown tests and benchmarks
+
+
+class _Parked:
+    """What the devices saw of one shutdown."""
+
+    def __init__(self, rc: int | None, exit_s: float, hung: bool, base_tail: list, base_ok: bool,
+                 laser_mode: int, laser_baud: int, laser_ok: bool, log_tail: str):
+        self.rc, self.exit_s, self.hung = rc, exit_s, hung
+        self.base_tail, self.base_ok = base_tail, base_ok
+        self.laser_mode, self.laser_baud, self.laser_ok = laser_mode, laser_baud, laser_ok
+        self.log_tail = log_tail
+
+    @property
+    def ok(self) -> bool:
+        return self.rc == 0 and not self.hung and self.base_ok and self.laser_ok
+
+
+class DeviceDaemon:
+    """`navd run` as a child process with both drivers on a simulated Pioneer and LMS200 (free
+    running, on ptys in this process), so that a shutdown can be watched from the devices' side:
+    what the base received last and in which mode and at which rate the laser was left."""
+
+    def __init__(self, workdir: Path, *, map_file: Path, hang_s: float = 2.0, kill_s: float = 10.0,
+                 ready_s: float = 90.0, extra: dict | None = None):
+        from services.sim.devices import FunctionLaser, KinematicBody
+        self.workdir = Path(workdir)
+        self.map_file = Path(map_file)
+        self.hang_s, self.kill_s, self.ready_s = hang_s, kill_s, ready_s
+        self.extra = extra or {}
+        self.body = KinematicBody(time.monotonic)
+        self.pioneer = SimulatedPioneer(self.body, link=self.workdir / "pioneer")
+        self.laser = SimulatedLMS200(FunctionLaser(lambda a: 3.0 + 0.0 * a), link=self.workdir / "lms200")
+        self.proc: asyncio.subprocess.Process | None = None
+        self._log = None
+
+    def config(self) -> dict:
+        from navd import config as C
+        from navd.bus import loopback_endpoint
+        base = {"robot_name": "r1",
+                "bus": {"mode": "peer", "listen": [loopback_endpoint()], "connect": [],
+                        "multicast_scouting": False},
+                "map": {"file": str(self.map_file)},
+                "drivers": {"enabled": True, "initial_pose": [1.0, 1.0, 0.0],
+                            "p2os": {"port": str(self.workdir / "pioneer")},
+                            "lms200": {"port": str(self.workdir / "lms200"), "baud": 38400}}}
+        return C.deep_merge(base, self.extra)
+
+    async def start(self) -> None:
+        import os
+        import sys
+        from navd import config as C
+        await self.pioneer.start()
+        await self.laser.start()
+        cfg_path = self.workdir / "navd.toml"
+        cfg_path.write_text(C.to_toml(self.config()))
+        self._log = open(self.workdir / "navd.log", "wb")
+        self.proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "navd.cli", "run", "--config", str(cfg_path),
+            stdout=self._log, stderr=asyncio.subprocess.STDOUT,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+
+    def log_text(self) -> str:
+        if self._log is not None:
+            self._log.flush()
+        try:
+            return (self.workdir / "navd.log").read_text(errors="replace")
+        except FileNotFoundError:
+            return ""
+
+    async def ready(self) -> None:
+        """Both drivers have finished their handshakes and the daemon said READY."""
+        end = time.monotonic() + self.ready_s
+        while not (self.pioneer.connected and self.pioneer.motors_enabled and self.laser.streaming
+                   and "navd ready" in self.log_text()):
+            if self.proc.returncode is not None:
+                raise RuntimeError(f"the daemon exited ({self.proc.returncode}) before it was ready:\n"
+                                   + self.log_text()[-2000:])
+            if time.monotonic() > end:
+                raise TimeoutError("the daemon or its drivers were not ready in time:\n" + self.log_text()[-2000:])
+            await asyncio.sleep(0.05)
+
+    async def sigterm(self) -> _Parked:
+        """SIGTERM, then wait for the exit (killing it after ``kill_s``); what the devices saw."""
+        import signal
+        from drivers.lms200.telegrams import Mode
+        t_sig = time.monotonic()
+        self.proc.send_signal(signal.SIGTERM)
+        try:
+            async with asyncio.timeout(self.kill_s):
+                await self.proc.wait()
+        except TimeoutError:
+            self.proc.kill()
+            await self.proc.wait()
+        exit_s = time.monotonic() - t_sig
+        tail = self.pioneer.commands_since(t_sig)[-4:]
+        from drivers.p2os.packets import Cmd, Command
+        want = [Command(Cmd.VEL, 0), Command(Cmd.RVEL, 0), Command(Cmd.ENABLE, 0), Command(Cmd.CLOSE)]
+        return _Parked(self.proc.returncode, exit_s, exit_s > self.hang_s, tail, tail == want,
+                       self.laser.mode, self.laser.baud,
+                       self.laser.mode == Mode.REQUEST_ONLY and self.laser.baud == 9600,
+                       self.log_text()[-1500:])
+
+    async def close(self) -> None:
+        if self.proc is not None and self.proc.returncode is None:
+            self.proc.kill()
+            await self.proc.wait()
+        for dev in (self.pioneer, self.laser):
+            await dev.close()
+        if self._log is not None:
+            self._log.close()
