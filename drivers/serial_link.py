@@ -7,12 +7,19 @@ and surfaces as :class:`LinkLost` from the next :meth:`SerialLink.receive` or
 :meth:`SerialLink.write`; the driver then closes the link and reopens a fresh one. Writes are
 synchronous and bounded by ``write_timeout`` so a stop command cannot be cut short by a
 cancellation; :meth:`SerialLink.drain` waits (bounded) for the kernel to send them.
+
+Waits use ``asyncio.timeout()``, never ``asyncio.wait_for``: on Python 3.11 ``wait_for`` can
+swallow a cancellation that meets a completing wait (CPython issue 86296), which left a
+driver's loop running after the daemon had cancelled it. The drain polls the kernel's output
+queue instead of calling ``tcdrain`` in a worker thread: a thread blocked on a wedged port would
+hold up the interpreter's exit, which no timeout on the awaiting side can bound.
 """
 
 from __future__ import annotations
 
 import asyncio
 import os
+import time
 
 import serial
 
@@ -111,8 +118,9 @@ class SerialLink:
         """Bytes received so far, waiting up to ``timeout`` for some. Raises LinkLost."""
         if not self._chunks and self.error is None:
             try:
-                await asyncio.wait_for(self._event.wait(), timeout)
-            except asyncio.TimeoutError:
+                async with asyncio.timeout(timeout):
+                    await self._event.wait()
+            except TimeoutError:
                 pass
         self._event.clear()
         if self.error is not None:
@@ -137,11 +145,16 @@ class SerialLink:
 
     async def drain(self, timeout: float) -> None:
         """Wait (bounded) until the kernel has sent what we wrote."""
-        ser = self._ser
-        if ser is None or self.error is not None:
-            return
-        fut = asyncio.get_running_loop().run_in_executor(None, ser.flush)
-        try:
-            await asyncio.wait_for(asyncio.shield(fut), timeout)
-        except (asyncio.TimeoutError, OSError, serial.SerialException):
-            pass
+        end = time.monotonic() + max(0.0, timeout)
+        while True:
+            ser = self._ser
+            if ser is None or self.error is not None:
+                return
+            try:
+                if ser.out_waiting == 0:
+                    return
+            except (OSError, serial.SerialException, AttributeError):
+                return  # no output-queue ioctl here: nothing to wait for that we can see
+            if time.monotonic() >= end:
+                return
+            await asyncio.sleep(0.005)

@@ -7,9 +7,17 @@ never returns on faults. Each session is the driver's own ``_session``; this cla
 pieces that are the same for every device: opening the link, one receive step into the
 sans-I/O protocol, the pause between attempts, and a bounded shutdown.
 
-Shutdown: the driver's ``_stop_device`` writes its stop synchronously (so a second cancellation
-cannot cut it short), the drain of those bytes is bounded by ``drain_s``, and :meth:`close`
-waits at most ``close_bound_s`` for :meth:`run` to finish.
+Shutdown, the same whether :meth:`close` ends :meth:`run` or a cancellation does: the driver's
+``_stop_device`` writes its stop synchronously (so nothing that happens afterwards can keep it
+off the wire), then ``_park`` may talk to the device a little longer (the laser confirms each
+step of going back to request mode at 9600 Bd) and the bytes are drained, all within
+``drain_s``. A timeout there, or a second cancellation, ends in ``_park_now``: the rest of the
+sequence written at once, synchronously. The link is always closed. :meth:`close` waits at most
+``close_bound_s`` for :meth:`run` to finish.
+
+Every wait is an ``asyncio.timeout()`` block: Python 3.11's ``asyncio.wait_for`` can swallow a
+cancellation that meets a completing wait (CPython issue 86296); a driver loop that lost its
+cancellation that way kept running and held the daemon's task tree open at exit.
 
 Safety timers use ``time.monotonic``; the drivers' ``clock`` is for stamps only.
 """
@@ -56,14 +64,28 @@ class SerialDriver(FaultReporter):
                     break
                 await self._pause(self.cfg.reconnect_s)
         finally:
-            # Synchronous writes: a second cancellation cannot cut the stop short.
+            await self._shut_down()
+
+    async def _shut_down(self) -> None:
+        link = self._link
+        try:
             self._stop_device()
-            link, self._link = self._link, None
             if link is not None:
                 try:
-                    await asyncio.wait_for(link.drain(self._drain_s), self._drain_s)
-                except BaseException:  # noqa: BLE001 - best effort while shutting down
-                    pass
+                    async with asyncio.timeout(self._drain_s):
+                        await self._park(link)
+                        await link.drain(self._drain_s)
+                except TimeoutError:
+                    self._park_now(link)
+                except asyncio.CancelledError:
+                    self._park_now(link)
+                    raise
+                except Exception as exc:  # noqa: BLE001 - the link is closed below regardless
+                    self._log.warning("%s: shutdown: %s", self._log_name, exc)
+                    self._park_now(link)
+        finally:
+            self._link = None
+            if link is not None:
                 link.close()
             self._running = False
             self._done.set()
@@ -76,8 +98,9 @@ class SerialDriver(FaultReporter):
             self._link.wake()
         if self._running:
             try:
-                await asyncio.wait_for(asyncio.shield(self._done.wait()), self._close_bound_s)
-            except asyncio.TimeoutError:
+                async with asyncio.timeout(self._close_bound_s):
+                    await asyncio.shield(self._done.wait())
+            except TimeoutError:
                 self._log.warning("%s: run() did not finish within the shutdown bound",
                                   self._log_name)
 
@@ -107,8 +130,9 @@ class SerialDriver(FaultReporter):
 
     async def _pause(self, seconds: float) -> None:
         try:
-            await asyncio.wait_for(self._wake.wait(), seconds)
-        except asyncio.TimeoutError:
+            async with asyncio.timeout(seconds):
+                await self._wake.wait()
+        except TimeoutError:
             pass
         self._wake.clear()
 
@@ -118,3 +142,10 @@ class SerialDriver(FaultReporter):
     def _stop_device(self) -> None:
         """Write the device's stop to ``self._link`` (if open), synchronously; never raise."""
         raise NotImplementedError
+
+    async def _park(self, link: SerialLink) -> None:
+        """After the stop: whatever the device still needs to be left in a clean state; the
+        caller bounds it. Default: nothing."""
+
+    def _park_now(self, link: SerialLink) -> None:
+        """The rest of ``_park`` written at once, synchronously (its time ran out); never raise."""

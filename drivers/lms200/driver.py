@@ -11,6 +11,10 @@ the navigator must stop the robot), ``rejected`` (the laser refused a configurat
 protocol re-initialises the laser by itself; the first scan afterwards clears the fault
 (``active`` False).
 
+Exit (``close()`` or cancellation): the laser is parked as sicktoolbox leaves it, request-only
+mode and 9600 Bd, each step confirmed by the laser's reply within ``shutdown_timeout_s`` in all
+(see ``protocol``); what is left when that bound runs out is written at once.
+
 Stamps: the time the telegram's last byte arrived minus its transmission time at the current
 baud rate, i.e. roughly when the laser finished the scan.
 """
@@ -63,6 +67,7 @@ class LMS200Config(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
     config_timeout_s: float = 15.0  # writing the configuration EEPROM is slow
     retries: int = 3  # attempts per configuration step before starting over
     reconnect_s: float = 0.5  # wait between attempts to reopen the port
+    shutdown_timeout_s: float = 0.8  # on exit: stream stop + back to 9600 Bd, each confirmed
     no_return: Literal["inf", "max"] = "inf"  # what an error code (no echo, dazzle) becomes
     tick_s: float = 0.02
 
@@ -77,7 +82,7 @@ class LMS200Config(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
                 f"lms200 variant {self.angle_range_deg} deg at {self.resolution_deg} deg is not "
                 "supported; use 180 deg at 0.5 or 1.0, or 100 deg at 0.25, 0.5 or 1.0")
         for name in ("stale_timeout_s", "probe_timeout_s", "reply_timeout_s", "mode_timeout_s",
-                     "config_timeout_s", "reconnect_s", "tick_s"):
+                     "config_timeout_s", "reconnect_s", "shutdown_timeout_s", "tick_s"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
                 raise ValueError(f"lms200.{name} must be a positive number of seconds, "
@@ -131,7 +136,8 @@ class LMS200Driver(SerialDriver):
         on_info: Callable[[LaserInfo], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        super().__init__(drain_s=0.3, close_bound_s=2.0)
+        super().__init__(drain_s=cfg.shutdown_timeout_s,
+                         close_bound_s=cfg.shutdown_timeout_s + 0.5)
         self.cfg = cfg
         self.on_scan = on_scan
         self.on_fault = on_fault
@@ -151,6 +157,7 @@ class LMS200Driver(SerialDriver):
             retries=cfg.retries,
             no_return=math.inf if cfg.no_return == "inf" else (8.183 if cfg.units == "mm"
                                                                  else 81.83),
+            park_step_s=cfg.shutdown_timeout_s / 2,
         )
         self.info: LaserInfo | None = None
         self._first_session = True
@@ -170,7 +177,23 @@ class LMS200Driver(SerialDriver):
         if link is None:
             return
         try:
+            if link.baud != self.proto.baud:
+                link.set_baud(self.proto.baud)  # cancelled between a baud step and its switch
             self.proto.stop(time.monotonic())
+            link.write(self.proto.data_to_send())
+        except LinkLost:
+            pass
+
+    async def _park(self, link) -> None:
+        # The laser's replies come at the rate the link is at: never change it here.
+        while not self.proto.parked:
+            await self._receive(link)
+            self.proto.tick(time.monotonic())
+            link.write(self.proto.data_to_send())
+
+    def _park_now(self, link) -> None:
+        try:
+            self.proto.park_now(time.monotonic())
             link.write(self.proto.data_to_send())
         except LinkLost:
             pass
@@ -199,10 +222,10 @@ class LMS200Driver(SerialDriver):
                 link.write(self.proto.data_to_send())
         except LinkLost as exc:
             self._set_fault("disconnected", f"{cfg.port}: {exc}")
-        finally:
-            if not self._closing:
-                self._link = None
-                link.close()
+        # Cancelled or closing: the link stays open for run()'s shutdown to park the laser.
+        if not self._closing:
+            self._link = None
+            link.close()
 
     def _drain_events(self) -> None:
         while True:

@@ -30,6 +30,14 @@ While streaming, no scan for ``stale_s`` emits :class:`Stale` and restarts disco
 current baud first, so a laser that comes back (re-plugged, or power-cycled to 9600) is found
 and re-initialised without the caller doing anything.
 
+Parking (:meth:`LMS200Protocol.stop`, on exit): as sicktoolbox's Uninitialize does, stop the
+stream (request-only mode) and, when the laser's rate is known and is not 9600, set it back to
+9600, so that the next program (or this one after a restart) finds a quiet laser at its power-up
+rate without a power cycle. Each step waits for its reply for at most ``park_step_s``; parking
+is best effort, so a refusal or a timeout moves on to the next step, and
+:meth:`LMS200Protocol.park_now` sends whatever is left at once when the caller's time is up.
+During discovery the laser's rate is not known and only the stream stop is sent.
+
 Angles: value i of a 180-degree scan lies at -90 deg + i * resolution, counter-clockwise from
 straight ahead (the laser sweeps right to left), so index 0 is the robot's right.
 """
@@ -48,6 +56,9 @@ import numpy as np
 from ..sansio import NEED_DATA, SansIOProtocol  # noqa: F401 - NEED_DATA is re-exported
 from . import telegrams as tg
 from .telegrams import Mode, Reply, Telegram, TelegramDecoder, TelegramError
+
+
+PARK_BAUD = 9600  # the laser's power-up rate, where every host tool looks first
 
 
 class ProtocolError(ValueError):
@@ -132,6 +143,7 @@ class State(enum.Enum):
     DISCOVER = "discover"
     CONFIGURE = "configure"
     STREAMING = "streaming"
+    PARKING = "parking"
     STOPPED = "stopped"
 
 
@@ -179,6 +191,7 @@ class LMS200Protocol(SansIOProtocol[Event]):
         idle_gap_s: float = 0.05,
         no_return: float = float("inf"),
         initial_bauds: tuple[int, ...] | None = None,
+        park_step_s: float = 0.4,
     ) -> None:
         if baud not in tg.BAUD_CODES:
             raise ProtocolError(f"LMS baud rate {baud} is not one of {sorted(tg.BAUD_CODES)}")
@@ -189,7 +202,8 @@ class LMS200Protocol(SansIOProtocol[Event]):
                 "use 180 deg at 0.5 or 1.0 deg, or 100 deg at 0.25, 0.5 or 1.0 deg"
             )
         for name, v in (("stale_s", stale_s), ("probe_timeout_s", probe_timeout_s),
-                        ("reply_timeout_s", reply_timeout_s), ("idle_gap_s", idle_gap_s)):
+                        ("reply_timeout_s", reply_timeout_s), ("idle_gap_s", idle_gap_s),
+                        ("park_step_s", park_step_s)):
             if not v > 0:
                 raise ProtocolError(f"{name} must be positive, got {v!r}")
         self.target_baud = baud
@@ -203,6 +217,7 @@ class LMS200Protocol(SansIOProtocol[Event]):
         self.config_timeout_s = config_timeout_s
         self.retries = retries
         self.no_return = no_return
+        self.park_step_s = park_step_s
         self.expected_count = tg.VARIANTS[(angle_range_deg, res_cdeg)]
         self.angle_min = -math.radians(angle_range_deg / 2.0)
         self.angle_increment = math.radians(res_cdeg / 100.0)
@@ -224,6 +239,7 @@ class LMS200Protocol(SansIOProtocol[Event]):
         self._last_scan = -math.inf
         self._stream_since = -math.inf
         self._units_rewritten = False
+        self._rate_known = False  # a telegram proved self.baud since the last discovery began
         self._initial = initial_bauds or self._default_order(first=9600)
 
     # ---- lifecycle ---------------------------------------------------------------------
@@ -247,11 +263,58 @@ class LMS200Protocol(SansIOProtocol[Event]):
         self._discover(self._default_order(first=self.baud), now)
 
     def stop(self, now: float) -> None:
-        """Stop the stream (request-only mode) and go quiet."""
+        """Park the laser (see the module docstring): request-only mode is queued now, the baud
+        change back to 9600 after its reply; keep feeding bytes and ticks until :attr:`parked`
+        (or call :meth:`park_now`)."""
+        steps = [_Step("park-stop", tg.change_mode(Mode.REQUEST_ONLY), Reply.CHANGE_MODE,
+                       self.park_step_s, 0, _mode_ok)]
+        if self._rate_known and self.baud != PARK_BAUD:
+            steps.append(_Step("park-baud", tg.change_baud(PARK_BAUD), Reply.CHANGE_MODE,
+                               self.park_step_s, 0, _mode_ok))
+        self.state = State.PARKING
+        self._steps = deque(steps[1:])
+        self._start_step(steps[0], now)
+
+    def park_now(self, now: float) -> None:
+        """Queue the rest of the parking sequence at once (the caller's time ran out)."""
+        if self.state is not State.PARKING:
+            return
+        rest = list(self._steps)
+        for step in rest:
+            self._out += step.payload
+        step = self._step
+        if any(st.name == "park-baud" for st in rest) or (step and step.name == "park-baud"):
+            self.baud = PARK_BAUD
+        self._finish_parking()
+
+    @property
+    def parked(self) -> bool:
+        return self.state is State.STOPPED
+
+    def _finish_parking(self) -> None:
         self._steps.clear()
         self._step = None
-        self._out += tg.change_mode(Mode.REQUEST_ONLY)
+        self._rate_known = False
         self.state = State.STOPPED
+
+    def _park_next(self, now: float) -> None:
+        step = self._step
+        if step is not None and step.name == "park-baud":
+            self.baud = PARK_BAUD  # the reply came at the old rate; the laser is at 9600 now
+        if self._steps:
+            self._start_step(self._steps.popleft(), now)
+        else:
+            self._finish_parking()
+
+    def _handle_parking(self, item: Telegram | int, now: float) -> None:
+        step = self._step
+        if isinstance(item, int) or step is None:
+            return  # ACK/NAK bytes: wait for the reply telegram or the step's deadline
+        if item.command == Reply.POWER_ON:
+            self.baud = PARK_BAUD  # rebooted: request-only mode at 9600 already
+            self._finish_parking()
+        elif item.command == step.reply:
+            self._park_next(now)
 
     @property
     def streaming(self) -> bool:
@@ -273,12 +336,16 @@ class LMS200Protocol(SansIOProtocol[Event]):
             return
         step = self._step
         if step is not None and now >= step.deadline:
-            self._retry(step, now, "no reply")
+            if self.state is State.PARKING:
+                self._park_next(now)  # best effort: go on without the reply
+            else:
+                self._retry(step, now, "no reply")
 
     # ---- internals: discovery and steps ------------------------------------------------
 
     def _discover(self, order: tuple[int, ...], now: float) -> None:
         self.state = State.DISCOVER
+        self._rate_known = False
         self._steps.clear()
         self._candidates = list(order)
         self._cand_i = 0
@@ -382,6 +449,9 @@ class LMS200Protocol(SansIOProtocol[Event]):
     # ---- internals: incoming -----------------------------------------------------------
 
     def _handle(self, item: Telegram | int, now: float) -> None:
+        if self.state is State.PARKING:
+            self._handle_parking(item, now)
+            return
         step = self._step
         if isinstance(item, int):
             # A lone ACK/NAK byte proves nothing at an unconfirmed rate: noise from a laser
@@ -401,6 +471,7 @@ class LMS200Protocol(SansIOProtocol[Event]):
             self._discover(self._default_order(first=9600), now)
             return
         if self.state is State.DISCOVER:
+            self._rate_known = True
             self._events.append(BaudFound(self.baud, now))
             if step is not None and item.command == step.reply and _mode_ok(item) is None:
                 self._plan_configuration(now)

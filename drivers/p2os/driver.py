@@ -15,6 +15,10 @@ to ``on_odom`` and keeps the robot under control:
   Garbage and bad checksums are resynchronised in the decoder and only counted.
 - shutdown and errors: zero velocity, ENABLE 0 and CLOSE are written synchronously (so a
   cancellation cannot interrupt them) and the drain is bounded by ``shutdown_timeout_s``.
+- conversion factors: from the SYNC2 reply (``robot_model = "auto"``, the default), as Player
+  and ARIA do; a configured model overrides, with a warning when the robot names another one.
+- odometry: the first SIP of a session is its origin and a jump over 100 mm (or 1 rad) between
+  two SIPs is counted, logged and not published (see ``protocol``).
 
 Odometry stays continuous across reconnects: each session starts at the robot's SETO origin,
 and the driver composes it onto the last pose of the previous session.
@@ -38,6 +42,7 @@ from .protocol import (
     Connected,
     MalformedPacket,
     Odometry,
+    OdometryJump,
     P2OSProtocol,
     SessionReset,
     State,
@@ -45,6 +50,9 @@ from .protocol import (
 )
 
 log = logging.getLogger("navd.drivers.p2os")
+
+AUTO = "auto"
+FALLBACK_MODEL = "p2dx"  # Player's default when the SYNC2 reply names no known robot
 
 
 class DriverError(ValueError):
@@ -56,7 +64,7 @@ class P2OSConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
 
     port: str = "/dev/ttyS0"  # serial device (or a stable udev symlink)
     baud: int = 9600  # P2OS host port rate; 9600 is the factory setting
-    robot_model: str = "p2dx"  # key of drivers.p2os.protocol.ROBOT_PARAMS
+    robot_model: str = "auto"  # "auto": from the SYNC2 reply; else a ROBOT_PARAMS key (override)
     use_vel2: bool = False  # VEL2 (independent wheel speeds) instead of VEL + RVEL
     watchdog_s: float = 0.5  # no fresh cmd_vel for this long -> zero velocity
     pulse_s: float = 0.5  # keep-alive when nothing else was sent (robot's own watchdog is 2 s)
@@ -76,7 +84,8 @@ class P2OSConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
         if self.baud not in (9600, 19200, 38400, 57600, 115200):
             raise ValueError(f"p2os.baud {self.baud} is not a P2OS host rate "
                              "(9600, 19200, 38400, 57600, 115200)")
-        robot_params(self.robot_model)  # raises with the list of known models
+        if self.robot_model != AUTO:
+            robot_params(self.robot_model)  # raises with the list of known models
         for name in ("watchdog_s", "pulse_s", "resend_s", "min_cmd_interval_s", "silence_s",
                      "handshake_timeout_s", "reconnect_s", "shutdown_timeout_s", "tick_s"):
             value = getattr(self, name)
@@ -109,6 +118,7 @@ class DriverStats:
     watchdog_trips: int = 0
     estops: int = 0
     session_resets: int = 0
+    odometry_jumps: int = 0
     malformed: int = 0
     callback_errors: int = 0
 
@@ -145,9 +155,10 @@ class P2OSDriver(SerialDriver):
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__(drain_s=cfg.shutdown_timeout_s,
-                         close_bound_s=cfg.shutdown_timeout_s + 1.0)
+                         close_bound_s=cfg.shutdown_timeout_s + 0.5)
         self.cfg = cfg
-        self.params = robot_params(cfg.robot_model)
+        auto = cfg.robot_model == AUTO
+        self.params = robot_params(FALLBACK_MODEL if auto else cfg.robot_model)
         self.on_odom = on_odom
         self.on_fault = on_fault
         self.on_info = on_info
@@ -159,6 +170,7 @@ class P2OSDriver(SerialDriver):
             pulse_s=cfg.pulse_s,
             max_vel=cfg.max_speed or None,
             max_rot_vel=cfg.max_turn_rate or None,
+            model_from_robot=auto,
         )
         self.info: RobotInfo | None = None
         self.last_odom: Odometry | None = None
@@ -259,11 +271,12 @@ class P2OSDriver(SerialDriver):
         except LinkLost as exc:
             self._set_fault("disconnected", f"{cfg.port}: {exc}")
         except BaseException:
+            # Cancelled (or a bug): stop now, before anything else runs; run()'s shutdown then
+            # drains and closes the link.
             self._stop_robot(close=True)
             raise
-        finally:
-            if not self._closing:
-                self._end_session()
+        if not self._closing:
+            self._end_session()
 
     def _end_session(self) -> None:
         link, self._link = self._link, None
@@ -289,6 +302,12 @@ class P2OSDriver(SerialDriver):
                 self._call(self.on_odom, odom)
             elif isinstance(ev, Connected):
                 self._on_connected(ev, now)
+            elif isinstance(ev, OdometryJump):
+                self.stats.odometry_jumps += 1
+                if self.stats.odometry_jumps <= 10:
+                    log.warning("p2os: odometry jumped %.3f m / %.3f rad between two SIPs; not "
+                                "published, carrying on from the last good pose (%d so far)",
+                                ev.distance_m, ev.heading_rad, self.stats.odometry_jumps)
             elif isinstance(ev, SessionReset):
                 self.stats.session_resets += 1
                 log.info("p2os: robot kept an old session; sent CLOSE and re-synchronising")
@@ -304,10 +323,20 @@ class P2OSDriver(SerialDriver):
         self.proto.enable_motors(not self._estop, now)
         self.commanded = (0.0, 0.0)
         self._last_vel_tx = now
-        self.info = RobotInfo(ev.name, ev.robot_class, ev.subclass, self.cfg.robot_model,
+        self.params = self.proto.params
+        self.info = RobotInfo(ev.name, ev.robot_class, ev.subclass, ev.model,
                               self.cfg.port, self.cfg.baud)
-        log.info("p2os: connected to %s (%s %s) on %s", ev.name, ev.robot_class, ev.subclass,
-                 self.cfg.port)
+        log.info("p2os: connected to %s (%s %s) on %s; %s conversion factors", ev.name,
+                 ev.robot_class, ev.subclass, self.cfg.port, ev.model)
+        configured = self.cfg.robot_model
+        if configured == AUTO and ev.reported_model is None:
+            log.warning("p2os: the robot reports %r %r, which is not in the robot table; using %s "
+                        "factors (set [drivers.p2os] robot_model)", ev.robot_class, ev.subclass,
+                        ev.model)
+        elif configured != AUTO and ev.reported_model not in (None, configured):
+            log.warning("p2os: the robot reports %r (%s) but [drivers.p2os] robot_model = %r; "
+                        "using the configured %s factors", ev.subclass, ev.reported_model,
+                        configured, configured)
         self._clear_fault()
         self._call(self.on_info, self.info)
 

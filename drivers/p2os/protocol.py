@@ -15,13 +15,27 @@ sends OPEN (start the servers), SETO (odometry origin here) and, when the caller
 If standard SIPs arrive while we are still synchronising, the robot is still attached to an
 earlier session: we send CLOSE and start again from SYNC0.
 
+Conversion factors: the SYNC2 reply names the robot (class, subclass, e.g. "Pioneer",
+"P3DX-SH"). With ``model_from_robot`` the subclass picks the row of :data:`ROBOT_PARAMS`, as
+Player and ARIA do; otherwise the caller's ``params`` stay (a configured override) and
+:class:`Connected` still says which row the robot asked for, so the caller can warn.
+
 Odometry: XPOS/YPOS are 15-bit counters that wrap. Each new value is unwrapped against the
 previous one by taking the nearest representative of the difference modulo 2^15, so the pose
 stays continuous however far the robot drives, as long as it moves less than half a wrap
-(~13 m on a P2DX) between two SIPs. The baseline is 0 at connection because SETO has just reset
-the counters. THPOS is an absolute heading. Wheel velocities give v = (L + R)/2 and
-w = (R - L)/2 * DiffConvFactor (ARIA's convention; 1/DiffConvFactor is half the effective
-wheelbase in mm).
+(~13 m on a P2DX) between two SIPs. THPOS is an absolute heading.
+
+The first SIP after connecting (or after :meth:`P2OSProtocol.reset_odometry`) is the origin,
+whatever its counters say: a SIP the robot had already sent when SETO arrived still carries the
+old counters, and trusting "SETO means 0" published that stale pose. A later SIP whose position
+differs from the previous one by more than ``max_jump_mm`` (Player's 100 mm), or whose heading
+differs by more than ``max_jump_rad``, is not published either (:class:`OdometryJump`): the
+origin is moved so that the pose carries on from the last good SIP. So the published pose is
+``base (+) ref^-1 (+) raw``, with ``ref`` the raw pose at the last re-referencing and ``base``
+the pose published then.
+
+Wheel velocities give v = (L + R)/2 and w = (R - L)/2 * DiffConvFactor (ARIA's convention;
+1/DiffConvFactor is half the effective wheelbase in mm).
 
 Velocity commands are VEL (mm/s) + RVEL (deg/s), or VEL2 (left/right wheel in Vel2Divisor
 units, one signed byte each) when configured.
@@ -94,6 +108,16 @@ ROBOT_PARAMS: dict[str, RobotParams] = {
 }
 
 
+def model_for(robot_class: str, subclass: str) -> str | None:
+    """The :data:`ROBOT_PARAMS` key a SYNC2 reply names (subclass ``P3DX-SH`` -> ``p3dx-sh``),
+    or None when the table has no such row."""
+    key = subclass.strip().lower().replace("_", "-")
+    if key in ROBOT_PARAMS:
+        return key
+    key = robot_class.strip().lower()  # an AmigoBot answers with its class
+    return key if key in ROBOT_PARAMS else None
+
+
 def robot_params(model: str) -> RobotParams:
     try:
         return ROBOT_PARAMS[model.lower()]
@@ -112,6 +136,8 @@ class Connected:
     robot_class: str
     subclass: str
     stamp: float
+    model: str = ""  # the ROBOT_PARAMS row now in use
+    reported_model: str | None = None  # the row the SYNC2 reply names; None if unknown
 
 
 class Odometry(msgspec.Struct, frozen=True, kw_only=True):
@@ -154,13 +180,22 @@ class MalformedPacket:
 
 
 @dataclass(frozen=True, slots=True)
+class OdometryJump:
+    """A SIP whose pose jumped from the previous one; not published, the origin moved instead."""
+
+    distance_m: float
+    heading_rad: float
+    stamp: float
+
+
+@dataclass(frozen=True, slots=True)
 class SessionReset:
     """SIPs arrived during the handshake: the robot kept an old session; CLOSE was sent."""
 
     stamp: float
 
 
-Event = Connected | Odometry | OtherPacket | MalformedPacket | SessionReset
+Event = Connected | Odometry | OdometryJump | OtherPacket | MalformedPacket | SessionReset
 
 
 class State(enum.Enum):
@@ -205,19 +240,26 @@ class P2OSProtocol(SansIOProtocol[Event]):
         reset_odometry: bool = True,
         max_vel: float | None = None,
         max_rot_vel: float | None = None,
+        model_from_robot: bool = False,
+        max_jump_mm: float = 100.0,
+        max_jump_rad: float = 1.0,
     ) -> None:
         if pulse_s <= 0 or sync_retry_s <= 0 or idle_gap_s <= 0:
             raise ProtocolError("pulse_s, sync_retry_s and idle_gap_s must be positive")
+        if not (max_jump_mm > 0 and max_jump_rad > 0):
+            raise ProtocolError("max_jump_mm and max_jump_rad must be positive")
         self.params = params
+        self.default_params = params
+        self.model_from_robot = model_from_robot
         self.use_vel2 = use_vel2
         self.pulse_s = pulse_s
         self.sync_retry_s = sync_retry_s
         self.reset_odometry_on_connect = reset_odometry
-        # m/s and rad/s caps; default the robot's absolute limits
-        self.max_vel = max_vel if max_vel is not None else params.max_vel / 1000.0
-        self.max_rot_vel = (
-            max_rot_vel if max_rot_vel is not None else math.radians(params.max_rot_vel)
-        )
+        self.max_jump_mm = max_jump_mm
+        self.max_jump_rad = max_jump_rad
+        self._max_vel_arg = max_vel
+        self._max_rot_vel_arg = max_rot_vel
+        self._set_params(params)
         super().__init__(FrameDecoder(), idle_gap_s)
         self.state = State.IDLE
         self.robot_id: tuple[str, str, str] | None = None
@@ -227,9 +269,23 @@ class P2OSProtocol(SansIOProtocol[Event]):
         self._last_sip = -math.inf
         self._sync_sent = -math.inf
         self._last_close = -math.inf
+        self.jumps = 0
         self._raw_xy: tuple[int, int] = (0, 0)
         self._acc_xy: tuple[int, int] = (0, 0)
+        self._prev_th = 0.0
+        self._need_ref = True
+        self._ref = (0.0, 0.0, 0.0)  # raw pose (mm, mm, rad) at the last re-referencing
+        self._base = (0.0, 0.0, 0.0)  # published pose (mm, mm, rad) then
+        self._pose = (0.0, 0.0, 0.0)  # last published pose (mm, mm, rad)
         self.motors_enabled_cmd = False
+
+    def _set_params(self, params: RobotParams) -> None:
+        self.params = params
+        # m/s and rad/s caps; default the robot's absolute limits
+        self.max_vel = (self._max_vel_arg if self._max_vel_arg is not None
+                        else params.max_vel / 1000.0)
+        self.max_rot_vel = (self._max_rot_vel_arg if self._max_rot_vel_arg is not None
+                            else math.radians(params.max_rot_vel))
 
     # ---- lifecycle ---------------------------------------------------------------------
 
@@ -317,8 +373,7 @@ class P2OSProtocol(SansIOProtocol[Event]):
     def reset_odometry(self, now: float) -> None:
         self._require_connected("reset_odometry")
         self._send(now, Cmd.SETO)
-        self._raw_xy = (0, 0)
-        self._acc_xy = (0, 0)
+        self._reset_reference()
 
     def send_raw(self, cmd: int, arg: int | bytes | None, now: float) -> None:
         """Any other command (e.g. SONAR, SETA). Callers own its meaning."""
@@ -340,6 +395,12 @@ class P2OSProtocol(SansIOProtocol[Event]):
         else:
             self._send(now, Cmd.VEL, 0)
             self._send(now, Cmd.RVEL, 0)
+
+    def _reset_reference(self) -> None:
+        # The next SIP is the origin (see the module docstring).
+        self._need_ref = True
+        self._base = (0.0, 0.0, 0.0)
+        self._pose = (0.0, 0.0, 0.0)
 
     def _begin_sync(self, now: float) -> None:
         self.state = State.SYNC0
@@ -379,14 +440,17 @@ class P2OSProtocol(SansIOProtocol[Event]):
                 self.robot_id = pk.decode_sync2_reply(payload)
             except PacketError:
                 self.robot_id = ("", "", "")
+            reported = model_for(self.robot_id[1], self.robot_id[2])
+            if self.model_from_robot:
+                self._set_params(ROBOT_PARAMS[reported] if reported else self.default_params)
             self.state = State.CONNECTED
             self._send(now, Cmd.OPEN)
-            self._raw_xy = (0, 0)
-            self._acc_xy = (0, 0)
+            self._reset_reference()
             if self.reset_odometry_on_connect:
                 self._send(now, Cmd.SETO)
             self.motors_enabled_cmd = False
-            self._events.append(Connected(*self.robot_id, stamp=now))
+            self._events.append(Connected(*self.robot_id, stamp=now, model=self.params.model,
+                                          reported_model=reported))
 
     def _handle_sip(self, payload: bytes, now: float) -> None:
         try:
@@ -399,22 +463,49 @@ class P2OSProtocol(SansIOProtocol[Event]):
         self._last_sip = now
         self._events.append(self.convert(sip, now))
 
-    def convert(self, sip: pk.StandardSIP, now: float) -> Odometry:
-        """Accumulate a SIP into the odometry and convert it to SI units."""
+    def convert(self, sip: pk.StandardSIP, now: float) -> Odometry | OdometryJump:
+        """Accumulate a SIP into the odometry and convert it to SI units (or reject a jump)."""
         p = self.params
-        px, py = self._raw_xy
-        ax, ay = self._acc_xy
-        ax += unwrap15(px, sip.x_raw)
-        ay += unwrap15(py, sip.y_raw)
-        self._raw_xy = (sip.x_raw, sip.y_raw)
-        self._acc_xy = (ax, ay)
+        th = sip.th_raw * p.angle_conv
+        if self._need_ref:
+            self._need_ref = False
+            self._raw_xy = (sip.x_raw, sip.y_raw)
+            self._acc_xy = (0, 0)
+            self._prev_th = th
+            self._ref = (0.0, 0.0, th)
+            jump = None
+        else:
+            px, py = self._raw_xy
+            dx, dy = unwrap15(px, sip.x_raw), unwrap15(py, sip.y_raw)
+            ax, ay = self._acc_xy[0] + dx, self._acc_xy[1] + dy
+            self._raw_xy = (sip.x_raw, sip.y_raw)
+            self._acc_xy = (ax, ay)
+            dist = math.hypot(dx, dy) * p.dist_conv
+            dth = _wrap_angle(th - self._prev_th)
+            self._prev_th = th
+            jump = None
+            if dist > self.max_jump_mm or abs(dth) > self.max_jump_rad:
+                jump = OdometryJump(dist / 1000.0, dth, now)
+                self.jumps += 1
+                self._ref = (ax * p.dist_conv, ay * p.dist_conv, th)
+                self._base = self._pose
+        if jump is not None:
+            return jump
+        rx, ry, rth = self._ref
+        bx, by, bth = self._base
+        dx = self._acc_xy[0] * p.dist_conv - rx
+        dy = self._acc_xy[1] * p.dist_conv - ry
+        c, s = math.cos(rth), math.sin(rth)
+        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        c, s = math.cos(bth), math.sin(bth)
+        self._pose = (bx + c * lx - s * ly, by + s * lx + c * ly, _wrap_angle(bth + th - rth))
         vl = sip.lvel_raw * p.vel_conv
         vr = sip.rvel_raw * p.vel_conv
         return Odometry(
             stamp=now,
-            x=ax * p.dist_conv / 1000.0,
-            y=ay * p.dist_conv / 1000.0,
-            theta=_wrap_angle(sip.th_raw * p.angle_conv),
+            x=self._pose[0] / 1000.0,
+            y=self._pose[1] / 1000.0,
+            theta=self._pose[2],
             v=(vl + vr) / 2000.0,
             w=(vr - vl) / 2.0 * p.diff_conv,
             v_left=vl / 1000.0,

@@ -360,6 +360,8 @@ class SimulatedPioneer(_Device):
         model: str = "p2dx",
         name: str = "navd-sim",
         robot_class: str = "Pioneer",
+        subclass: str | None = None,
+        stale_sips_after_seto: int = 0,
         link: str | os.PathLike | None = None,
         baud: int = 9600,
         sip_period_s: float = 0.1,
@@ -371,7 +373,10 @@ class SimulatedPioneer(_Device):
         super().__init__(link, baud, clock)
         self.body = body
         self.params = robot_params(model)
-        self.ident = (name, robot_class, model)
+        # What SYNC2 reports (e.g. "P3DX-SH"); the SIPs always use `model`'s factors.
+        self.ident = (name, robot_class, model if subclass is None else subclass)
+        # A real robot may have a SIP on the wire, at the old counters, when SETO arrives.
+        self.stale_sips_after_seto = stale_sips_after_seto
         self.sip_period_s = sip_period_s
         self.watchdog_s = watchdog_s
         self.autostream = autostream
@@ -450,6 +455,8 @@ class SimulatedPioneer(_Device):
             if not self.motors_enabled:
                 self.setpoint = (0.0, 0.0)
         elif c == Cmd.SETO:
+            for _ in range(self.stale_sips_after_seto):
+                self.send_sip()
             x, y, th, _, _ = self.body.odometry()
             self.origin = (x, y, th)
         elif c == Cmd.VEL:

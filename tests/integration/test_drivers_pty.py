@@ -320,8 +320,10 @@ async def test_lms_found_streaming_at_another_rate(tmp_path):
         await lz.scans(1)
         await lz.driver.close()
         await asyncio.wait_for(lz.task, 5)
-        # the laser keeps power at 500000 and is left streaming, as after a crashed client
-        assert lz.device.baud == 500000
+        # a clean exit parks the laser at 9600, in request mode ...
+        assert (lz.device.baud, lz.device.mode) == (9600, tg.Mode.REQUEST_ONLY)
+        # ... a crashed client (kill -9) leaves it streaming at its rate, kept with power
+        lz.device.baud = 500000
         lz.device.mode = tg.Mode.CONTINUOUS_ALL
         rec = Recorder()
         driver = LMS200Driver(LMS200Config(port=lz.cfg.port, baud=38400), on_scan=rec.on_scan,
@@ -329,7 +331,7 @@ async def test_lms_found_streaming_at_another_rate(tmp_path):
         task = asyncio.create_task(driver.run())
         try:
             await until(lambda: len(rec.scans) >= 2, what="scans from the second driver")
-            assert lz.device.baud == 38400 and lz.device.stats.baud_changes == 2
+            assert lz.device.baud == 38400 and lz.device.stats.baud_changes == 3  # +1: parking
             assert lz.device.garbled_rx > 0  # the 9600 probe was noise to the laser
             assert lz.device.stats.config_writes == 1  # units already mm: no second write
             assert not rec.info[-1].units_rewritten

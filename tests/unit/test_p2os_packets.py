@@ -255,8 +255,11 @@ def _sip(x=0, y=0, th=0, lv=0, rv=0) -> bytes:
 
 
 def test_odometry_conversion_p2dx():
-    p = P2OSProtocol(robot_params("p2dx"))
+    # jump limits out of the way: this checks the unit conversion of one big step
+    p = P2OSProtocol(robot_params("p2dx"), max_jump_mm=1e9, max_jump_rad=10.0)
     _connect(p)
+    drain_events(p)
+    p.receive_data(_sip(), 0.5)  # the first SIP is the origin
     drain_events(p)
     p.receive_data(_sip(x=1000, y=-200, th=1024, lv=-100, rv=100), 1.0)
     (odo,) = drain_events(p)
@@ -270,8 +273,10 @@ def test_odometry_conversion_p2dx():
 
 
 def test_odometry_survives_encoder_wrap():
-    p = P2OSProtocol(robot_params("p3dx"))
+    p = P2OSProtocol(robot_params("p3dx"), max_jump_mm=1e9)
     _connect(p)
+    drain_events(p)
+    p.receive_data(_sip(), 0.0)  # the first SIP is the origin
     drain_events(p)
     xs = []
     raw = 0
