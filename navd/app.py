@@ -5,6 +5,13 @@ compile (or load from numba's cache) every kernel, so the first scan is served a
 Nodes start one after another (each sets its `started` event once its subscriptions exist), then
 systemd hears READY=1. A node that raises ends the whole tree; on any exit the robot is commanded
 to stop first, and the process exits non-zero after a crash so systemd restarts it.
+
+Shutdown is bounded: the drivers stop their devices as their tasks end (base: zero velocity,
+ENABLE 0, CLOSE; laser: request mode at 9600 Bd), their close() is awaited concurrently within
+DRIVER_CLOSE_S and the bus within BUS_CLOSE_S. No wait here is an ``asyncio.wait_for``, which on
+Python 3.11 can swallow a cancellation (CPython issue 86296) and so leave a task running that the
+tree then waits for. Should the tree wedge all the same, a stop signal also arms a guard thread
+that ends the process EXIT_GUARD_S after it, so systemd never has to escalate to SIGKILL.
 """
 
 from __future__ import annotations
@@ -14,6 +21,8 @@ import logging
 import os
 import signal
 import socket
+import sys
+import threading
 import time
 
 import numpy as np
@@ -34,6 +43,10 @@ from navd.planner import PathPlanner
 from navd.scanfilter import KnownWalls
 
 log = logging.getLogger("navd")
+
+DRIVER_CLOSE_S = 1.5   # all drivers' close(), concurrently (each bounds itself below this)
+BUS_CLOSE_S = 1.0
+EXIT_GUARD_S = 3.0     # a stop signal to process exit, whatever happens (see _ExitGuard)
 
 
 def sd_notify(state: str) -> bool:
@@ -126,9 +139,15 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
     """Run the daemon until `stop` is set or SIGINT/SIGTERM; returns the exit status."""
     stop = stop or asyncio.Event()
     loop = asyncio.get_running_loop()
+    guard = _ExitGuard(EXIT_GUARD_S)
+
+    def on_signal() -> None:
+        stop.set()
+        guard.arm()
+
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
-            loop.add_signal_handler(sig, stop.set)
+            loop.add_signal_handler(sig, on_signal)
         except (NotImplementedError, RuntimeError):  # not the main thread
             pass
     took = warm_up()
@@ -169,14 +188,74 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
         sd_notify("STOPPING=1")
         if daemon.navigator is not None and hasattr(daemon.navigator, "_cmd"):
             daemon.navigator.stop_motion()
-        for d in daemon.drivers:
-            try:
-                await asyncio.shield(asyncio.wait_for(d.close(), 2.0))
-            except Exception as exc:
-                log.warning("driver %s did not close cleanly: %s", getattr(d, "name", d), exc)
+        await close_drivers(daemon.drivers, DRIVER_CLOSE_S)
         await asyncio.sleep(0.05)   # let the stop command leave before the session closes
-        await bus.close()
+        try:
+            async with asyncio.timeout(BUS_CLOSE_S):
+                await bus.close()
+        except TimeoutError:
+            log.warning("the zenoh session did not close within %.1f s", BUS_CLOSE_S)
     return status
+
+
+async def close_drivers(drivers: list, bound_s: float) -> None:
+    """close() every driver node at once, all within `bound_s`; a failure is logged, not raised."""
+    if not drivers:
+        return
+    tasks = [asyncio.ensure_future(d.close()) for d in drivers]
+    try:
+        async with asyncio.timeout(bound_s):
+            # shielded: a second cancellation must not cut a device's stop sequence short
+            await asyncio.shield(asyncio.gather(*tasks, return_exceptions=True))
+    except TimeoutError:
+        pass
+    for d, t in zip(drivers, tasks):
+        name = getattr(d, "name", d)
+        if not t.done():
+            log.warning("driver %s did not close within %.1f s", name, bound_s)
+        elif not t.cancelled() and t.exception() is not None:
+            log.warning("driver %s did not close cleanly: %r", name, t.exception())
+
+
+def exit_now(status: int) -> None:
+    """End the process now that run() has shut down in order: logs flushed, no interpreter
+    teardown. That teardown (freeing numba, scipy and zenoh's native state) took 1.7-4.9 s of
+    wall time on a loaded 2-core machine, more than the whole bounded shutdown may."""
+    logging.shutdown()
+    for f in (sys.stdout, sys.stderr):
+        try:
+            f.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(status)
+
+
+class _ExitGuard:
+    """Ends the process `bound_s` after a stop signal unless it has exited by then.
+
+    A daemon thread, so it holds nothing up and dies with a normal exit, and it needs nothing
+    from the event loop, so a wedged task cannot hold it off. The motors are not its concern:
+    each driver writes its stop synchronously the moment its task is cancelled, and the base's
+    own watchdog stops the drives 2 s after the last packet in any case.
+    """
+
+    def __init__(self, bound_s: float):
+        self.bound_s = bound_s
+        self._armed = False
+
+    def arm(self) -> None:
+        if self._armed:
+            return
+        self._armed = True
+        threading.Thread(target=self._wait, name="navd-exit-guard", daemon=True).start()
+
+    def _wait(self) -> None:
+        time.sleep(self.bound_s)
+        try:
+            os.write(2, f"navd: shutdown did not finish within {self.bound_s:g} s of the stop "
+                        "signal; exiting\n".encode())
+        finally:
+            os._exit(1)
 
 
 class _Stop(Exception):

@@ -156,7 +156,8 @@ class Subscription:
         async def _one():
             async for msg in self:
                 return msg
-        return await asyncio.wait_for(_one(), timeout)
+        async with asyncio.timeout(timeout):   # not wait_for: it can swallow a cancel on 3.11
+            return await _one()
 
     def drain(self) -> list[Any]:
         """Everything queued now, decoded, without waiting."""

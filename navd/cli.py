@@ -39,12 +39,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     import zenoh
     try:
-        return asyncio.run(app.run(cfg))
+        status = asyncio.run(app.run(cfg))
     except zenoh.ZError as exc:
         # e.g. the listen address is taken by another daemon: say so in one line; systemd retries
         print(f"navd: cannot open the zenoh session on {', '.join(cfg.bus.listen) or '-'}: "
               f"{str(exc).split(' at /')[0]}", file=sys.stderr)
         return 1
+    app.exit_now(status)   # the devices are stopped and the bus closed: skip the slow teardown
+    return status
 
 
 def cmd_check(args: argparse.Namespace) -> int:

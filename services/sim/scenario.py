@@ -254,7 +254,8 @@ async def _wait_alive(bus: Bus, proc, nodes: set[str], timeout: float) -> None:
         if time.monotonic() > deadline:
             raise ScenarioError(f"the daemon was not ready within {timeout:.0f} s")
         try:
-            await asyncio.wait_for(ev.wait(), 0.2)
+            async with asyncio.timeout(0.2):
+                await ev.wait()
         except TimeoutError:
             pass
 
