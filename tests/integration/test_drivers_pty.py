@@ -59,10 +59,11 @@ class Recorder:
 class Base:
     """A simulated Pioneer, a driver on its pty and the task running the driver."""
 
-    def __init__(self, tmp_path, **cfg) -> None:
+    def __init__(self, tmp_path, device_kw=None, **cfg) -> None:
         self.body = KinematicBody(time.monotonic)
         self.model = cfg.pop("robot_model", "p2dx")
-        self.robot = SimulatedPioneer(self.body, model=self.model, link=tmp_path / "p2os")
+        kw = {"model": "p2dx" if self.model == "auto" else self.model, **(device_kw or {})}
+        self.robot = SimulatedPioneer(self.body, link=tmp_path / "p2os", **kw)
         self.rec = Recorder()
         self.cfg = P2OSConfig(port=str(tmp_path / "p2os"), robot_model=self.model, **cfg)
         self.driver = P2OSDriver(self.cfg, on_odom=self.rec.on_odom, on_fault=self.rec.on_fault,
@@ -261,6 +262,134 @@ async def test_p2os_cancellation_stops_the_motors(tmp_path):
                                    Command(Cmd.ENABLE, 0)]
     finally:
         await b.robot.close()
+
+
+# ---- issue 8: the drivers' findings, shown by the pty devices ---------------------------------
+
+async def test_p2os_factors_come_from_the_sync2_reply(tmp_path, caplog):
+    # a P3-DX SH (DistConvFactor 1.0) with the default robot_model = "auto"
+    async with Base(tmp_path, robot_model="auto",
+                    device_kw={"model": "p3dx-sh", "subclass": "P3DX-SH"}) as b:
+        assert b.rec.info[0].model == "p3dx-sh" and b.rec.info[0].subclass == "P3DX-SH"
+        await b.drive(0.4, 0.0, 1.5)
+        await b.settle()
+        x = b.body.odometry()[0]
+        assert x > 0.4
+        assert b.rec.odom[-1].x == pytest.approx(x, abs=2e-3)  # P2DX factors: 16 % short
+    assert "warning" not in {r.levelname.lower() for r in caplog.records
+                             if r.name.startswith("navd.drivers.p2os")}
+
+
+async def test_p2os_configured_model_overrides_with_a_warning(tmp_path, caplog):
+    async with Base(tmp_path, robot_model="p2dx",
+                    device_kw={"model": "p3dx-sh", "subclass": "P3DX-SH"}) as b:
+        await b.drive(0.4, 0.0, 1.0)
+        await b.settle()
+        x = b.body.odometry()[0]
+        assert b.rec.info[0].model == "p2dx"
+        assert b.rec.odom[-1].x == pytest.approx(0.84 * x, abs=3e-3)  # as configured
+    warned = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert any("P3DX-SH" in w and "robot_model = 'p2dx'" in w for w in warned), warned
+
+
+async def test_p2os_sip_sent_before_seto_is_not_published(tmp_path):
+    b = Base(tmp_path, device_kw={"model": "p3dx-sh", "stale_sips_after_seto": 1},
+             robot_model="p3dx-sh")
+    await b.robot.start()
+    # the robot was pushed since power-on: its counters say (0.3, -0.2, 2.901 rad) until SETO
+    b.body.x, b.body.y, b.body.theta = 0.3, -0.2, 2.901
+    b.task = asyncio.create_task(b.driver.run())
+    try:
+        await until(lambda: b.driver.connected and len(b.rec.odom) >= 3, what="odometry")
+        assert b.driver.stats.odometry_jumps == 1  # the SIP after SETO, 0.36 m away
+        for o in b.rec.odom:
+            assert (o.x, o.y, o.theta) == (pytest.approx(0.0, abs=2e-3),
+                                           pytest.approx(0.0, abs=2e-3),
+                                           pytest.approx(0.0, abs=2e-3))
+        await b.drive(0.2, 0.0, 0.5)
+        await b.settle()
+        x, y, _, _, _ = b.body.odometry()
+        # the SETO frame: x along the heading the robot had then
+        assert b.rec.odom[-1].x == pytest.approx(math.hypot(x - 0.3, y + 0.2), abs=3e-3)
+        assert b.rec.odom[-1].y == pytest.approx(0.0, abs=3e-3)
+    finally:
+        await b.__aexit__(None, None, None)
+
+
+STOP_TAIL = [Command(Cmd.VEL, 0), Command(Cmd.RVEL, 0), Command(Cmd.ENABLE, 0), Command(Cmd.CLOSE)]
+
+
+async def test_p2os_cancellation_that_meets_a_finished_wait_still_stops_and_closes(tmp_path):
+    """CPython issue 86296: on 3.11, a wait_for whose inner wait completes in the same loop step
+    as the cancellation returns normally, and the driver loop ran on. Wake the link and cancel
+    at once, a few times over, each time on a fresh session."""
+    b = Base(tmp_path)
+    await b.robot.start()
+    try:
+        for i in range(4):
+            b.task = asyncio.create_task(b.driver.run())
+            await until(lambda: b.driver.connected and b.robot.motors_enabled, what="connected")
+            b.driver.set_command(0.2, 0.1, time.monotonic())
+            await until(lambda: b.body.v > 0, what="moving")
+            t = time.monotonic()
+            b.driver._link.wake()  # the receive's wait completes ...
+            b.task.cancel()  # ... in the same step as the cancellation
+            done, _ = await asyncio.wait({b.task}, timeout=3.0)
+            assert done, f"run() swallowed the cancellation (round {i})"
+            assert b.task.cancelled()
+            assert b.cmds(t)[-4:] == STOP_TAIL
+            assert b.body.v == 0 and not b.robot.motors_enabled and b.robot.state == "wait_sync0"
+    finally:
+        if b.task is not None and not b.task.done():
+            b.task.cancel()
+        await b.robot.close()
+
+
+async def test_lms_cancellation_that_meets_a_finished_wait_parks_the_laser(tmp_path):
+    lz = Laser(tmp_path)
+    await lz.device.start()
+    try:
+        for i in range(4):
+            lz.task = asyncio.create_task(lz.driver.run())
+            await until(lambda: lz.driver.streaming and lz.device.streaming, what="streaming")
+            await lz.scans(1)
+            assert lz.device.baud == 38400
+            lz.driver._link.wake()
+            lz.task.cancel()
+            done, _ = await asyncio.wait({lz.task}, timeout=3.0)
+            assert done, f"run() swallowed the cancellation (round {i})"
+            assert (lz.device.mode, lz.device.baud) == (tg.Mode.REQUEST_ONLY, 9600)
+    finally:
+        if lz.task is not None and not lz.task.done():
+            lz.task.cancel()
+        await lz.device.close()
+
+
+async def test_lms_left_in_request_mode_at_9600_after_close(tmp_path):
+    async with Laser(tmp_path) as lz:
+        await lz.scans(2)
+        assert lz.device.streaming and lz.device.baud == 38400
+        t = time.monotonic()
+        await lz.driver.close()
+        async with asyncio.timeout(5):
+            await lz.task
+        lz.task = None
+        # sicktoolbox's order: stop the stream, then the rate back to the power-up 9600
+        sent = [(c, d) for (rt, c, d) in lz.device.stats.requests if rt >= t]
+        assert sent == [(0x20, b"\x25"), (0x20, b"\x42")]
+        assert (lz.device.mode, lz.device.baud) == (tg.Mode.REQUEST_ONLY, 9600)
+        # the next program finds it at once at 9600, without a power cycle
+        garbled = lz.device.garbled_rx
+        rec = Recorder()
+        driver = LMS200Driver(LMS200Config(port=lz.cfg.port, baud=38400), on_scan=rec.on_scan)
+        task = asyncio.create_task(driver.run())
+        try:
+            await until(lambda: len(rec.scans) >= 1, what="scans from the next driver")
+            assert lz.device.garbled_rx == garbled  # its first probe at 9600 was understood
+        finally:
+            await driver.close()
+            async with asyncio.timeout(5):
+                await task
 
 
 # ---- LMS200 ---------------------------------------------------------------------------------
