@@ -152,6 +152,7 @@ class P2OSDriver(SerialDriver):
         on_odom: Callable[[Odometry], None] | None = None,
         on_fault: FaultCallback | None = None,
         on_info: Callable[[RobotInfo], None] | None = None,
+        on_odom_jump: Callable[[float, float], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         super().__init__(drain_s=cfg.shutdown_timeout_s,
@@ -162,6 +163,7 @@ class P2OSDriver(SerialDriver):
         self.on_odom = on_odom
         self.on_fault = on_fault
         self.on_info = on_info
+        self.on_odom_jump = on_odom_jump  # (distance m, heading change rad) of a rejected SIP
         self.clock = clock  # stamps only; the safety timers always use time.monotonic
         self.stats = DriverStats()
         self.proto = P2OSProtocol(
@@ -308,6 +310,7 @@ class P2OSDriver(SerialDriver):
                     log.warning("p2os: odometry jumped %.3f m / %.3f rad between two SIPs; not "
                                 "published, carrying on from the last good pose (%d so far)",
                                 ev.distance_m, ev.heading_rad, self.stats.odometry_jumps)
+                self._call(self.on_odom_jump, ev.distance_m, ev.heading_rad)
             elif isinstance(ev, SessionReset):
                 self.stats.session_resets += 1
                 log.info("p2os: robot kept an old session; sent CLOSE and re-synchronising")

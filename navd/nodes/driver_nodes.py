@@ -14,7 +14,7 @@ import time
 from typing import Any
 
 from drivers.lms200.driver import LMS200Config, LMS200Driver
-from drivers.p2os.driver import P2OSConfig, P2OSDriver
+from drivers.p2os.driver import DriverError, P2OSConfig, P2OSDriver
 from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus
@@ -35,7 +35,9 @@ class P2OSNode:
         self.bus = bus
         self.cfg = cfg
         self.origin = initial_pose
-        self.driver = P2OSDriver(cfg, on_odom=self._odom, on_fault=self._fault, on_info=self._info)
+        self.driver = P2OSDriver(cfg, on_odom=self._odom, on_fault=self._fault, on_info=self._info,
+                                 on_odom_jump=self._jump)
+        self.rejected_commands = 0
 
     def _odom(self, o) -> None:
         x, y, th = compose(self.origin, o.x, o.y, o.theta)
@@ -49,16 +51,28 @@ class P2OSNode:
     def _info(self, info: Any) -> None:
         log.info("p2os robot: %s", info)
 
+    def _jump(self, distance: float, dheading: float) -> None:
+        # The driver counted and logged it and published nothing; tell whoever watches errors.
+        self._err.put(m.Error(stamp=time.monotonic(), source="p2os", kind="odometry_jump",
+                              detail=f"a SIP jumped {distance:.3f} m / {dheading:.3f} rad from "
+                                     "the previous one; not published"))
+
     async def run(self, started: asyncio.Event) -> None:
         self._pub = self.bus.publisher(T.ODOM)
         self._dev = self.bus.publisher(T.DEVICE)
+        self._err = self.bus.publisher(T.ERRORS)
         cmds = self.bus.subscribe(T.CMD_VEL)
         estops = self.bus.subscribe(T.ESTOP)
         self.bus.declare_alive(self.name)
 
         async def obey():
             async for c in cmds:
-                self.driver.set_command(c.v, c.w, time.monotonic())
+                try:
+                    self.driver.set_command(c.v, c.w, time.monotonic())
+                except DriverError as exc:   # a bad command never moves the robot nor ends the node
+                    self.rejected_commands += 1
+                    if self.rejected_commands == 1:
+                        log.warning("p2os: cmd_vel refused: %s", exc)
 
         async def hold():
             async for e in estops:

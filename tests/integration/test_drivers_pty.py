@@ -298,10 +298,13 @@ async def test_p2os_sip_sent_before_seto_is_not_published(tmp_path):
     await b.robot.start()
     # the robot was pushed since power-on: its counters say (0.3, -0.2, 2.901 rad) until SETO
     b.body.x, b.body.y, b.body.theta = 0.3, -0.2, 2.901
+    jumps = []
+    b.driver.on_odom_jump = lambda d, dth: jumps.append(d)
     b.task = asyncio.create_task(b.driver.run())
     try:
         await until(lambda: b.driver.connected and len(b.rec.odom) >= 3, what="odometry")
         assert b.driver.stats.odometry_jumps == 1  # the SIP after SETO, 0.36 m away
+        assert jumps == [pytest.approx(math.hypot(0.3, 0.2), abs=2e-3)]
         for o in b.rec.odom:
             assert (o.x, o.y, o.theta) == (pytest.approx(0.0, abs=2e-3),
                                            pytest.approx(0.0, abs=2e-3),
