@@ -50,6 +50,9 @@ async def main() -> int:
     args = ap.parse_args()
     if not 1 <= args.runs <= 1000:
         ap.error("--runs must be within 1..1000")
+    from navd.app import warm_up
+    print(f"numba kernels compiled or loaded in {warm_up():.1f} s (the daemons then load them)",
+          flush=True)
     times, hangs, bad_rc, bad_base, bad_laser = [], 0, 0, 0, 0
     t0 = time.monotonic()
     for i in range(args.runs):
