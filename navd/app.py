@@ -195,6 +195,7 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
                 await bus.close()
         except TimeoutError:
             log.warning("the zenoh session did not close within %.1f s", BUS_CLOSE_S)
+    guard.disarm()   # shut down in time; an in-process caller (a test) lives on
     return status
 
 
@@ -242,15 +243,20 @@ class _ExitGuard:
     def __init__(self, bound_s: float):
         self.bound_s = bound_s
         self._armed = False
+        self._disarmed = threading.Event()
 
     def arm(self) -> None:
-        if self._armed:
+        if self._armed or self._disarmed.is_set():
             return
         self._armed = True
         threading.Thread(target=self._wait, name="navd-exit-guard", daemon=True).start()
 
+    def disarm(self) -> None:
+        self._disarmed.set()
+
     def _wait(self) -> None:
-        time.sleep(self.bound_s)
+        if self._disarmed.wait(self.bound_s):
+            return
         try:
             os.write(2, f"navd: shutdown did not finish within {self.bound_s:g} s of the stop "
                         "signal; exiting\n".encode())

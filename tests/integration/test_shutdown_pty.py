@@ -33,3 +33,17 @@ async def test_sigterm_stops_the_base_then_closes_and_parks_the_laser(tmp_path):
         assert r.base_ok, f"run {i}: the base's last commands were {r.base_tail}"
         assert (r.laser_mode, r.laser_baud) == (Mode.REQUEST_ONLY, 9600), f"run {i}"
         assert "shutting down" in r.log_tail
+
+
+def test_exit_guard_ends_a_wedged_process_and_disarm_spares_it():
+    import subprocess
+    import sys
+    wedged = ("import time\nfrom navd.app import _ExitGuard\n"
+              "g = _ExitGuard(0.3); g.arm()\n"
+              "while True: time.sleep(0.05)  # a tree that never finishes its shutdown\n")
+    p = subprocess.run([sys.executable, "-c", wedged], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 1 and "did not finish within 0.3 s" in p.stderr
+    spared = ("import time\nfrom navd.app import _ExitGuard\n"
+              "g = _ExitGuard(0.3); g.arm(); g.disarm(); time.sleep(0.6); print('alive')\n")
+    p = subprocess.run([sys.executable, "-c", spared], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and p.stdout.strip() == "alive"
