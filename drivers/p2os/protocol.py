@@ -30,7 +30,9 @@ whatever its counters say: a SIP the robot had already sent when SETO arrived st
 old counters, and trusting "SETO means 0" published that stale pose. A later SIP whose position
 differs from the previous one by more than ``max_jump_mm`` (Player's 100 mm), or whose heading
 differs by more than ``max_jump_rad``, is not published either (:class:`OdometryJump`): the
-origin is moved so that the pose carries on from the last good SIP. So the published pose is
+origin is moved so that the pose carries on from the last good SIP. Both limits are per SIP
+period (``sip_period_s``, P2OS's 100 ms) and grow with the gap when SIPs were lost, so a robot
+that really drove on while the line dropped two SIPs keeps its odometry. So the published pose is
 ``base (+) ref^-1 (+) raw``, with ``ref`` the raw pose at the last re-referencing and ``base``
 the pose published then.
 
@@ -243,11 +245,12 @@ class P2OSProtocol(SansIOProtocol[Event]):
         model_from_robot: bool = False,
         max_jump_mm: float = 100.0,
         max_jump_rad: float = 1.0,
+        sip_period_s: float = 0.1,
     ) -> None:
         if pulse_s <= 0 or sync_retry_s <= 0 or idle_gap_s <= 0:
             raise ProtocolError("pulse_s, sync_retry_s and idle_gap_s must be positive")
-        if not (max_jump_mm > 0 and max_jump_rad > 0):
-            raise ProtocolError("max_jump_mm and max_jump_rad must be positive")
+        if not (max_jump_mm > 0 and max_jump_rad > 0 and sip_period_s > 0):
+            raise ProtocolError("max_jump_mm, max_jump_rad and sip_period_s must be positive")
         self.params = params
         self.default_params = params
         self.model_from_robot = model_from_robot
@@ -257,6 +260,8 @@ class P2OSProtocol(SansIOProtocol[Event]):
         self.reset_odometry_on_connect = reset_odometry
         self.max_jump_mm = max_jump_mm
         self.max_jump_rad = max_jump_rad
+        self.sip_period_s = sip_period_s
+        self._prev_sip_t = -math.inf
         self._max_vel_arg = max_vel
         self._max_rot_vel_arg = max_rot_vel
         self._set_params(params)
@@ -467,6 +472,8 @@ class P2OSProtocol(SansIOProtocol[Event]):
         """Accumulate a SIP into the odometry and convert it to SI units (or reject a jump)."""
         p = self.params
         th = sip.th_raw * p.angle_conv
+        periods = max(1.0, (now - self._prev_sip_t) / self.sip_period_s)
+        self._prev_sip_t = now
         if self._need_ref:
             self._need_ref = False
             self._raw_xy = (sip.x_raw, sip.y_raw)
@@ -484,7 +491,7 @@ class P2OSProtocol(SansIOProtocol[Event]):
             dth = _wrap_angle(th - self._prev_th)
             self._prev_th = th
             jump = None
-            if dist > self.max_jump_mm or abs(dth) > self.max_jump_rad:
+            if dist > self.max_jump_mm * periods or abs(dth) > self.max_jump_rad * periods:
                 jump = OdometryJump(dist / 1000.0, dth, now)
                 self.jumps += 1
                 self._ref = (ax * p.dist_conv, ay * p.dist_conv, th)

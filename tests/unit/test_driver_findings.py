@@ -101,6 +101,16 @@ def test_jump_limits_and_continuity_after_a_heading_jump():
     assert last.y == pytest.approx(0.05 * math.cos(th), abs=1e-9)
 
 
+def test_jump_limit_grows_with_lost_sips():
+    p = P2OSProtocol(robot_params("p3dx-sh"))
+    _connect(p, "p3dx-sh")
+    p.receive_data(_sip(), 0.1)
+    p.receive_data(_sip(x=150), 0.4)  # 150 mm, but two SIPs were lost on the way: real motion
+    p.receive_data(_sip(x=300), 0.5)  # 150 mm in one period: a jump
+    kinds = [type(e).__name__ for e in drain_events(p)]
+    assert kinds == ["Odometry", "Odometry", "OdometryJump"]
+
+
 def test_reset_odometry_makes_the_next_sip_the_origin():
     p = P2OSProtocol(robot_params("p3dx-sh"))
     _connect(p, "p3dx-sh")
