@@ -96,8 +96,9 @@ class Daemon:
         wall_hits = ndimage.binary_dilation(core.cspace.walls, structure=np.ones((3, 3), bool))
         om = mapper.ObjectMapper(prior.shape, prior.resolution, prior.origin, wall_hits, cfg.mapper)
         pose = T.POSE if cfg.localiser.enabled else T.ODOM
+        lockstep = cfg.planner.lockstep
         self.navigator = NavigatorNode(bus, cfg.navigator, cfg.monitor.state_rate_hz, cfg.monitor.scan_timeout_s,
-                                       pose_topic=pose)
+                                       pose_topic=pose, lockstep=lockstep)
         self.drivers = build_drivers(cfg, bus)
         known = None
         if cfg.scan_filter.ignore_known_walls:
@@ -105,12 +106,14 @@ class Daemon:
             known = KnownWalls(core.cspace.walls, prior.resolution, prior.origin, keep_within=keep)
         loc_nodes = []
         if cfg.localiser.enabled:
-            loc_nodes = [LocaliserNode(bus, Localiser(prior.occupied(), prior.resolution, prior.origin, cfg.localiser))]
-        self.nodes = [*self.drivers, *loc_nodes, MapperNode(bus, om, pose, cfg.robot.laser_offset),
+            loc_nodes = [LocaliserNode(bus, Localiser(prior.occupied(), prior.resolution, prior.origin, cfg.localiser),
+                                       lockstep=lockstep)]
+        self.nodes = [*self.drivers, *loc_nodes, MapperNode(bus, om, pose, cfg.robot.laser_offset, lockstep=lockstep),
                       PlannerNode(bus, core, cfg.monitor.map_rate_hz, static_mask=om.static_mask, pose_topic=pose,
-                                  grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells),
+                                  grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells,
+                                  lockstep=lockstep),
                       AvoiderNode(bus, fuzzy.Avoider(cfg.avoider), known, cfg.guard, cfg.robot.radius, pose,
-                                  cfg.robot.laser_offset),
+                                  cfg.robot.laser_offset, lockstep=lockstep),
                       self.navigator]
 
 

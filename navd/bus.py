@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import inspect
 import json
 import logging
 import math
@@ -175,6 +176,40 @@ class Subscription:
             self._last = msgs[-1]
         return self._last
 
+    async def until(self, ready: Callable[[], bool], timeout: float) -> Any | None:
+        """Keep the newest message until `ready()` holds, waiting at most `timeout` s; the newest."""
+        self.latest()
+        if ready():
+            return self._last
+        try:
+            async with asyncio.timeout(timeout):
+                while not self._closed:
+                    self._event.clear()
+                    await self._event.wait()
+                    self.latest()
+                    if ready():
+                        break
+        except TimeoutError:
+            pass
+        return self._last
+
+    async def latest_at(self, stamp: float, timeout: float) -> Any | None:
+        """The newest message, waiting at most `timeout` s for one stamped `stamp` or later (then
+        the newest anyway). Zenoh does not keep the order of samples across keys, so a lockstep
+        node pairs a scan with the pose of the same instant by stamp, not by arrival."""
+        return await self.until(lambda: self._last is not None and self._last.stamp >= stamp, timeout)
+        try:
+            async with asyncio.timeout(timeout):
+                while not self._closed:
+                    self.latest()
+                    if self._last is not None and self._last.stamp >= stamp:
+                        break
+                    self._event.clear()
+                    await self._event.wait()
+        except TimeoutError:
+            pass
+        return self._last
+
     def close(self) -> None:
         if not self._closed:
             self._closed = True
@@ -219,6 +254,7 @@ class Bus:
         self._subs: list[Subscription] = []
         self._pubs: dict[tuple[str, str], Publisher] = {}
         self._others: list[Any] = []
+        self._tasks: set[asyncio.Task] = set()
         self.errors: collections.Counter = collections.Counter()
         self._logged: set[tuple[str, str]] = set()
         self._err_times: collections.deque = collections.deque(maxlen=20)
@@ -249,21 +285,39 @@ class Bus:
         return sub
 
     def queryable(self, topic: T.Topic, answer: Callable[[dict], msgspec.Struct | None]) -> None:
-        """Answer zenoh queries on a topic's key with the current value (or an error reply)."""
+        """Answer zenoh queries on a topic's key with the current value (or an error reply);
+        `answer` may return an awaitable of the value."""
         key = topic.key(self.robot)
         loop = self.loop
+
+        def reply(q: zenoh.Query, value: msgspec.Struct | None) -> None:
+            if value is None:
+                q.reply_err(json.dumps({"error": f"no {topic.name} yet"}), encoding=zenoh.Encoding(JSON))
+            else:
+                q.reply(key, _encoder.encode(value), encoding=zenoh.Encoding(MSGPACK))
+
+        async def reply_later(q: zenoh.Query, pending) -> None:
+            try:
+                reply(q, await pending)
+            except Exception as exc:
+                log.warning("query on %s failed: %s", key, exc)
+            finally:
+                q.drop()
 
         def handle(q: zenoh.Query) -> None:
             try:
                 value = answer(dict(q.parameters))
-                if value is None:
-                    q.reply_err(json.dumps({"error": f"no {topic.name} yet"}), encoding=zenoh.Encoding(JSON))
-                else:
-                    q.reply(key, _encoder.encode(value), encoding=zenoh.Encoding(MSGPACK))
+                if inspect.isawaitable(value):
+                    # The answer needs the owner's worker (e.g. the planner's): reply when it is ready,
+                    # without holding up the loop.
+                    task = loop.create_task(reply_later(q, value))
+                    self._tasks.add(task)
+                    task.add_done_callback(self._tasks.discard)
+                    return
+                reply(q, value)
             except Exception as exc:  # never let a query kill the loop
                 log.warning("query on %s failed: %s", key, exc)
-            finally:
-                q.drop()
+            q.drop()
 
         self._others.append(self.session.declare_queryable(key, lambda q: loop.call_soon_threadsafe(handle, q)))
 

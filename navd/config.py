@@ -80,6 +80,7 @@ class PlannerSection(Section, frozen=True, kw_only=True):
     min_step: float = 0.2              # steps shorter than this merge into the previous one (m)
     hysteresis: float = 0.8            # a new path replaces the current one only below this fraction of its cost
     check_cheaper: bool = True         # look for clearly cheaper paths when objects vanish
+    lockstep: bool = False             # the simulator waits for each command: make the run a function of the scans
 
 
 class ScanFilterSection(Section, frozen=True, kw_only=True):

@@ -126,7 +126,7 @@ def disc_offsets(radius_cells: float) -> np.ndarray:
 # Kernels
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _dilate_walls(occ: np.ndarray, r2: int, rmax: int, out: np.ndarray) -> None:
     """out[c] = (squared Euclidean distance from c to the nearest True cell of occ) <= r2.
 
@@ -199,7 +199,7 @@ def _dilate_walls(occ: np.ndarray, r2: int, rmax: int, out: np.ndarray) -> None:
             out[y, x] = (x - p) * (x - p) + f[p] <= r2
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _stamp_all(raw: np.ndarray, hw: np.ndarray, cover: np.ndarray) -> None:
     """cover[c] = number of raw object cells whose disc contains c (full recompute)."""
     h, w = raw.shape
@@ -220,7 +220,7 @@ def _stamp_all(raw: np.ndarray, hw: np.ndarray, cover: np.ndarray) -> None:
                     cover[yy, xx] += 1
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _derive_all(
     walls: np.ndarray,
     wall_dil: np.ndarray,
@@ -240,7 +240,7 @@ def _derive_all(
             blocked[y, x] = wall_dil[y, x] or cov
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _update(
     removed: np.ndarray,
     added: np.ndarray,

@@ -150,6 +150,28 @@ class MapGeometry(Msg, frozen=True, kw_only=True):
     grow: tuple[int, int, int, int] = (0, 0, 0, 0)
 
 
+class PlannerProgress(Msg, frozen=True, kw_only=True):
+    """Planner -> navigator: every map update stamped <= map_stamp and every plan request stamped
+    <= request_stamp has been handled (planned, superseded or dropped as stale), and `paths` Path
+    messages have gone out since the planner started. In lockstep the navigator holds a scan's
+    command until this covers the scan, so plan arrival is decided by the lockstep, not by timing."""
+    stamp: float
+    map_stamp: float | None = None
+    request_stamp: float | None = None
+    paths: int = 0
+    pending: int = 0              # inputs queued or running in the planning worker
+    version: int = 0              # the planner's map geometry version
+
+
+class TickDone(Msg, frozen=True, kw_only=True):
+    """Navigator -> avoider and mapper (lockstep): the command for the scan stamped `stamp` goes out
+    now; by then `targets` Target messages had been published and the map geometry was `version`.
+    The nodes wait for it before the next scan, so they see exactly what that scan caused."""
+    stamp: float
+    targets: int = 0
+    version: int = 0
+
+
 class MapSnapshot(Msg, frozen=True, kw_only=True):
     """The learned grid. layers: one byte per cell, rows from the bottom (iy = 0) up:
     0 free, 1 wall, 2 wall thickening, 3 object, 4 object thickening, 5 static object."""

@@ -46,10 +46,14 @@ TARGET = Topic("target", m.Target, reliable=True, doc="navigator -> avoider: cur
 STATE = Topic("state", m.State, reliable=False, doc="navigator state, >= 2 Hz and on transitions; also a queryable")
 DEVICE = Topic("device", m.DeviceStatus, reliable=True, doc="driver / simulator health")
 ERRORS = Topic("errors", m.Error, reliable=True, doc="rejected input and why")
+PLANNER_PROGRESS = Topic("planner_progress", m.PlannerProgress, reliable=True,
+                         doc="planner -> navigator: inputs handled so far (the lockstep's barrier)")
+TICK_DONE = Topic("tick_done", m.TickDone, reliable=True,
+                  doc="navigator -> avoider, mapper: a scan's command is out (the lockstep's barrier)")
 TRUTH = Topic("truth", m.GroundTruth, reliable=False, doc="simulator ground truth")
 
 ALL: tuple[Topic, ...] = (SCAN, ODOM, POSE, CMD_VEL, GOAL, CANCEL, ESTOP, PLAN_REQUEST, PATH, MAP_UPDATE, MAP_GEOMETRY, MAP,
-                          AVOIDANCE, TARGET, STATE, DEVICE, ERRORS, TRUTH)
+                          AVOIDANCE, TARGET, STATE, DEVICE, ERRORS, PLANNER_PROGRESS, TICK_DONE, TRUTH)
 BY_NAME = {t.name: t for t in ALL}
 
 

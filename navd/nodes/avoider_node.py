@@ -11,7 +11,7 @@ from navd import topics as T
 from navd.bus import Bus
 from navd import guard
 from navd.fuzzy import Avoider
-from navd.nodes.common import AngleCache
+from navd.nodes.common import AngleCache, LockstepBarrier
 from navd.scanfilter import KnownWalls, recentre
 
 
@@ -26,8 +26,10 @@ class AvoiderNode:
 
     def __init__(self, bus: Bus, avoider: Avoider, known_walls: KnownWalls | None = None,
                  guard_cfg: guard.GuardConfig = guard.GuardConfig(), robot_radius: float = 0.275,
-                 pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0):
+                 pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0, lockstep: bool = False,
+                 lockstep_wait_s: float = 1.0):
         self.pose_topic = pose_topic
+        self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
         self.laser_offset = laser_offset
         self.guard_cfg = guard_cfg
         self.robot_radius = robot_radius
@@ -38,13 +40,22 @@ class AvoiderNode:
     async def run(self, started: asyncio.Event) -> None:
         scans = self.bus.subscribe(T.SCAN)
         odoms = self.bus.subscribe(self.pose_topic)
-        targets = self.bus.subscribe(T.TARGET, latest_only=True)
+        # Queued, not latest-only: in lockstep the count of targets received is what is waited for.
+        targets = self.bus.subscribe(T.TARGET, latest_only=False)
+        barrier = LockstepBarrier(self.bus, self.lockstep, self.lockstep_wait_s)
         pub = self.bus.publisher(T.AVOIDANCE)
         angles = AngleCache()
         self.bus.declare_alive(self.name)
         started.set()
         async for scan in scans:
-            odom = odoms.latest()
+            if self.lockstep:
+                # the pose of this scan's instant and the target the previous scan's command left
+                done = await barrier.before(scan.stamp)
+                if done is not None:
+                    await targets.until(lambda: targets.received >= done.targets, self.lockstep_wait_s)
+                odom = await odoms.latest_at(scan.stamp, self.lockstep_wait_s)
+            else:
+                odom = odoms.latest()
             target = targets.latest()
             pose = (odom.x, odom.y, odom.theta) if odom is not None else None
             if pose is not None and target is not None:

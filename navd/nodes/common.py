@@ -19,3 +19,31 @@ class AngleCache:
             self._key = key
             self._angles = scan.angle_min + np.arange(key[0], dtype=np.float64) * scan.angle_increment
         return self._angles
+
+
+class LockstepBarrier:
+    """Lockstep only: before a node handles scan k it waits until the navigator has sent the command
+    for scan k-1 (TickDone). Everything scan k-1 caused (plans, targets, map growth) has then been
+    published, so the node sees it whatever order zenoh delivers topics in. Bounded by `timeout`
+    wall seconds, so a missing navigator slows the run down but never stops it."""
+
+    def __init__(self, bus, enabled: bool, timeout: float = 1.0):
+        from navd import topics as T    # (keeps this module importable without a bus)
+        self.enabled = enabled
+        self.timeout = timeout
+        self.sub = bus.subscribe(T.TICK_DONE) if enabled else None
+        self._prev: float | None = None
+        self.late = 0
+
+    async def before(self, stamp: float) -> m.TickDone | None:
+        """Wait for the previous scan's TickDone; returns it (None when off or none came)."""
+        if not self.enabled:
+            return None
+        prev, self._prev = self._prev, stamp
+        if prev is None:
+            return self.sub.latest()
+        done = await self.sub.latest_at(prev, self.timeout)
+        if done is None or done.stamp < prev:
+            self.late += 1
+            return None
+        return done

@@ -4,6 +4,13 @@ The control loop is driven by the avoider's per-scan output: each one becomes on
 one velocity command stamped with that scan's time. A wall-clock watchdog (the only clock here)
 turns a silent sensor stream into a Fault, so the robot is commanded to stop when the laser or the
 simulator vanishes, and into FaultCleared when scans come back.
+
+Lockstep (``[planner] lockstep``, under a simulator that waits for each command): the command of a
+scan is held until the planner's progress covers that scan (its map update and any plan request
+the Tick made) and every path that caused has been applied; then TickDone goes out and the
+command. The simulator's next scan therefore meets a navigator, avoider and mapper that have seen
+all of it, so a run is a function of the scenario and seed. The hold is bounded by the
+navigator's plan_timeout_s. In real time nothing waits.
 """
 from __future__ import annotations
 
@@ -27,8 +34,19 @@ class NavigatorNode:
     name = "navigator"
 
     def __init__(self, bus: Bus, cfg: nav.NavigatorConfig, state_rate_hz: float = 2.0,
-                 scan_timeout_s: float = 1.0, pose_topic: T.Topic = T.ODOM):
+                 scan_timeout_s: float = 1.0, pose_topic: T.Topic = T.ODOM, lockstep: bool = False,
+                 lockstep_wait_s: float = 1.0):
         self.pose_topic = pose_topic
+        self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
+        self._deferred: list[m.CmdVel] | None = None   # a Tick's commands while it is being held
+        self._cmds_sent = 0
+        self._targets_sent = 0
+        self._paths_in = 0
+        self._last_request: float | None = None       # stamp of the newest plan request sent
+        self._progress: m.PlannerProgress | None = None
+        self._sync: asyncio.Event | None = None
+        self._holding = False
+        self.hold_timeouts = 0
         self.bus = bus
         self.cfg = cfg
         self.s = nav.initial_state()
@@ -54,9 +72,13 @@ class NavigatorNode:
             effects = exc.effects          # a bad Tick still gets its one (zero) command
         for eff in effects:
             if isinstance(eff, nav.Command):
-                self._cmd.put(m.CmdVel(stamp=self._last_stamp, v=float(eff.v), w=float(eff.w)))
-                self.commands += 1
+                cmd = m.CmdVel(stamp=self._last_stamp, v=float(eff.v), w=float(eff.w))
+                if self._deferred is not None:
+                    self._deferred.append(cmd)
+                else:
+                    self._put_cmd(cmd)
             elif isinstance(eff, nav.RequestPlan):
+                self._last_request = self._last_stamp
                 self._plan_req.put(m.PlanRequest(stamp=self._last_stamp, goal_id=eff.goal_id,
                                                  start_x=eff.start[0], start_y=eff.start[1], start_theta=eff.start[2],
                                                  goal_x=eff.goal[0], goal_y=eff.goal[1], reason=eff.reason))
@@ -71,12 +93,18 @@ class NavigatorNode:
             log.info("state %s", self.s.state.value)
             self._publish_state()
 
+    def _put_cmd(self, cmd: m.CmdVel) -> None:
+        self._cmd.put(cmd)
+        self._cmds_sent += 1
+        self.commands += 1
+
     def _publish_target(self) -> None:
         t = nav.target(self.s)
         target = None if t is None else (float(t[0]), float(t[1]))
         if target is not None and target != self._target:
             self._targ.put(m.Target(stamp=self._last_stamp, goal_id=self.s.goal.goal_id if self.s.goal else None,
                                     x=target[0], y=target[1]))
+            self._targets_sent += 1
         self._target = target
 
     def state_message(self) -> m.State:
@@ -127,6 +155,38 @@ class NavigatorNode:
                 if p.nearest_free is not None:
                     reason += f"; nearest free point ({p.nearest_free[0]:.2f}, {p.nearest_free[1]:.2f})"
                 self._apply(nav.PlanFailed(stamp=self._stamp(), goal_id=p.goal_id, kind=p.status, reason=reason))
+            self._paths_in += 1
+            self._sync.set()
+
+    async def _planner_progress(self, sub):
+        async for p in sub:
+            self._progress = p
+            self._sync.set()
+
+    def _covered(self, stamp: float) -> bool:
+        """Has the planner handled everything scan `stamp` caused, and have its paths been applied?"""
+        p = self._progress
+        if p is None or p.map_stamp is None or p.map_stamp < stamp:
+            return False
+        if self._last_request is not None and (p.request_stamp is None or p.request_stamp < self._last_request):
+            return False
+        return self._paths_in >= p.paths
+
+    async def _hold(self, stamp: float) -> None:
+        self._holding = True
+        try:
+            async with asyncio.timeout(self.cfg.plan_timeout_s):
+                while not self._covered(stamp):
+                    self._sync.clear()
+                    await self._sync.wait()
+        except TimeoutError:
+            self.hold_timeouts += 1
+            if self.hold_timeouts == 1:
+                log.warning("lockstep: the planner did not acknowledge scan t=%.2f within %g s; going on",
+                            stamp, self.cfg.plan_timeout_s)
+        finally:
+            self._holding = False
+            self._last_scan_wall = time.monotonic()
 
     async def _devices(self, sub):
         async for d in sub:
@@ -140,25 +200,47 @@ class NavigatorNode:
     async def _ticks(self, sub, odoms):
         async for a in sub:
             self._last_scan_wall = time.monotonic()
-            odom = odoms.latest()
-            if odom is None:
+            if not self.lockstep:
+                self._tick(a, odoms.latest())
                 continue
-            self._pose = (odom.x, odom.y, odom.theta)
-            self._stamp(a.stamp)
-            self._scan_stamp = a.stamp
-            if self._watchdog_fault:
-                self._watchdog_fault = False
-                log.info("scans are back")
-                if not self._device_faults:
-                    self._apply(nav.FaultCleared(stamp=a.stamp))
-            self._apply(nav.Tick(stamp=a.stamp, pose=self._pose, avoid=a))
+            self._deferred = []
+            try:
+                self._tick(a, await odoms.latest_at(a.stamp, self.lockstep_wait_s))
+            finally:
+                cmds, self._deferred = self._deferred, None
+            sent = self._cmds_sent
+            await self._hold(a.stamp)
+            p = self._progress
+            self._tick_done.put(m.TickDone(stamp=a.stamp, targets=self._targets_sent,
+                                           version=p.version if p is not None else 0))
+            # An estop, fault or cancel handled during the hold has commanded since: that is newer.
+            if self._cmds_sent == sent:
+                for c in cmds:
+                    self._put_cmd(c)
+
+    def _tick(self, a: m.Avoidance, odom: m.Odom | None) -> None:
+        if odom is None:
+            return
+        self._pose = (odom.x, odom.y, odom.theta)
+        self._stamp(a.stamp)
+        self._scan_stamp = a.stamp
+        if self._watchdog_fault:
+            self._watchdog_fault = False
+            log.info("scans are back")
+            if not self._device_faults:
+                self._apply(nav.FaultCleared(stamp=a.stamp))
+        self._apply(nav.Tick(stamp=a.stamp, pose=self._pose, avoid=a))
 
     async def _watchdog(self):
         resent = 0.0
         while True:
             await asyncio.sleep(min(0.1, self.scan_timeout_s / 4))
             silent = time.monotonic() - self._last_scan_wall
-            if silent <= self.scan_timeout_s:
+            if silent <= self.scan_timeout_s or self._holding:   # a lockstep hold is not a silent laser
+                continue
+            if self.lockstep and self.commands == 0:
+                # A lockstep simulator sends its first scan when its run starts: silence until then is
+                # not a fault, and a fault would carry wall time into the run's message time.
                 continue
             # With no scans, message time stands still; let the wall clock carry it so that the
             # navigator's fault grace can run out and end the goal.
@@ -188,12 +270,14 @@ class NavigatorNode:
     async def run(self, started: asyncio.Event) -> None:
         b = self.bus
         self._cmd = b.publisher(T.CMD_VEL)
+        self._tick_done = b.publisher(T.TICK_DONE)
+        self._sync = asyncio.Event()
         self._plan_req = b.publisher(T.PLAN_REQUEST)
         self._state_pub = b.publisher(T.STATE)
         self._targ = b.publisher(T.TARGET)
         subs = dict(goal=b.subscribe(T.GOAL), cancel=b.subscribe(T.CANCEL), estop=b.subscribe(T.ESTOP),
                     path=b.subscribe(T.PATH), avoid=b.subscribe(T.AVOIDANCE), odom=b.subscribe(self.pose_topic),
-                    device=b.subscribe(T.DEVICE))
+                    device=b.subscribe(T.DEVICE), progress=b.subscribe(T.PLANNER_PROGRESS))
         b.queryable(T.STATE, lambda params: self.state_message())
         b.declare_alive(self.name)
         self._last_scan_wall = time.monotonic()
@@ -204,6 +288,7 @@ class NavigatorNode:
             tg.create_task(self._cancels(subs["cancel"]))
             tg.create_task(self._estops(subs["estop"]))
             tg.create_task(self._paths(subs["path"]))
+            tg.create_task(self._planner_progress(subs["progress"]))
             tg.create_task(self._devices(subs["device"]))
             tg.create_task(self._ticks(subs["avoid"], subs["odom"]))
             tg.create_task(self._watchdog())

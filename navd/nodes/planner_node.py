@@ -1,9 +1,30 @@
-"""Planner node: plan requests and map updates -> PathPlanner -> path; publishes the learned map."""
+"""Planner node: plan requests and map updates -> PathPlanner (in a worker thread) -> path; publishes the learned map.
+
+A plan with relaxation takes tens of milliseconds on a 500^2 grid; run on the event loop it would
+hold up the scan -> cmd_vel cycle of every other node. So the core lives in one worker thread and
+the loop only queues work and publishes results (the kernels release the GIL):
+
+- the core is not thread-safe, so *everything* that reads or changes it (plans, map updates, map
+  growth, map snapshots for the queryable and the map topic) runs in that one thread, in turn;
+- map updates are applied in arrival order, between plans; a plan request waits for the updates
+  queued before it, so it plans on the newest map;
+- the newest plan request wins: a request still queued when a newer one arrives is dropped unrun,
+  and a finished plan whose request is no longer the newest is not published (a newer plan is on
+  its way). A map-triggered replan (``core.check``) yields to a request stamped after its update.
+
+After every input it has handled the node publishes PlannerProgress. In lockstep
+(``[planner] lockstep``) a request also waits for the map update of its own scan (the mapper sends
+one per scan then), so the planner sees its inputs in stamp order, and the navigator holds a scan's
+command until the progress covers that scan: plan arrival is decided by the lockstep, not by
+thread timing.
+"""
 from __future__ import annotations
 
 import asyncio
+import collections
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -29,98 +50,230 @@ class PlannerNode:
 
     def __init__(self, bus: Bus, core: PathPlanner, map_rate_hz: float = 1.0, static_mask=None,
                  pose_topic: T.Topic = T.ODOM, grow: bool = True, grow_margin: float = 2.0,
-                 max_cells: int = 4_000_000):
+                 max_cells: int = 4_000_000, lockstep: bool = False, lockstep_wait_s: float = 1.0):
         self.pose_topic = pose_topic
         self.grow, self.grow_margin, self.max_cells = grow, grow_margin, max_cells
+        self.lockstep = lockstep
+        self.lockstep_wait_s = lockstep_wait_s   # how long a request waits for its scan's map update
 
         self.bus = bus
-        self.core = core
+        self.core = core                 # touched only in the worker thread once run() starts
         self.map_period = 1.0 / map_rate_hz
         self._dirty = True
         self._stamp = 0.0
         self._static_mask = static_mask        # callable -> bool array of static objects, or None
+        self._pool: ThreadPoolExecutor | None = None
+        self._updates: collections.deque[m.MapUpdate] = collections.deque()
+        self._request: tuple[int, m.PlanRequest] | None = None   # the newest request not yet run
+        self._request_since = 0.0             # wall time it started waiting (lockstep)
+        self._seq = 0                         # arrival number of the newest request
+        self._newest_stamp = -np.inf          # stamp of the newest request
+        self._busy = False
+        self._wake: asyncio.Event | None = None
+        self.map_stamp: float | None = None
+        self.request_stamp: float | None = None
+        self.paths = 0
+        self.version = core.version
+        self.superseded = 0
+        self.dropped = 0
 
-    def snapshot(self) -> m.MapSnapshot:
-        g = self.core.grid
-        layers = self.core.cspace.layers().copy()
-        if self._static_mask is not None:
-            st = self._static_mask()
-            if st is not None and st.shape == layers.shape:   # (the mapper may not have grown yet)
-                layers[st & (layers == 3)] = 5
-        return m.MapSnapshot(stamp=self._stamp, resolution=g.resolution, origin_x=g.origin[0], origin_y=g.origin[1],
-                             width=g.width, height=g.height, layers=layers.astype(np.uint8).tobytes(),
-                             objects=int(self.core.cspace.objects.sum()), version=self.core.version)
-
-    def _maybe_grow(self, stamp: float, points: list[tuple[float, float]]) -> bool:
-        """Grow the map to hold these points (plus the margin) and tell the mapper; True if it grew."""
+    # -- in the worker thread ------------------------------------------------------------------
+    def _grow_for(self, stamp: float, points: list[tuple[float, float]]) -> m.MapGeometry | None:
+        """Grow the map to hold these points (plus the margin); the geometry to announce if it grew."""
         if not self.grow:
-            return False
+            return None
         pads = self.core.growth_for(points, self.grow_margin, self.max_cells)
         if pads is None:
-            return False
+            return None
         self.core.grow(*pads)
-        self._dirty = True
         g = self.core.grid
         log.info("map grown by %s cells to %dx%d (version %d)", pads, g.width, g.height, self.core.version)
-        self._geometry.put(m.MapGeometry(stamp=stamp, version=self.core.version, resolution=g.resolution,
-                                         origin_x=g.origin[0], origin_y=g.origin[1], width=g.width,
-                                         height=g.height, grow=pads))
-        return True
+        return m.MapGeometry(stamp=stamp, version=self.core.version, resolution=g.resolution,
+                             origin_x=g.origin[0], origin_y=g.origin[1], width=g.width, height=g.height, grow=pads)
+
+    def _work_update(self, upd: m.MapUpdate, pose: tuple[float, float] | None, check: bool):
+        geometry = None
+        if upd.off_map_box is not None:
+            b = upd.off_map_box
+            geometry = self._grow_for(upd.stamp, [(b[0], b[1]), (b[2], b[3])])
+        try:
+            change = self.core.apply_objects(np.asarray(upd.added, dtype=np.int64).reshape(-1, 2),
+                                             np.asarray(upd.removed, dtype=np.int64).reshape(-1, 2),
+                                             version=upd.version)
+        except ValueError as exc:
+            return geometry, False, None, f"map_update: {exc}", self.core.version
+        changed = change is not None and bool(len(change.newly_blocked) or len(change.newly_freed))
+        res = None
+        # An empty update (lockstep sends one per scan) changes nothing the check could see.
+        if check and pose is not None and (upd.added or upd.removed or geometry is not None):
+            res = self.core.check(pose)
+        return geometry, changed or geometry is not None, res, None, self.core.version
+
+    def _work_request(self, req: m.PlanRequest):
+        t0 = time.perf_counter()
+        geometry = self._grow_for(req.stamp, [(req.start_x, req.start_y), (req.goal_x, req.goal_y)])
+        res = self.core.plan(req.goal_id, (req.start_x, req.start_y), (req.goal_x, req.goal_y), reason=req.reason)
+        return geometry, res, 1e3 * (time.perf_counter() - t0), self.core.version
+
+    def snapshot(self, stamp: float | None = None, static: np.ndarray | None = None) -> m.MapSnapshot:
+        """The learned map; call it in the worker (or before run() starts)."""
+        g = self.core.grid
+        layers = self.core.cspace.layers().copy()
+        if static is not None and static.shape == layers.shape:   # (the mapper may not have grown yet)
+            layers[static & (layers == 3)] = 5
+        return m.MapSnapshot(stamp=self._stamp if stamp is None else stamp, resolution=g.resolution,
+                             origin_x=g.origin[0], origin_y=g.origin[1], width=g.width, height=g.height,
+                             layers=layers.astype(np.uint8).tobytes(),
+                             objects=int(self.core.cspace.objects.sum()), version=self.core.version)
+
+    # -- on the loop ---------------------------------------------------------------------------
+    async def _in_worker(self, fn, *args):
+        return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)
+
+    async def snapshot_async(self) -> m.MapSnapshot:
+        # The static mask belongs to the mapper, which lives on the loop: read it here, not in the worker.
+        static = self._static_mask() if self._static_mask is not None else None
+        return await self._in_worker(self.snapshot, self._stamp, static)
+
+    def pending(self) -> int:
+        return len(self._updates) + (self._request is not None) + int(self._busy)
+
+    def _progress(self) -> None:
+        self._progress_pub.put(m.PlannerProgress(stamp=self._stamp, map_stamp=self.map_stamp,
+                                                 request_stamp=self.request_stamp, paths=self.paths,
+                                                 pending=self.pending(), version=self.version))
+
+    def _publish_path(self, stamp: float, res: PlanOk | PlanError) -> None:
+        self._path_pub.put(path_message(stamp, res))
+        self.paths += 1
+
+    def _announce(self, geometry: m.MapGeometry | None) -> None:
+        if geometry is not None:
+            self._dirty = True
+            self._geometry_pub.put(geometry)
+
+    async def _handle_update(self, upd: m.MapUpdate, odoms) -> None:
+        if self.lockstep:
+            odom = await odoms.latest_at(upd.stamp, self.lockstep_wait_s)
+        else:
+            odom = odoms.latest()
+        pose = None if odom is None else (odom.x, odom.y)
+        # A request stamped after this update will replan anyway: its plan supersedes the check's.
+        check = not (self._request is not None and self._request[1].stamp > upd.stamp)
+        seq = self._seq
+        geometry, changed, res, error, self.version = await self._in_worker(self._work_update, upd, pose, check)
+        self._announce(geometry)
+        if error is not None:
+            self.bus.report_error(self.name, "invalid", error)
+        if changed:
+            self._dirty = True
+        if res is not None:
+            if self._seq != seq and self._newest_stamp > upd.stamp:
+                self.dropped += 1
+            else:
+                log.info("replan (%s) for %s: %s", getattr(res, "reason", ""), res.goal_id,
+                         "ok" if isinstance(res, PlanOk) else res.kind)
+                self._publish_path(upd.stamp, res)
+        self.map_stamp = upd.stamp if self.map_stamp is None else max(self.map_stamp, upd.stamp)
+
+    async def _handle_request(self, seq: int, req: m.PlanRequest) -> None:
+        geometry, res, ms, self.version = await self._in_worker(self._work_request, req)
+        self._announce(geometry)
+        status = "ok" if isinstance(res, PlanOk) else res.kind
+        if seq != self._seq:
+            self.dropped += 1
+            log.info("plan %s for %s: %s in %.1f ms, dropped (a newer request came)", req.reason, req.goal_id,
+                     status, ms)
+        else:
+            log.info("plan %s for %s: %s in %.1f ms", req.reason, req.goal_id, status, ms)
+            self._publish_path(req.stamp, res)
+        self.request_stamp = req.stamp if self.request_stamp is None else max(self.request_stamp, req.stamp)
+
+    def _request_ready(self, req: m.PlanRequest) -> float:
+        """Seconds the queued request must still wait for its scan's map update (0: run it now)."""
+        if not self.lockstep or (self.map_stamp is not None and self.map_stamp >= req.stamp):
+            return 0.0
+        return max(0.0, self.lockstep_wait_s - (time.monotonic() - self._request_since))
+
+    async def _serve(self, odoms) -> None:
+        """The one consumer of the queues: one input at a time, updates first, in order."""
+        wake = self._wake
+        while True:
+            if self._updates:
+                upd = self._updates.popleft()
+                self._busy = True
+                try:
+                    await self._handle_update(upd, odoms)
+                finally:
+                    self._busy = False
+                self._progress()
+                continue
+            if self._request is not None:
+                wait = self._request_ready(self._request[1])
+                if wait > 0:
+                    wake.clear()
+                    try:
+                        async with asyncio.timeout(wait):
+                            await wake.wait()
+                    except TimeoutError:
+                        log.warning("plan request %.2f ran without its scan's map update", self._request[1].stamp)
+                    continue
+                seq, req = self._request
+                self._request = None
+                self._busy = True
+                try:
+                    await self._handle_request(seq, req)
+                finally:
+                    self._busy = False
+                self._progress()
+                continue
+            wake.clear()
+            await wake.wait()
 
     async def run(self, started: asyncio.Event) -> None:
         requests = self.bus.subscribe(T.PLAN_REQUEST)
         updates = self.bus.subscribe(T.MAP_UPDATE)
         odoms = self.bus.subscribe(self.pose_topic)
-        path_pub = self.bus.publisher(T.PATH)
-        self._geometry = self.bus.publisher(T.MAP_GEOMETRY)
-        self.bus.queryable(T.MAP, lambda params: self.snapshot())
+        self._path_pub = self.bus.publisher(T.PATH)
+        self._geometry_pub = self.bus.publisher(T.MAP_GEOMETRY)
+        self._progress_pub = self.bus.publisher(T.PLANNER_PROGRESS)
+        self._wake = asyncio.Event()
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navd-planner")
+        self.bus.queryable(T.MAP, lambda params: self.snapshot_async())
         self.bus.declare_alive(self.name)
 
-        async def serve_requests():
+        async def take_requests():
             async for req in requests:
                 self._stamp = max(self._stamp, req.stamp)
-                t0 = time.perf_counter()
-                self._maybe_grow(req.stamp, [(req.start_x, req.start_y), (req.goal_x, req.goal_y)])
-                res = self.core.plan(req.goal_id, (req.start_x, req.start_y), (req.goal_x, req.goal_y),
-                                     reason=req.reason)
-                log.info("plan %s for %s: %s in %.1f ms", req.reason, req.goal_id,
-                         "ok" if isinstance(res, PlanOk) else res.kind, 1e3 * (time.perf_counter() - t0))
-                path_pub.put(path_message(req.stamp, res))
+                self._seq += 1
+                self._newest_stamp = max(self._newest_stamp, req.stamp)
+                if self._request is not None:
+                    self.superseded += 1
+                else:
+                    self._request_since = time.monotonic()
+                self._request = (self._seq, req)
+                self._wake.set()
 
-        async def serve_updates():
+        async def take_updates():
             async for upd in updates:
                 self._stamp = max(self._stamp, upd.stamp)
-                if upd.off_map_box is not None:
-                    b = upd.off_map_box
-                    self._maybe_grow(upd.stamp, [(b[0], b[1]), (b[2], b[3])])
-                try:
-                    change = self.core.apply_objects(np.asarray(upd.added, dtype=np.int64).reshape(-1, 2),
-                                                     np.asarray(upd.removed, dtype=np.int64).reshape(-1, 2),
-                                                     version=upd.version)
-                except ValueError as exc:
-                    self.bus.report_error(self.name, "invalid", f"map_update: {exc}")
-                    continue
-                if change is not None and (len(change.newly_blocked) or len(change.newly_freed)):
-                    self._dirty = True
-                odom = odoms.latest()
-                if odom is None:
-                    continue
-                res = self.core.check((odom.x, odom.y))
-                if res is not None:
-                    log.info("replan (%s) for %s: %s", getattr(res, "reason", ""), res.goal_id,
-                             "ok" if isinstance(res, PlanOk) else res.kind)
-                    path_pub.put(path_message(upd.stamp, res))
+                self._updates.append(upd)
+                self._wake.set()
 
         async def publish_map():
             pub = self.bus.publisher(T.MAP)
             while True:
                 if self._dirty:
                     self._dirty = False
-                    pub.put(self.snapshot())
+                    pub.put(await self.snapshot_async())
                 await asyncio.sleep(self.map_period)
 
         started.set()
-        async with asyncio.TaskGroup() as tg:
-            tg.create_task(serve_requests())
-            tg.create_task(serve_updates())
-            tg.create_task(publish_map())
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(take_requests())
+                tg.create_task(take_updates())
+                tg.create_task(self._serve(odoms))
+                tg.create_task(publish_map())
+        finally:
+            self._pool.shutdown(wait=False, cancel_futures=True)

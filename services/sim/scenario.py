@@ -29,7 +29,7 @@ from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus, loopback_endpoint
 from navd.grid import Grid, MapError, load_any
-from services.sim.service import SimService, WorldSpec, add_boxes, build_world
+from services.sim.service import Recording, SimService, WorldSpec, add_boxes, build_world
 from services.sim.world import LaserSpec, OdomNoise, RobotSpec
 
 log = logging.getLogger("navd.scenario")
@@ -130,8 +130,9 @@ def load_world(sc: Scenario) -> Grid:
     return load_any(sc.path(src) if sc.world else Path(src), resolution=sc.world_resolution)
 
 
-def daemon_config(sc: Scenario, world: Grid, endpoint: str, workdir: Path) -> dict:
-    """The daemon config for this run (written as TOML for the child process)."""
+def daemon_config(sc: Scenario, world: Grid, endpoint: str, workdir: Path, lockstep: bool = False) -> dict:
+    """The daemon config for this run (written as TOML for the child process). `lockstep`: the
+    simulator waits for each command, and the daemon makes plan arrival a function of the scans."""
     if sc.empty_map:
         mp = {"file": "", "resolution": world.resolution, "width": world.size_m[0], "height": world.size_m[1],
               "origin": list(world.origin)}
@@ -151,6 +152,7 @@ def daemon_config(sc: Scenario, world: Grid, endpoint: str, workdir: Path) -> di
         # The paper's simulation figures: threshold 7, ageing 0.14.
         "mapper": {"threshold": 7.0, "ageing": 0.14},
         "navigator": {"cruise_speed": sc.speed},
+        "planner": {"lockstep": bool(lockstep)},
         "robot": {"laser_offset": sc.laser_offset},
         "avoider": {"v_max": sc.speed},
         "monitor": {"scan_timeout_s": 3.0},
@@ -172,9 +174,11 @@ class Result:
     avoidance_episodes: int
     goal_error_m: float = math.nan      # true distance from the robot to the goal at the end
     png: str | None = None
+    recording: Recording | None = field(default=None, repr=False)   # the simulator's, for comparing runs
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
+        d.pop("recording", None)
         if d["png"] is None:
             d.pop("png")
         for k in ("sim_time_s", "wall_time_s", "path_length_m", "min_clearance_m", "goal_error_m"):
@@ -191,7 +195,8 @@ async def run_scenario(sc: Scenario, png: str | None = None, lockstep: bool = Tr
     with tempfile.TemporaryDirectory(prefix="navd-scenario-") as tmp:
         workdir = Path(tmp)
         endpoint = loopback_endpoint()
-        cfg = daemon_config(sc, world_grid, endpoint, workdir)
+        # Over the byte-level devices the drivers stamp with their own clocks: no stamp-paired lockstep.
+        cfg = daemon_config(sc, world_grid, endpoint, workdir, lockstep=lockstep and sc.devices == "topics")
         (workdir / "navd.toml").write_text(C.to_toml(cfg))
         try:
             C.load(workdir / "navd.toml")      # refuse a bad [daemon] override here, with its key
@@ -309,6 +314,15 @@ async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, 
             await step()
         await asyncio.sleep(0.2)
         bus.publish(T.GOAL, m.Goal(id=goal_id, x=sc.goal[0], y=sc.goal[1]))
+        # The goal must be in before the next scan, or the scan it starts on would depend on timing.
+        try:
+            async with asyncio.timeout(10.0):
+                while last is None or last.goal_id != goal_id:
+                    last = await states.next()
+                    if last.goal_id == goal_id and last.outcome is not None:
+                        final = last
+        except TimeoutError:
+            raise ScenarioError("the daemon did not take the goal within 10 s") from None
         outcome = reason = None
         while True:
             await step()
@@ -340,7 +354,8 @@ async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, 
                      path_length_m=rec.path_length, min_clearance_m=rec.min_clearance,
                      collisions=world.collisions("r1"), replans=st.replans if st else 0,
                      avoidance_episodes=st.avoidance_episodes if st else 0,
-                     goal_error_m=math.hypot(world.true_pose("r1").x - sc.goal[0], world.true_pose("r1").y - sc.goal[1]))
+                     goal_error_m=math.hypot(world.true_pose("r1").x - sc.goal[0], world.true_pose("r1").y - sc.goal[1]),
+                     recording=rec)
         if png:
             res.png = str(draw(png, sc, world, world_grid, snapshot, plans, rec, outcome, seen))
         return res
