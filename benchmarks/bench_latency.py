@@ -1,0 +1,199 @@
+"""scan -> cmd_vel latency over zenoh while the daemon replans on a 500^2 grid.
+
+The daemon runs as a real process (`navd run`) on the 10 m office at 0.02 m (configs/maps/office_500.yaml,
+relaxation on, as configs/scenarios/grid_500.toml). This script stands in for the drivers: a
+simulated world publishes odometry and a scan at 10 Hz *real time*, applies each command as it
+comes, and sends a new goal every 4 s, so the planner is replanning (15-74 ms per plan on this
+grid) all the while. The latency of a scan is from just before its put to the arrival, in zenoh's
+callback thread, of the cmd_vel stamped with it. Prints median, p99 and max latency, commands
+missing, the plans the daemon made and its CPU use over the measured window.
+
+    .venv/bin/python benchmarks/bench_latency.py [--duration 60] [--goal-every 4]
+
+A/B against another revision: `git archive REV | tar -x -C DIR`, then `--daemon-src DIR` runs the
+daemon from that source tree (put first on its PYTHONPATH).
+
+Figures are indicative: the machine's CPU is shared.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import msgspec
+
+from navd import config as C
+from navd import messages as m
+from navd import topics as T
+from navd.bus import Bus, loopback_endpoint
+from navd.grid import load_map_yaml
+from services.sim.service import WorldSpec, build_world
+
+ROOT = Path(__file__).resolve().parents[1]
+MAP = ROOT / "configs" / "maps" / "office_500.yaml"
+GOALS = [(8.5, 8.8), (1.5, 8.5), (8.5, 1.5), (1.0, 1.5), (5.0, 8.5), (5.0, 1.5), (7.5, 5.0), (2.5, 5.0)]
+NODES = {"navigator", "planner", "mapper", "avoider"}
+
+
+def _env(daemon_src: str | None) -> dict:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    if daemon_src:
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(Path(daemon_src).resolve()), env.get("PYTHONPATH")) if p)
+    return env
+
+
+def cpu_seconds(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def pct(xs: list[float], q: float) -> float:
+    s = sorted(xs)
+    return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
+
+
+async def bench(duration: float, goal_every: float, warmup: float, daemon_src: str | None = None) -> int:
+    endpoint = loopback_endpoint()
+    with tempfile.TemporaryDirectory(prefix="navd-bench-") as tmp:
+        cfg = {"robot_name": "r1",
+               "bus": {"mode": "peer", "listen": [endpoint], "connect": [], "multicast_scouting": False},
+               "map": {"file": str(MAP)},
+               "mapper": {"threshold": 7.0, "ageing": 0.14},
+               "monitor": {"scan_timeout_s": 2.0},
+               "log": {"level": "INFO"}}
+        (Path(tmp) / "navd.toml").write_text(C.to_toml(cfg))
+        log_path = Path(tmp) / "navd.log"
+        with open(log_path, "w") as logf:
+            proc = subprocess.Popen([sys.executable, "-m", "navd.cli", "run", "--config", str(Path(tmp) / "navd.toml")],
+                                    stdout=logf, stderr=subprocess.STDOUT, cwd=tmp,
+                                    env=_env(daemon_src))
+            try:
+                return await _drive(endpoint, proc, log_path, duration, goal_every, warmup, daemon_src)
+            finally:
+                proc.terminate()
+                try:
+                    proc.wait(10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(5)
+
+
+async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_every: float, warmup: float,
+                 daemon_src: str | None) -> int:
+    grid = load_map_yaml(MAP)
+    world = build_world(WorldSpec(occupied=grid.occupied(), resolution=grid.resolution, origin=grid.origin,
+                                  start=(1.0, 1.5, 0.0), seed=1))
+    angles = world.laser_angles("r1")
+    bus = await Bus.open("r1", mode="peer", connect=[endpoint])
+    try:
+        alive: set[str] = set()
+        bus.watch_alive(lambda node, up: (alive.add if up else alive.discard)(node))
+        end = time.monotonic() + 180
+        while not NODES <= alive:
+            if proc.poll() is not None or time.monotonic() > end:
+                print("the daemon did not come up:\n" + log_path.read_text()[-2000:], file=sys.stderr)
+                return 1
+            await asyncio.sleep(0.1)
+
+        sent: dict[float, float] = {}          # scan stamp -> perf_counter just before its put
+        got: dict[float, float] = {}           # scan stamp -> perf_counter at the command's arrival
+        last_cmd = [0.0, 0.0]
+        lock = threading.Lock()
+        dec = msgspec.msgpack.Decoder(m.CmdVel)
+
+        def on_cmd(sample) -> None:          # zenoh's thread: no event-loop delay in the figure
+            now = time.perf_counter()
+            c = dec.decode(sample.payload.to_bytes())
+            with lock:
+                got.setdefault(c.stamp, now)
+                last_cmd[:] = [c.v, c.w]
+
+        sub = bus.session.declare_subscriber(T.CMD_VEL.key("r1"), on_cmd)
+        odom_pub, scan_pub = bus.publisher(T.ODOM), bus.publisher(T.SCAN)
+        paths = bus.subscribe(T.PATH)
+        period = 0.1
+        steps = int(round((warmup + duration) / period))
+        measure_from = int(round(warmup / period))
+        cpu0 = wall0 = None
+        next_goal = warmup
+        gi = 0
+        t_next = time.perf_counter()
+        for k in range(steps):
+            if k == measure_from:
+                cpu0, wall0 = cpu_seconds(proc.pid), time.perf_counter()
+                paths.drain()
+            t = world.time
+            if k >= measure_from and t >= next_goal - 1e-9:
+                gx, gy = GOALS[gi % len(GOALS)]
+                gi += 1
+                bus.publish(T.GOAL, m.Goal(id=f"g{gi}", x=gx, y=gy))
+                next_goal += goal_every
+            pose, v, w = world.odom("r1")
+            odom = m.Odom(stamp=t, x=pose.x, y=pose.y, theta=pose.theta, v=v, w=w)
+            ranges = world.scan("r1")
+            scan = m.Scan(stamp=t, angle_min=float(angles[0]), angle_increment=float(angles[1] - angles[0]),
+                          range_max=8.0, ranges=ranges.tolist())
+            odom_pub.put(odom)
+            sent[t] = time.perf_counter()
+            scan_pub.put(scan)
+            t_next += period
+            await asyncio.sleep(max(0.0, t_next - time.perf_counter()))
+            with lock:
+                cv, cw = last_cmd
+            world.set_command("r1", cv, cw)
+            world.step(period / 2)
+            world.step(period / 2)
+            if proc.poll() is not None:
+                print("the daemon exited:\n" + log_path.read_text()[-2000:], file=sys.stderr)
+                return 1
+        await asyncio.sleep(1.0)               # the last commands
+        cpu = cpu_seconds(proc.pid) - cpu0
+        wall = time.perf_counter() - wall0
+        plans = paths.drain()
+        sub.undeclare()
+    finally:
+        await bus.close()
+
+    stamps = sorted(sent)[measure_from:]
+    lat = [1e3 * (got[s] - sent[s]) for s in stamps if s in got]
+    missing = sum(1 for s in stamps if s not in got)
+    text = log_path.read_text(errors="replace")
+    plan_ms = [float(x) for x in re.findall(r"plan \S+ for \S+: \S+ in ([0-9.]+) ms", text)]
+    print(f"scan -> cmd_vel over zenoh, daemon on a 500x500 grid ({MAP.name}), scans at 10 Hz real time, "
+          f"a new goal every {goal_every:g} s, {duration:g} s measured (indicative: shared CPU)")
+    print(f"  scans {len(stamps)}  commands missing {missing}")
+    if lat:
+        print(f"  latency ms: median {statistics.median(lat):.2f}  p99 {pct(lat, 0.99):.2f}  max {max(lat):.2f}")
+    print(f"  plans published {len(plans)} (ok {sum(p.status == 'ok' for p in plans)}); "
+          f"plan time in the daemon ms: median {statistics.median(plan_ms) if plan_ms else float('nan'):.1f}  "
+          f"max {max(plan_ms) if plan_ms else float('nan'):.1f}")
+    print(f"  daemon CPU {100 * cpu / wall:.1f} % of one core"
+          + (f"  (daemon from {daemon_src})" if daemon_src else ""))
+    return 0
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="seconds measured (default 60)")
+    ap.add_argument("--goal-every", type=float, default=4.0, help="seconds between goals (default 4)")
+    ap.add_argument("--warmup", type=float, default=3.0, help="seconds of scans before measuring (default 3)")
+    ap.add_argument("--daemon-src", default=None, help="run the daemon from this source tree (A/B runs)")
+    a = ap.parse_args()
+    if not (0 < a.duration <= 600 and a.goal_every > 0 and a.warmup >= 0):
+        ap.error("need 0 < duration <= 600, goal-every > 0, warmup >= 0")
+    if a.daemon_src and not (Path(a.daemon_src) / "navd" / "app.py").is_file():
+        ap.error(f"--daemon-src {a.daemon_src}: no navd/app.py there")
+    return asyncio.run(bench(a.duration, a.goal_every, a.warmup, a.daemon_src))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
