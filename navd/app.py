@@ -14,6 +14,7 @@ import logging
 import os
 import signal
 import socket
+import sys
 import time
 
 import numpy as np
@@ -34,6 +35,7 @@ from navd.planner import PathPlanner
 from navd.scanfilter import KnownWalls
 
 log = logging.getLogger("navd")
+GIL_SWITCH_S = 0.0005
 
 
 def sd_notify(state: str) -> bool:
@@ -136,6 +138,10 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
             pass
     took = warm_up()
     log.info("kernels ready in %.2f s", took)
+    # The planner's worker thread shares the GIL with the loop. Its kernels release it, but the
+    # Python between them (relaxation, path glue) holds it; a holder is made to yield after the
+    # switch interval, so a shorter one (default 5 ms) bounds what a scan waits behind a plan.
+    sys.setswitchinterval(GIL_SWITCH_S)
     bus = await Bus.open(cfg.robot_name, mode=cfg.bus.mode, listen=cfg.bus.listen, connect=cfg.bus.connect,
                          multicast=cfg.bus.multicast_scouting, extra=cfg.zenoh_extra())
     daemon = Daemon(cfg)

@@ -103,10 +103,7 @@ class PlannerNode:
         except ValueError as exc:
             return geometry, False, None, f"map_update: {exc}", self.core.version
         changed = change is not None and bool(len(change.newly_blocked) or len(change.newly_freed))
-        res = None
-        # An empty update (lockstep sends one per scan) changes nothing the check could see.
-        if check and pose is not None and (upd.added or upd.removed or geometry is not None):
-            res = self.core.check(pose)
+        res = self.core.check(pose) if check and pose is not None else None
         return geometry, changed or geometry is not None, res, None, self.core.version
 
     def _work_request(self, req: m.PlanRequest):
@@ -153,6 +150,10 @@ class PlannerNode:
             self._geometry_pub.put(geometry)
 
     async def _handle_update(self, upd: m.MapUpdate, odoms) -> None:
+        if not (upd.added or upd.removed or upd.off_map_box is not None):
+            # Lockstep's empty update of a quiet scan: nothing for the core, no trip to the worker.
+            self.map_stamp = upd.stamp if self.map_stamp is None else max(self.map_stamp, upd.stamp)
+            return
         if self.lockstep:
             odom = await odoms.latest_at(upd.stamp, self.lockstep_wait_s)
         else:
