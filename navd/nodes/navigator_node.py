@@ -203,9 +203,10 @@ class NavigatorNode:
             if not self.lockstep:
                 self._tick(a, odoms.latest())
                 continue
-            self._deferred = []
+            odom = await odoms.latest_at(a.stamp, self.lockstep_wait_s)
+            self._deferred = []            # only this Tick's own commands: no await until it is taken back
             try:
-                self._tick(a, await odoms.latest_at(a.stamp, self.lockstep_wait_s))
+                self._tick(a, odom)
             finally:
                 cmds, self._deferred = self._deferred, None
             sent = self._cmds_sent
