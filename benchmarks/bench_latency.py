@@ -11,7 +11,7 @@ missing, the plans the daemon made and its CPU use over the measured window.
     .venv/bin/python benchmarks/bench_latency.py [--duration 60] [--goal-every 4]
 
 A/B against another revision: `git archive REV | tar -x -C DIR`, then `--daemon-src DIR` runs the
-daemon from that source tree (put first on its PYTHONPATH).
+daemon from that source tree (put first on its PYTHONPATH). BENCH_DAEMON_LOG=FILE keeps the daemon's log.
 
 Figures are indicative: the machine's CPU is shared.
 """
@@ -71,7 +71,7 @@ async def bench(duration: float, goal_every: float, warmup: float, daemon_src: s
                "monitor": {"scan_timeout_s": 2.0},
                "log": {"level": "INFO"}}
         (Path(tmp) / "navd.toml").write_text(C.to_toml(cfg))
-        log_path = Path(tmp) / "navd.log"
+        log_path = Path(os.environ.get("BENCH_DAEMON_LOG") or Path(tmp) / "navd.log")
         with open(log_path, "w") as logf:
             proc = subprocess.Popen([sys.executable, "-m", "navd.cli", "run", "--config", str(Path(tmp) / "navd.toml")],
                                     stdout=logf, stderr=subprocess.STDOUT, cwd=tmp,
