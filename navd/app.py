@@ -45,6 +45,7 @@ from navd.planner import PathPlanner
 from navd.scanfilter import KnownWalls
 
 log = logging.getLogger("navd")
+GIL_SWITCH_S = 0.0005
 
 DRIVER_CLOSE_S = 1.5   # all drivers' close(), concurrently (each bounds itself below this)
 BUS_CLOSE_S = 1.0
@@ -114,17 +115,19 @@ class Daemon:
         wall_hits = ndimage.binary_dilation(core.cspace.walls, structure=np.ones((3, 3), bool))
         om = mapper.ObjectMapper(prior.shape, prior.resolution, prior.origin, wall_hits, cfg.mapper)
         pose = T.POSE if cfg.localiser.enabled else T.ODOM
+        lockstep = cfg.planner.lockstep
         self.navigator = NavigatorNode(bus, cfg.navigator, cfg.monitor.state_rate_hz, cfg.monitor.scan_timeout_s,
-                                       pose_topic=pose)
+                                       pose_topic=pose, lockstep=lockstep)
         self.drivers = build_drivers(cfg, bus)
         loc_nodes = []
         if cfg.localiser.enabled:
-            loc_nodes = [LocaliserNode(bus, Localiser(prior.occupied(), prior.resolution, prior.origin, cfg.localiser))]
+            loc_nodes = [LocaliserNode(bus, Localiser(prior.occupied(), prior.resolution, prior.origin, cfg.localiser),
+                                       lockstep=lockstep)]
         mapper_node = MapperNode(bus, om, pose, cfg.robot.laser_offset,
-                                 clear_radius=cfg.navigator.recovery_clear_radius)
+                                 clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep)
         planner_node = PlannerNode(bus, core, cfg.monitor.map_rate_hz, static_mask=om.static_mask, pose_topic=pose,
                                    grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells,
-                                   clear_radius=cfg.navigator.recovery_clear_radius)
+                                   clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep)
         if cfg.state.dir:
             self.keeper = StateKeeper(cfg.path(cfg.state.dir), cfg.state.save_period_s, prior, mapper_node,
                                       planner_node, self.navigator)
@@ -138,7 +141,7 @@ class Daemon:
             known.update_objects(np.argwhere(core.cspace.objects), np.zeros((0, 2), np.int64), core.version)
         self.nodes = [*self.drivers, *loc_nodes, mapper_node, planner_node,
                       AvoiderNode(bus, fuzzy.Avoider(cfg.avoider), known, cfg.guard, cfg.robot.radius, pose,
-                                  cfg.robot.laser_offset, controller=make_controller(cfg)),
+                                  cfg.robot.laser_offset, controller=make_controller(cfg), lockstep=lockstep),
                       self.navigator]
 
 
@@ -177,6 +180,10 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
             pass
     took = warm_up()
     log.info("kernels ready in %.2f s", took)
+    # The planner's worker thread shares the GIL with the loop. Its kernels release it, but the
+    # Python between them (relaxation, path glue) holds it; a holder is made to yield after the
+    # switch interval, so a shorter one (default 5 ms) bounds what a scan waits behind a plan.
+    sys.setswitchinterval(GIL_SWITCH_S)
     bus = await Bus.open(cfg.robot_name, mode=cfg.bus.mode, listen=cfg.bus.listen, connect=cfg.bus.connect,
                          multicast=cfg.bus.multicast_scouting, extra=cfg.zenoh_extra())
     daemon = Daemon(cfg)

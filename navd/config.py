@@ -84,6 +84,7 @@ class PlannerSection(Section, frozen=True, kw_only=True):
     check_cheaper: bool = True         # look for clearly cheaper paths when objects vanish
     narrow_retry: bool = True          # before "no_path", retry with the safety margin cut to narrow_safety
     narrow_safety: float = 0.01        # m beyond the robot radius for that retry (the true body and a hair)
+    lockstep: bool = False             # the simulator waits for each command: make the run a function of the scans
 
 
 class ScanFilterSection(Section, frozen=True, kw_only=True):

@@ -19,7 +19,7 @@ from navd.bus import Bus
 from navd import guard
 from navd.dwa import TrajectoryController
 from navd.fuzzy import Avoider
-from navd.nodes.common import AngleCache
+from navd.nodes.common import AngleCache, LockstepBarrier
 from navd.scanfilter import KnownWalls, recentre
 
 
@@ -38,6 +38,7 @@ class PathWindow:
         seg = np.hypot(*np.diff(points, axis=0).T) if len(points) > 1 else np.zeros(0)
         self.tail = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])   # length from each point to the end
         self.index = 0
+        self.message: m.Path | None = None
 
     @classmethod
     def from_message(cls, p: m.Path) -> "PathWindow | None":
@@ -46,7 +47,9 @@ class PathWindow:
             pts = np.vstack([pts, np.asarray(p.waypoints[-1:], dtype=np.float64)])   # end on the goal itself
         if len(pts) == 0 or not np.isfinite(pts).all():
             return None
-        return cls(pts, p.goal_id)
+        w = cls(pts, p.goal_id)
+        w.message = p
+        return w
 
     def ahead(self, pose: tuple[float, float, float], reach: float) -> tuple[np.ndarray, float]:
         """(K, 2) path points from the robot's nearest one onward, `reach` m of them, in the robot
@@ -74,8 +77,10 @@ class AvoiderNode:
     def __init__(self, bus: Bus, avoider: Avoider, known_walls: KnownWalls | None = None,
                  guard_cfg: guard.GuardConfig = guard.GuardConfig(), robot_radius: float = 0.275,
                  pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0,
-                 controller: TrajectoryController | None = None):
+                 controller: TrajectoryController | None = None, lockstep: bool = False,
+                 lockstep_wait_s: float = 1.0):
         self.pose_topic = pose_topic
+        self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
         self.laser_offset = laser_offset
         self.guard_cfg = guard_cfg
         self.robot_radius = robot_radius
@@ -84,17 +89,19 @@ class AvoiderNode:
         self.known_walls = known_walls
         self.controller = controller
         self._path: PathWindow | None = None
+        self._map_stamp = -math.inf          # newest map update taken (lockstep pairing)
         if controller is not None:
             c = controller.cfg
             self._reach = c.v_max * c.horizon_s + c.lookahead + 2.0 * c.radius + 0.5
 
-    def _follow_map(self, geometry, updates) -> None:
+    def _follow_map(self, geometry, updates, first: m.MapUpdate | None = None) -> None:
         """Keep the known-object filter in step with what the mapper reported (see scanfilter)."""
         kw = self.known_walls
         for g in geometry.drain():
             if g.version == kw.version + 1:
                 kw.grow(*g.grow)
-        for u in updates.drain():
+        for u in ([first] if first is not None else []) + updates.drain():
+            self._map_stamp = max(self._map_stamp, u.stamp)
             try:
                 kw.update_objects(u.added, u.removed, u.version)
             except ValueError as exc:
@@ -102,10 +109,13 @@ class AvoiderNode:
 
     def _take_paths(self, paths) -> None:
         for p in paths.drain():
-            if p.status == "ok":
-                w = PathWindow.from_message(p)
-                if w is not None:
-                    self._path = w
+            self._take_path(p)
+
+    def _take_path(self, p: m.Path | None) -> None:
+        if p is not None and p.status == "ok" and (self._path is None or self._path.message is not p):
+            w = PathWindow.from_message(p)
+            if w is not None:
+                self._path = w
 
     def _trajectory(self, scan: m.Scan, odom: m.Odom | None, target: m.Target | None, ranges: np.ndarray,
                     angs: np.ndarray, v_limit: float) -> m.Avoidance:
@@ -130,24 +140,51 @@ class AvoiderNode:
     async def run(self, started: asyncio.Event) -> None:
         scans = self.bus.subscribe(T.SCAN)
         odoms = self.bus.subscribe(self.pose_topic)
-        targets = self.bus.subscribe(T.TARGET, latest_only=True)
+        # Queued, not latest-only: in lockstep the count of targets received is what is waited for.
+        targets = self.bus.subscribe(T.TARGET, latest_only=False)
         updates = self.bus.subscribe(T.MAP_UPDATE)
         geometry = self.bus.subscribe(T.MAP_GEOMETRY)
         paths = self.bus.subscribe(T.PATH)
+        barrier = LockstepBarrier(self.bus, self.lockstep, self.lockstep_wait_s)
         pub = self.bus.publisher(T.AVOIDANCE)
         angles = AngleCache()
         self.bus.declare_alive(self.name)
         started.set()
         async for scan in scans:
+            odom = None
+            if self.lockstep:
+                # the pose of this scan's instant, and the target, path and map updates the previous
+                # scan's command left
+                done = await barrier.before(scan.stamp)
+                if done is not None:
+                    await targets.until(lambda: targets.received >= done.targets, self.lockstep_wait_s)
+                    if self.controller is not None:
+                        last = await paths.until(lambda: paths.received >= done.paths, self.lockstep_wait_s)
+                        self._take_path(last)
+                    if self.known_walls is not None:
+                        await self._map_until(geometry, updates, done.stamp)
+                odom = await odoms.latest_at(scan.stamp, self.lockstep_wait_s)
+            else:
+                odom = odoms.latest()
             with self.bus.boundary(T.SCAN.name, self.name):
-                self._scan(scan, odoms, targets, pub, angles, geometry, updates, paths)
+                self._scan(scan, odom, targets, pub, angles, geometry, updates, paths)
 
-    def _scan(self, scan: m.Scan, odoms, targets, pub, angles: AngleCache, geometry, updates, paths) -> None:
+    async def _map_until(self, geometry, updates, stamp: float) -> None:
+        """Lockstep: take the map updates up to the one of scan `stamp` (bounded wait)."""
+        self._follow_map(geometry, updates)
+        try:
+            async with asyncio.timeout(self.lockstep_wait_s):
+                while self._map_stamp < stamp:
+                    u = await updates.next()
+                    self._follow_map(geometry, updates, first=u)
+        except TimeoutError:
+            pass
+
+    def _scan(self, scan: m.Scan, odom, targets, pub, angles: AngleCache, geometry, updates, paths) -> None:
         if self.known_walls is not None:
             self._follow_map(geometry, updates)
         else:
             updates.drain(), geometry.drain()
-        odom = odoms.latest()
         target = targets.latest()
         pose = (odom.x, odom.y, odom.theta) if odom is not None else None
         ranges, angs = recentre(scan.ranges, angles(scan), self.laser_offset)   # about the robot's centre

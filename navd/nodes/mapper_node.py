@@ -16,7 +16,7 @@ from navd import topics as T
 from navd.bus import Bus
 from navd.clock import SourceClock
 from navd.mapper import ObjectMapper
-from navd.nodes.common import AngleCache
+from navd.nodes.common import AngleCache, LockstepBarrier
 from navd.scanfilter import hits_outside, laser_pose
 
 log = logging.getLogger("navd.mapper")
@@ -26,9 +26,12 @@ class MapperNode:
     name = "mapper"
 
     def __init__(self, bus: Bus, mapper: ObjectMapper, pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0,
-                 clear_radius: float = 1.0):
+                 clear_radius: float = 1.0, lockstep: bool = False, lockstep_wait_s: float = 1.0):
         self.clear_radius = clear_radius
         self.pose_topic = pose_topic
+        # In lockstep every scan gets a map update, empty or not, so the planner can acknowledge
+        # each scan and the navigator knows when the map the scan caused is in.
+        self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
         self.laser_offset = laser_offset
         self.bus = bus
         self.mapper = mapper
@@ -81,32 +84,54 @@ class MapperNode:
         requests = self.bus.subscribe(T.PLAN_REQUEST)
         self._pub = self.bus.publisher(T.MAP_UPDATE)
         self._angles = AngleCache()
+        barrier = LockstepBarrier(self.bus, self.lockstep, self.lockstep_wait_s)
         self.bus.declare_alive(self.name)
         started.set()
 
+        def regrid_one(g: m.MapGeometry) -> None:
+            with self.bus.boundary(T.MAP_GEOMETRY.name, self.name):
+                self._regrid(g)
+
         async def regrid():
-            # its own loop, not drained between scans: with no valid scan coming a reliable inbox
-            # would otherwise only grow
+            # its own loop in real time, not drained between scans: with no valid scan coming a
+            # reliable inbox would otherwise only grow (in lockstep every scan drains it)
             async for g in geometry:
-                with self.bus.boundary(T.MAP_GEOMETRY.name, self.name):
-                    self._regrid(g)
+                regrid_one(g)
 
         async def serve_scans():
             async for scan in scans:
-                for g in geometry.drain():     # a growth announced just before this scan comes first
-                    with self.bus.boundary(T.MAP_GEOMETRY.name, self.name):
-                        self._regrid(g)
+                if self.lockstep:
+                    done = await barrier.before(scan.stamp)
+                    for g in geometry.drain():
+                        regrid_one(g)
+                    if done is not None and done.version > self.version:
+                        await self._catch_up(geometry, done.version)
+                    odom = await odoms.latest_at(scan.stamp, self.lockstep_wait_s)
+                else:
+                    for g in geometry.drain():     # a growth announced just before this scan comes first
+                        regrid_one(g)
+                    odom = odoms.latest()
                 self._track_period(scan.stamp)
                 for req in requests.drain():
                     if req.reason == "clear":   # the navigator's recovery: forget what is near the robot
                         with self.bus.boundary(T.PLAN_REQUEST.name, self.name):
                             self._clear(req, scan.stamp)
                 with self.bus.boundary(T.SCAN.name, self.name):
-                    self._scan(scan, odoms)
+                    self._scan(scan, odom)
 
         async with asyncio.TaskGroup() as tg:
-            tg.create_task(regrid())
             tg.create_task(serve_scans())
+            if not self.lockstep:
+                tg.create_task(regrid())
+
+    async def _catch_up(self, geometry, version: int) -> None:
+        """Apply the planner's growth up to `version` before this scan (lockstep; bounded wait)."""
+        try:
+            async with asyncio.timeout(self.lockstep_wait_s):
+                while self.version < version:
+                    self._regrid(await geometry.next())
+        except TimeoutError:
+            log.warning("map geometry %d did not arrive; the scan uses version %d", version, self.version)
 
     def _clear(self, req: m.PlanRequest, stamp: float) -> None:
         upd = self.mapper.clear_near(req.start_x, req.start_y, self.clear_radius)
@@ -116,11 +141,12 @@ class MapperNode:
             self._pub.put(m.MapUpdate(stamp=self._time(stamp), version=self.version, added=[],
                                       removed=[tuple(c) for c in removed[i:i + m.MAX_POINTS]]))
 
-    def _scan(self, scan: m.Scan, odoms) -> None:
-        odom = odoms.latest()
-        if odom is None:
-            return
+    def _scan(self, scan: m.Scan, odom: m.Odom | None) -> None:
         now = self._time(scan.stamp)
+        if odom is None:
+            if self.lockstep:        # one update per scan, even an empty one (the planner counts them)
+                self._pub.put(m.MapUpdate(stamp=now, version=self.version))
+            return
         angles = self._angles
         pose = laser_pose((odom.x, odom.y, odom.theta), self.laser_offset)
         ranges = np.asarray(scan.ranges, dtype=np.float64)
@@ -136,7 +162,7 @@ class MapperNode:
             # the schema bounds the world; the planner can grow at most that far anyway
             wb = m.WORLD_BOUND
             box = tuple(min(wb, max(-wb, v)) for v in box)
-        if len(upd.added) or len(upd.removed) or box is not None:
+        if len(upd.added) or len(upd.removed) or box is not None or self.lockstep:
             # in pieces the schema accepts (ageing may free a great many cells at once)
             n = m.MAX_POINTS
             added, removed = upd.added.tolist(), upd.removed.tolist()
