@@ -73,6 +73,12 @@ class RobotSection(Section, frozen=True, kw_only=True):
     radius: float = 0.275              # the paper's disc of 0.55 m diameter
     safety: float = 0.07               # the paper's safety distance
     laser_offset: float = 0.0          # m the laser sits ahead of the robot's centre (on its axis)
+    # The base's limits (the Pioneer 2-DX's, as the simulator's body): the one source the navigator's
+    # speeds, the avoider's scale and the guard's braking are checked against or default from.
+    v_max: float = 0.75                # m/s
+    w_max: float = math.radians(100.0) # rad/s
+    a_max: float = 0.3                 # m/s^2, speeding up and braking
+    alpha_max: float = math.radians(100.0)  # rad/s^2
 
 
 class PlannerSection(Section, frozen=True, kw_only=True):
@@ -229,8 +235,54 @@ def from_dict(data: dict, file: str = "<config>", base_dir: str = ".") -> Config
     if cfg.localiser.laser_offset != cfg.robot.laser_offset:
         cfg = msgspec.structs.replace(cfg, localiser=dataclasses.replace(cfg.localiser,
                                                                          laser_offset=cfg.robot.laser_offset))
+    cfg = _apply_limits(cfg, data, file)
     _check_values(cfg, file)
     return cfg
+
+
+def _given(data: dict, section: str, key: str) -> bool:
+    sec = data.get(section)
+    return isinstance(sec, dict) and key in sec
+
+
+def _apply_limits(cfg: Config, data: dict, file: str) -> Config:
+    """[robot]'s limits bound what the cores may command; keys left out default from them.
+
+    The avoider's scale defaults to what the navigator may command (its speed sets are fractions of
+    v_max, so a scale above the cruise speed would only be clipped), which keeps the paper's avoider
+    unchanged on the default robot."""
+    rb = cfg.robot
+    for key in ("v_max", "w_max", "a_max", "alpha_max"):
+        v = getattr(rb, key)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ConfigError(f"{file}: key 'robot.{key}': expected a positive number, got {v!r}")
+    nav, av, gd = cfg.navigator, cfg.avoider, cfg.guard
+    if nav.cruise_speed > rb.v_max + 1e-12:
+        raise ConfigError(f"{file}: key 'navigator.cruise_speed': expected at most robot.v_max = {rb.v_max:g} m/s, "
+                          f"got {nav.cruise_speed!r}")
+    try:
+        if nav.max_turn_rate > rb.w_max:
+            if _given(data, "navigator", "max_turn_rate"):
+                raise ConfigError(f"{file}: key 'navigator.max_turn_rate': expected at most robot.w_max = "
+                                  f"{rb.w_max:g} rad/s, got {nav.max_turn_rate!r}")
+            nav = dataclasses.replace(nav, max_turn_rate=rb.w_max,
+                                      min_align_rate=min(nav.min_align_rate, rb.w_max))
+        changes = {}
+        for key, cap in (("v_max", min(rb.v_max, nav.cruise_speed)), ("w_max", min(rb.w_max, nav.max_turn_rate))):
+            if not _given(data, "avoider", key):
+                changes[key] = cap
+            elif getattr(av, key) > getattr(rb, key) + 1e-12:
+                raise ConfigError(f"{file}: key 'avoider.{key}': expected at most robot.{key} = "
+                                  f"{getattr(rb, key):g}, got {getattr(av, key)!r}")
+        if changes:
+            av = dataclasses.replace(av, **changes)
+        if not _given(data, "guard", "brake_decel"):
+            gd = dataclasses.replace(gd, brake_decel=rb.a_max)
+    except ValueError as exc:  # a core refused the derived value
+        if isinstance(exc, ConfigError):
+            raise
+        raise ConfigError(f"{file}: {exc}") from None
+    return msgspec.structs.replace(cfg, navigator=nav, avoider=av, guard=gd)
 
 
 def load(path: str | Path, overrides: dict | None = None) -> Config:

@@ -14,7 +14,7 @@ def cmd_serve(args) -> int:
     from navd.bus import Bus
     from services.sim import scenario as S
     from services.sim.service import SimService, WorldSpec, build_world
-    from services.sim.world import LaserSpec, OdomNoise, RobotSpec
+    from services.sim.world import LaserSpec, OdomNoise
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
         sc = S.apply_flags(S.load_scenario(args.file), args)
@@ -32,7 +32,7 @@ def cmd_serve(args) -> int:
                                       start=tuple(sc.start), walkers=sc.walkers, people=tuple(sc.people),
                                       boxes=tuple(sc.boxes), seed=sc.seed, laser=LaserSpec(**sc.laser),
                                       odom_noise=OdomNoise(**sc.odom), walker_speed=sc.walker_speed,
-                                      robot=RobotSpec(laser_offset=sc.laser_offset)))
+                                      robot=S.robot_spec(sc)))
         bus = await Bus.open(args.robot, mode="client" if args.connect else "peer",
                              connect=args.connect or [], listen=args.listen or [])
         sim = SimService(bus, world, robot=args.robot, scan_period=sc.scan_period, lockstep=not args.realtime,

@@ -36,7 +36,9 @@ log = logging.getLogger("navd.scenario")
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "configs" / "scenarios"
-OUTCOMES = ("reached", "unreachable", "timeout", "cancelled", "fault", "collision")
+OUTCOMES = ("reached", "unreachable", "timeout", "cancelled", "fault", "collision", "stuck")
+# A scenario's [robot] table: the simulated body and the daemon's geometry and limits together.
+ROBOT_KEYS = ("radius", "v_max", "w_max", "a_max", "alpha_max")
 
 
 class ScenarioError(ValueError):
@@ -51,13 +53,16 @@ class Scenario:
     map: str = ""                     # prior map (YAML); "" with empty_map = false -> the world itself
     empty_map: bool = False
     boxes: tuple = ()                 # true obstacles absent from the prior map: (x0, y0, x1, y1)
-    people: tuple = ()                # people standing still: (x, y)
+    people: tuple = ()                # people standing still: (x, y) or (x, y, radius); any static disc
     start: tuple[float, float, float] = (1.0, 1.0, 0.0)
     goal: tuple[float, float] = (9.0, 9.0)
     walkers: int = 0
     walker_speed: float = 0.3
     seed: int = 0
-    speed: float = 0.3
+    speed: float = 0.3                           # cruise speed (m/s)
+    robot: dict = field(default_factory=dict)    # radius, v_max, w_max, a_max, alpha_max (RobotSpec defaults)
+    goal_tolerance: float | None = None          # sent with the goal (m); None = the daemon's default
+    success_radius: float = 0.0                  # > 0: the run is "reached" once the true centre is this close
     time_limit: float = 180.0
     scan_period: float = 0.1
     laser_offset: float = 0.0                    # m the laser sits ahead of the robot's centre
@@ -92,11 +97,16 @@ def load_scenario(path: str | Path | None) -> Scenario:
     conv: dict[str, Any] = {}
     for k, v in data.items():
         if k in ("boxes", "people"):
-            v = tuple(tuple(float(x) for x in row) for row in v)
+            try:
+                v = tuple(tuple(float(x) for x in row) for row in v)
+            except (TypeError, ValueError):
+                raise ScenarioError(f"{p}: {k} must be a list of lists of numbers") from None
         elif k in ("start", "goal"):
             v = tuple(float(x) for x in v)
         elif k == "expect":
             v = tuple(v)
+        elif k in ("robot", "laser", "odom", "daemon") and not isinstance(v, dict):
+            raise ScenarioError(f"{p}: {k} must be a table")
         conv[k] = v
     sc = Scenario(**conv, base_dir=str(p.resolve().parent))
     check(sc, str(p))
@@ -119,6 +129,26 @@ def check(sc: Scenario, where: str = "scenario") -> None:
             raise ScenarioError(f"{where}: expect has unknown outcome {o!r} (one of {', '.join(OUTCOMES)})")
     if sc.devices not in ("topics", "serial"):
         raise ScenarioError(f"{where}: devices must be 'topics' or 'serial'")
+    bad = sorted(set(sc.robot) - set(ROBOT_KEYS))
+    if bad:
+        raise ScenarioError(f"{where}: [robot] has unknown key(s) {', '.join(bad)} (known: {', '.join(ROBOT_KEYS)})")
+    for k, v in sc.robot.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+            raise ScenarioError(f"{where}: robot.{k} must be a positive number, got {v!r}")
+    if sc.speed > robot_spec(sc).v_max + 1e-12:
+        raise ScenarioError(f"{where}: speed {sc.speed:g} m/s exceeds the robot's v_max {robot_spec(sc).v_max:g} m/s")
+    for row in sc.people:
+        if len(row) not in (2, 3) or (len(row) == 3 and not row[2] > 0):
+            raise ScenarioError(f"{where}: each of people must be [x, y] or [x, y, radius > 0], got {list(row)}")
+    if sc.goal_tolerance is not None and not (math.isfinite(sc.goal_tolerance) and sc.goal_tolerance > 0):
+        raise ScenarioError(f"{where}: goal_tolerance must be a positive number of metres")
+    if not (math.isfinite(sc.success_radius) and sc.success_radius >= 0):
+        raise ScenarioError(f"{where}: success_radius must be a number of metres >= 0")
+
+
+def robot_spec(sc: Scenario) -> RobotSpec:
+    """The simulated body: the scenario's [robot] over the Pioneer defaults, and its laser mounting."""
+    return RobotSpec(**{k: float(v) for k, v in sc.robot.items()}, laser_offset=sc.laser_offset)
 
 
 def default_world() -> str:
@@ -132,6 +162,7 @@ def load_world(sc: Scenario) -> Grid:
 
 def daemon_config(sc: Scenario, world: Grid, endpoint: str, workdir: Path) -> dict:
     """The daemon config for this run (written as TOML for the child process)."""
+    body = robot_spec(sc)
     if sc.empty_map:
         mp = {"file": "", "resolution": world.resolution, "width": world.size_m[0], "height": world.size_m[1],
               "origin": list(world.origin)}
@@ -151,7 +182,7 @@ def daemon_config(sc: Scenario, world: Grid, endpoint: str, workdir: Path) -> di
         # The paper's simulation figures: threshold 7, ageing 0.14.
         "mapper": {"threshold": 7.0, "ageing": 0.14},
         "navigator": {"cruise_speed": sc.speed},
-        "robot": {"laser_offset": sc.laser_offset},
+        "robot": {**{k: getattr(body, k) for k in ROBOT_KEYS}, "laser_offset": sc.laser_offset},
         "avoider": {"v_max": sc.speed},
         "monitor": {"scan_timeout_s": 3.0},
         "log": {"level": "INFO"},
@@ -172,19 +203,25 @@ class Result:
     avoidance_episodes: int
     goal_error_m: float = math.nan      # true distance from the robot to the goal at the end
     png: str | None = None
+    startup_s: float = math.nan         # wall seconds from the daemon's spawn to all its nodes alive
+    trajectory: list | None = field(default=None, repr=False)   # true (x, y) per scan period, if asked
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
+        d.pop("trajectory")
         if d["png"] is None:
             d.pop("png")
-        for k in ("sim_time_s", "wall_time_s", "path_length_m", "min_clearance_m", "goal_error_m"):
+        for k in ("sim_time_s", "wall_time_s", "path_length_m", "min_clearance_m", "goal_error_m", "startup_s"):
             v = d[k]
             d[k] = None if not math.isfinite(v) else round(v, 3)
         return d
 
 
 async def run_scenario(sc: Scenario, png: str | None = None, lockstep: bool = True, speedup: float = 5.0,
-                       progress=None, daemon_log: Path | None = None) -> Result:
+                       progress=None, daemon_log: Path | None = None, draw_if=None,
+                       keep_trajectory: bool = False) -> Result:
+    """One run. ``draw_if(outcome)`` (when given) decides whether ``png`` is drawn at all, so a
+    benchmark can picture only its failures; ``keep_trajectory`` returns the true track."""
     check(sc)
     t_wall = time.monotonic()
     world_grid = load_world(sc)
@@ -209,7 +246,7 @@ async def run_scenario(sc: Scenario, png: str | None = None, lockstep: bool = Tr
                              origin=world_grid.origin, start=tuple(sc.start), walkers=sc.walkers,
                              people=tuple(sc.people), boxes=tuple(sc.boxes), seed=sc.seed,
                              laser=LaserSpec(**sc.laser), odom_noise=OdomNoise(**sc.odom),
-                             walker_speed=sc.walker_speed, robot=RobotSpec(laser_offset=sc.laser_offset))
+                             walker_speed=sc.walker_speed, robot=robot_spec(sc))
             world = build_world(spec)
             if devices is not None:
                 cfg = C.deep_merge(cfg, await devices.start(world))
@@ -219,7 +256,7 @@ async def run_scenario(sc: Scenario, png: str | None = None, lockstep: bool = Tr
                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
             try:
                 return await _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, progress,
-                                    t_wall, devices)
+                                    t_wall, devices, draw_if, keep_trajectory)
             except ScenarioError as exc:
                 logf.flush()
                 tail = "\n".join(Path(log_path).read_text(errors="replace").splitlines()[-12:])
@@ -260,7 +297,7 @@ async def _wait_alive(bus: Bus, proc, nodes: set[str], timeout: float) -> None:
 
 
 async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, progress, t_wall,
-                 devices) -> Result:
+                 devices, draw_if=None, keep_trajectory=False) -> Result:
     bus = await Bus.open("r1", mode="peer", connect=[endpoint])   # a peer keeps retrying while the daemon starts
     try:
         nodes = {"navigator", "planner", "mapper", "avoider"}
@@ -268,6 +305,7 @@ async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, 
             nodes |= {"p2os", "lms200"}
             devices.attach(bus)
         await _wait_alive(bus, proc, nodes, timeout=120)
+        startup = time.monotonic() - t_wall
         if devices is not None:
             await devices.ready()
         states = bus.subscribe(T.STATE, latest_only=False)
@@ -308,7 +346,7 @@ async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, 
         for _ in range(3):                       # odometry and scans flowing before the goal
             await step()
         await asyncio.sleep(0.2)
-        bus.publish(T.GOAL, m.Goal(id=goal_id, x=sc.goal[0], y=sc.goal[1]))
+        bus.publish(T.GOAL, m.Goal(id=goal_id, x=sc.goal[0], y=sc.goal[1], tolerance=sc.goal_tolerance))
         outcome = reason = None
         while True:
             await step()
@@ -319,6 +357,11 @@ async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, 
             if world.collisions("r1") > 0:
                 outcome, reason = "collision", "the robot touched an obstacle"
                 break
+            if sc.success_radius > 0:
+                tp = world.true_pose("r1")
+                if math.hypot(tp.x - sc.goal[0], tp.y - sc.goal[1]) <= sc.success_radius:
+                    outcome, reason = "reached", f"within {sc.success_radius:g} m of the goal (the scenario's rule)"
+                    break
             if world.time >= sc.time_limit:
                 outcome, reason = "timeout", f"scenario time limit {sc.time_limit:g} s"
                 break
@@ -329,23 +372,43 @@ async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, 
                 last_print = time.monotonic()
                 progress(world.time, last)
         # A last look at what the daemon learned, for the picture.
+        want_png = bool(png) and (draw_if is None or draw_if(outcome))
         snapshot = None
-        try:
-            snapshot = await bus.query(T.MAP, timeout=3.0)
-        except Exception as exc:
-            log.warning("no map snapshot: %s", exc)
+        if want_png:
+            try:
+                snapshot = await bus.query(T.MAP, timeout=3.0)
+            except Exception as exc:
+                log.warning("no map snapshot: %s", exc)
         consume()
         st = final or last
         res = Result(outcome=outcome, reason=reason, sim_time_s=world.time, wall_time_s=time.monotonic() - t_wall,
                      path_length_m=rec.path_length, min_clearance_m=rec.min_clearance,
                      collisions=world.collisions("r1"), replans=st.replans if st else 0,
                      avoidance_episodes=st.avoidance_episodes if st else 0,
-                     goal_error_m=math.hypot(world.true_pose("r1").x - sc.goal[0], world.true_pose("r1").y - sc.goal[1]))
-        if png:
+                     goal_error_m=math.hypot(world.true_pose("r1").x - sc.goal[0], world.true_pose("r1").y - sc.goal[1]),
+                     startup_s=startup, trajectory=list(rec.trajectory) if keep_trajectory else None)
+        if want_png:
             res.png = str(draw(png, sc, world, world_grid, snapshot, plans, rec, outcome, seen))
         return res
     finally:
         await bus.close()
+
+
+def add_discs(occupied: np.ndarray, resolution: float, origin: tuple[float, float], discs) -> np.ndarray:
+    """Static discs (x, y, r) painted into a copy of a grid: cells whose centre lies inside (pictures only)."""
+    occ = occupied.copy()
+    ny, nx = occ.shape
+    for x, y, r in discs:
+        ix0, ix1 = int((x - r - origin[0]) / resolution) - 1, int((x + r - origin[0]) / resolution) + 2
+        iy0, iy1 = int((y - r - origin[1]) / resolution) - 1, int((y + r - origin[1]) / resolution) + 2
+        ix0, iy0, ix1, iy1 = max(ix0, 0), max(iy0, 0), min(ix1, nx), min(iy1, ny)
+        if ix0 >= ix1 or iy0 >= iy1:
+            continue
+        cx = origin[0] + (np.arange(ix0, ix1) + 0.5) * resolution
+        cy = origin[1] + (np.arange(iy0, iy1) + 0.5) * resolution
+        inside = (cx[None, :] - x) ** 2 + (cy[:, None] - y) ** 2 <= r * r
+        occ[iy0:iy1, ix0:ix1] |= inside
+    return occ
 
 
 def world_laser_max(sc: Scenario) -> float:
@@ -386,6 +449,9 @@ def draw(png: str, sc: Scenario, world, world_grid: Grid, snapshot: m.MapSnapsho
             prior = grown
     true_occ = add_boxes(world_grid.occupied(), world_grid.resolution, world_grid.origin, sc.boxes) \
         if sc.boxes else world_grid.occupied()
+    discs = [row for row in sc.people if len(row) == 3]
+    if discs:
+        true_occ = add_discs(true_occ, world_grid.resolution, world_grid.origin, discs)
     Path(png).parent.mkdir(parents=True, exist_ok=True)
     return render_run(png, true_world=true_occ, resolution=world_grid.resolution, origin=world_grid.origin,
                       prior_walls=prior, layers=layers, objects_recent=recent, objects_aged=aged,

@@ -168,7 +168,7 @@ class WorldSpec:
     origin: tuple[float, float]
     start: tuple[float, float, float]
     walkers: int = 0
-    people: tuple[tuple[float, float], ...] = ()
+    people: tuple[tuple[float, ...], ...] = ()                 # (x, y) or (x, y, radius)
     boxes: tuple[tuple[float, float, float, float], ...] = ()   # extra true obstacles x0, y0, x1, y1 (m)
     seed: int = 0
     laser: LaserSpec = LaserSpec()
@@ -193,8 +193,8 @@ def build_world(spec: WorldSpec, robot: str = "r1") -> World:
     occ = add_boxes(spec.occupied, spec.resolution, spec.origin, spec.boxes) if spec.boxes else spec.occupied
     w = World(occ, spec.resolution, spec.origin, seed=spec.seed)
     w.add_robot(robot, Pose(*spec.start), spec=spec.robot, laser=spec.laser, odom_noise=spec.odom_noise)
-    for x, y in spec.people:
-        w.add_person(x, y)
+    for row in spec.people:
+        w.add_person(*row)        # (x, y) or (x, y, radius)
     for _ in range(spec.walkers):
         w.add_walker(w.random_free_pose(radius=0.25, min_robot_distance=1.5), speed=spec.walker_speed)
     return w
