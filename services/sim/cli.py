@@ -79,6 +79,20 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sc)
     sc.add_argument("--png", help="write a picture of the run here")
     sc.add_argument("--json", action="store_true", help="print one JSON object")
+    b = sub.add_parser("bench", help="the navigation benchmark: generated office worlds or the BARN worlds")
+    b.add_argument("suite", choices=("office", "barn"))
+    b.add_argument("--jobs", type=int, default=1, help="runs in parallel (worker processes)")
+    g = b.add_mutually_exclusive_group()
+    g.add_argument("--runs", type=int, help="office: number of generated runs (default 100); barn: the first N worlds")
+    g.add_argument("--worlds", help="barn: train (default; indices not a multiple of 6), test (0, 6, ..., 294), "
+                                    "all, or a list such as 1,2,10-20")
+    b.add_argument("--seed", type=int, default=0, help="office worlds are generated from this seed")
+    b.add_argument("--out", help="folder for summary.json and failure pictures (default out/bench-SUITE)")
+    b.add_argument("--robot", choices=("paper", "fast"), default="paper",
+                   help="paper: the Pioneer at 0.3 m/s; fast: radius 0.33, 2 m/s, cruise 1.5 m/s, safety 0.03")
+    b.add_argument("--time-limit", type=float, dest="time_limit", help="simulated seconds per run (override)")
+    b.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    b.add_argument("--quiet", action="store_true", help="no progress line per run")
     sv = sub.add_parser("serve", help="simulate a robot on the bus (odom, scan; obeys cmd_vel)")
     _common(sv)
     sv.add_argument("--robot", default="r1")
@@ -95,6 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.cmd == "scenario":
         from services.sim.scenario import main_scenario
         return main_scenario(args)
+    if args.cmd == "bench":
+        from services.sim.bench import main_bench
+        return main_bench(args)
     return cmd_serve(args)
 
 
