@@ -50,7 +50,9 @@ class BarnWorld:
     t_opt: float                  # s, the challenge's optimal time
     path_length: float            # m, the challenge's L
 
-    def discs(self, radius: float = CYL_R) -> tuple[tuple[float, float, float], ...]:
+    def discs(self, radius: float = CYL_R - 1e-6) -> tuple[tuple[float, float, float], ...]:
+        # neighbours on the 0.15 m pitch touch exactly; the world refuses bodies that overlap by a
+        # rounding error, so they are a micrometre thinner
         return tuple((round(float(x), 4), round(float(y), 4), radius) for x, y in self.cylinders)
 
 

@@ -153,11 +153,11 @@ def build(task: Task):
 
 
 def barn_optimal(bw: B.BarnWorld, radius: float, resolution: float = 0.05) -> float:
-    """Octile length (m) from the start to the goal in the true c-space: cell centres within
-    radius + 0.075 m of a cylinder's centre are blocked."""
+    """Octile length (m) from the start to the success disc around the goal (where a run ends) in
+    the true c-space: cell centres within radius + 0.075 m of a cylinder's centre are blocked."""
     from scipy.spatial import cKDTree
 
-    from services.sim.officegen import octile_length
+    from navd import wavefront
     x0, y0, x1, y1 = B.EXTENT
     nx, ny = int(round((x1 - x0) / resolution)), int(round((y1 - y0) / resolution))
     cx = x0 + (np.arange(nx) + 0.5) * resolution
@@ -165,7 +165,11 @@ def barn_optimal(bw: B.BarnWorld, radius: float, resolution: float = 0.05) -> fl
     gx, gy = np.meshgrid(cx, cy)
     d, _ = cKDTree(bw.cylinders).query(np.stack([gx.ravel(), gy.ravel()], 1), distance_upper_bound=radius + 0.2)
     blocked = (d < radius + B.CYL_R).reshape(ny, nx)
-    return octile_length(blocked, B.START[:2], B.GOAL, resolution, (x0, y0))
+    start = (int((B.START[1] - y0) / resolution), int((B.START[0] - x0) / resolution))
+    field = wavefront.propagate(blocked, start, connectivity=8)
+    near = np.hypot(gx - B.GOAL[0], gy - B.GOAL[1]) <= B.SUCCESS_RADIUS
+    best = float(field[near].min()) if near.any() else math.inf
+    return best * resolution
 
 
 def scenario_toml(sc) -> str:

@@ -298,7 +298,11 @@ async def _wait_alive(bus: Bus, proc, nodes: set[str], timeout: float) -> None:
 
 async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, progress, t_wall,
                  devices, draw_if=None, keep_trajectory=False) -> Result:
-    bus = await Bus.open("r1", mode="peer", connect=[endpoint])   # a peer keeps retrying while the daemon starts
+    # A peer keeps retrying while the daemon starts; zenoh's default retry (1 s, doubling) would add
+    # up to seconds to every run after the daemon is listening.
+    bus = await Bus.open("r1", mode="peer", connect=[endpoint],
+                         extra={"connect": {"retry": {"period_init_ms": 50, "period_max_ms": 100,
+                                                      "period_increase_factor": 1.5}}})
     try:
         nodes = {"navigator", "planner", "mapper", "avoider"}
         if devices is not None:
@@ -345,7 +349,7 @@ async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, 
         rec = devices.rec if devices is not None else sim.rec
         for _ in range(3):                       # odometry and scans flowing before the goal
             await step()
-        await asyncio.sleep(0.2)
+        await asyncio.sleep(0.05)     # the goal subscription is matched long before; a margin only
         bus.publish(T.GOAL, m.Goal(id=goal_id, x=sc.goal[0], y=sc.goal[1], tolerance=sc.goal_tolerance))
         outcome = reason = None
         while True:
