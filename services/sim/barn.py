@@ -121,7 +121,7 @@ def clock_start(trajectory, start=START[:2], scan_period: float = 0.1) -> float:
 
 def parse_worlds(spec: str) -> list[int]:
     """'train' (indices not a multiple of 6), 'test' (0, 6, ..., 294), 'all', or a list / ranges
-    such as '1,2,10-20'. Ranges are inclusive."""
+    such as '1,2,10-20' or '1-295:6' (every sixth). Ranges are inclusive."""
     s = spec.strip().lower()
     if s == "train":
         return [i for i in range(WORLDS) if i % 6]
@@ -136,10 +136,12 @@ def parse_worlds(spec: str) -> list[int]:
             if not part:
                 continue
             if "-" in part:
-                a, b = (int(v) for v in part.split("-", 1))
-                if b < a:
+                rng, _, step = part.partition(":")
+                a, b = (int(v) for v in rng.split("-", 1))
+                st = int(step) if step else 1
+                if b < a or st < 1:
                     raise ValueError
-                out.extend(range(a, b + 1))
+                out.extend(range(a, b + 1, st))
             else:
                 out.append(int(part))
     except ValueError:

@@ -191,9 +191,13 @@ def classify(outcome: str | None) -> str:
 
 def run_task(task: Task) -> dict:
     import logging
+    import resource
     logging.basicConfig(level=logging.ERROR)
     from services.sim.scenario import run_scenario
     t0 = time.monotonic()
+    # CPU seconds of this run (the simulator here and the daemon, a waited-for child): on a shared
+    # machine the wall time says more about the neighbours than about navd.
+    cpu0 = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
     row: dict = {"name": task.name, "suite": task.suite, "index": task.index, "kind": task.kind,
                  "world_seed": task.world_seed, "robot": task.robot}
     try:
@@ -227,6 +231,8 @@ def run_task(task: Task) -> dict:
             row["score_k2"] = B.score(ok, t, facts["t_opt"], 2.0)
             row["score_k4"] = B.score(ok, t, facts["t_opt"], 4.0)
     row["wall_time_s"] = round(time.monotonic() - t0, 3)
+    cpu1 = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
+    row["cpu_s"] = round(sum(b.ru_utime + b.ru_stime - a.ru_utime - a.ru_stime for a, b in zip(cpu0, cpu1)), 3)
     if row.get("outcome") != "reached":
         fail_dir.mkdir(parents=True, exist_ok=True)
         (fail_dir / f"{task.name}.toml").write_text(
@@ -284,6 +290,8 @@ def summarise(suite: str, robot: str, rows: list[dict], wall_s: float, jobs: int
         "metres_driven": round(driven, 2),
         "wall_time_s": round(wall_s, 1),
         "run_wall_median_s": _median(r.get("wall_time_s") for r in rows),
+        "run_cpu_median_s": _median(r.get("cpu_s") for r in rows),
+        "cpu_total_s": round(sum(r.get("cpu_s") or 0.0 for r in rows), 1),
         "startup_median_s": _median(r.get("startup_s") for r in rows),
         "sim_time_median_s": _median(r.get("sim_time_s") for r in rows),
         "by_kind": {},
@@ -352,6 +360,8 @@ def report(s: dict) -> str:
     lines.append(f"  wall time: {s['wall_time_s']:.0f} s total, per run median {_fmt(s['run_wall_median_s'], '.1f')} s "
                  f"(daemon start-up median {_fmt(s['startup_median_s'], '.1f')} s; simulated median "
                  f"{_fmt(s['sim_time_median_s'], '.1f')} s)")
+    lines.append(f"  CPU: {s['cpu_total_s']:.0f} s total (simulator + daemon), per run median "
+                 f"{_fmt(s['run_cpu_median_s'], '.1f')} s")
     for f in s["failures"][:40]:
         lines.append(f"  FAIL {f['name']}: {f['outcome']} ({f['reason']})" + (f" -> {f['png']}" if f.get("png") else ""))
     if len(s["failures"]) > 40:

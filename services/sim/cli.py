@@ -85,7 +85,7 @@ def build_parser() -> argparse.ArgumentParser:
     g = b.add_mutually_exclusive_group()
     g.add_argument("--runs", type=int, help="office: number of generated runs (default 100); barn: the first N worlds")
     g.add_argument("--worlds", help="barn: train (default; indices not a multiple of 6), test (0, 6, ..., 294), "
-                                    "all, or a list such as 1,2,10-20")
+                                    "all, or a list such as 1,2,10-20 or 1-295:6 (every sixth)")
     b.add_argument("--seed", type=int, default=0, help="office worlds are generated from this seed")
     b.add_argument("--out", help="folder for summary.json and failure pictures (default out/bench-SUITE)")
     b.add_argument("--robot", choices=("paper", "fast"), default="paper",

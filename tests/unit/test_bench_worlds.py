@@ -1,0 +1,144 @@
+"""The benchmark's worlds and figures: generated offices, BARN geometry and score, one robot's
+limits from a scenario's [robot] table to both the simulated body and the daemon."""
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from navd import config as C
+from services.sim import barn as B
+from services.sim import officegen as O
+from services.sim import scenario as S
+from services.sim.service import WorldSpec, build_world
+from tests.conftest import data_path
+
+
+# -- one robot ---------------------------------------------------------------------------------
+
+
+def test_scenario_robot_table_sets_the_body_and_the_daemon(tmp_path):
+    f = tmp_path / "r.toml"
+    f.write_text('name = "r"\nspeed = 0.5\n[robot]\nradius = 0.33\nv_max = 1.0\na_max = 0.8\n')
+    sc = S.load_scenario(f)
+    body = S.robot_spec(sc)
+    assert body.radius == 0.33 and body.v_max == 1.0 and body.a_max == 0.8
+    assert body.w_max == pytest.approx(math.radians(100))          # the Pioneer's where not given
+    world = build_world(WorldSpec(occupied=np.zeros((40, 40), bool), resolution=0.1, origin=(0.0, 0.0),
+                                  start=(2.0, 2.0, 0.0), robot=body))
+    assert world._robot("r1").spec.radius == 0.33
+    grid = S.load_world(sc)
+    cfg = C.from_dict(S.daemon_config(sc, grid, "tcp/127.0.0.1:7447", tmp_path))
+    assert cfg.robot.radius == 0.33 and cfg.avoider.robot_radius == 0.33
+    assert cfg.robot.v_max == 1.0 and cfg.guard.brake_decel == 0.8
+    assert cfg.navigator.cruise_speed == 0.5 and cfg.robot.safety == 0.07
+
+
+def test_scenario_robot_table_refuses_bad_keys_and_speeds(tmp_path):
+    for text, word in (('[robot]\nradius = -1\n', "robot.radius"), ('[robot]\ncolour = 1\n', "colour"),
+                       ('speed = 1.0\n', "v_max"), ('people = [[1, 2, -0.1]]\n', "people")):
+        f = tmp_path / "bad.toml"
+        f.write_text(text)
+        with pytest.raises(S.ScenarioError, match=word):
+            S.load_scenario(f)
+
+
+def test_daemon_limits_are_the_one_source():
+    cfg = C.from_dict({})
+    assert (cfg.robot.v_max, cfg.robot.a_max) == (0.75, 0.3)          # the Pioneer, as the simulator's body
+    assert cfg.avoider.v_max == cfg.navigator.cruise_speed == 0.3      # the paper's avoider unchanged
+    assert cfg.avoider.w_max == cfg.navigator.max_turn_rate == 1.0
+    assert cfg.guard.brake_decel == cfg.robot.a_max
+    fast = C.from_dict({"robot": {"v_max": 2.0, "w_max": 0.8, "a_max": 2.0}, "navigator": {"cruise_speed": 1.5}})
+    assert fast.navigator.max_turn_rate == 0.8 and fast.avoider.w_max == 0.8     # capped by w_max
+    assert fast.avoider.v_max == 1.5 and fast.guard.brake_decel == 2.0
+    assert C.from_dict({"guard": {"brake_decel": 0.2}}).guard.brake_decel == 0.2  # given: kept
+    for data, key in (({"navigator": {"cruise_speed": 0.8}}, "navigator.cruise_speed"),
+                      ({"robot": {"w_max": 0.5}, "navigator": {"max_turn_rate": 0.9}}, "navigator.max_turn_rate"),
+                      ({"avoider": {"v_max": 0.9}}, "avoider.v_max"),
+                      ({"robot": {"a_max": 0}}, "robot.a_max")):
+        with pytest.raises(C.ConfigError, match=key):
+            C.from_dict(data)
+    C.from_dict(C.to_dict(fast))       # a derived config loads again
+
+
+def test_static_discs_of_any_radius():
+    world = build_world(WorldSpec(occupied=np.zeros((40, 40), bool), resolution=0.1, origin=(0.0, 0.0),
+                                  start=(1.0, 2.0, 0.0), people=((2.0, 2.0, 0.075), (3.0, 3.0))))
+    assert [o[2] for o in world.objects()] == [0.075, 0.2]
+    r = world.scan("r1")
+    ahead = world.laser_angles("r1")
+    assert r[np.argmin(np.abs(ahead))] == pytest.approx(1.0 - 0.075, abs=1e-9)
+
+
+# -- office worlds -----------------------------------------------------------------------------
+
+
+def test_office_worlds_are_deterministic_and_connected():
+    a, b = O.generate(3), O.generate(3)
+    assert a == b
+    assert O.generate(4) != a
+    for o in (a, O.generate(11)):
+        prior, truth = o.prior().occupied(), o.truth()
+        assert prior.shape == (200, 200) and (truth & ~prior).any()        # boxes are not in the prior
+        assert not (prior & ~truth).any()
+        assert math.isfinite(o.optimal_m) and o.optimal_m > math.dist(o.start[:2], o.goal) - 1e-9
+        # start and goal are in different rooms
+        rooms = [i for i, r in enumerate(o.rooms) for p in (o.start[:2],) if r[0] <= p[0] <= r[2] and r[1] <= p[1] <= r[3]]
+        goals = [i for i, r in enumerate(o.rooms) if r[0] <= o.goal[0] <= r[2] and r[1] <= o.goal[1] <= r[3]]
+        assert rooms and goals and set(rooms).isdisjoint(goals)
+        # connected for the daemon's default thickening too
+        blocked = O.true_blocked(truth, 0.345)
+        assert math.isfinite(O.octile_length(blocked, o.start[:2], o.goal, O.RESOLUTION))
+
+
+def test_office_seed_is_checked():
+    with pytest.raises(O.OfficeError):
+        O.generate(-1)
+
+
+# -- BARN --------------------------------------------------------------------------------------
+
+
+def test_barn_world_geometry_and_optimal_time():
+    folder = data_path("barn")
+    w0 = B.load(folder, 0)
+    assert len(w0.cylinders) == 209                     # as in the challenge's world_0.world
+    assert w0.path_length == pytest.approx(13.5923, abs=1e-4) and w0.t_opt == pytest.approx(6.7961, abs=1e-4)
+    assert B.load(folder, 150).path_length == pytest.approx(10.8989, abs=1e-4)
+    xs, ys = w0.cylinders.T
+    assert xs.min() == pytest.approx(-4.425) and xs.max() == pytest.approx(-0.075) and ys.max() < 9.6
+    with pytest.raises(B.BarnError):
+        B.load(folder, 300)
+
+
+def test_barn_score_clock_and_world_lists():
+    assert B.score(True, 5.0, 6.0, 2.0) == pytest.approx(0.5)          # faster than 2 T_opt: the best
+    assert B.score(True, 100.0, 6.0) == pytest.approx(0.125)
+    assert B.score(True, 18.0, 6.0, 2.0) == pytest.approx(1 / 3) and B.score(True, 18.0, 6.0, 4.0) == 0.25
+    assert B.score(False, 10.0, 6.0) == 0.0
+    assert B.clock_start([(-2.25, 3.0), (-2.25, 3.05), (-2.25, 3.2)]) == pytest.approx(0.3)
+    train, test = B.parse_worlds("train"), B.parse_worlds("test")
+    assert len(train) == 250 and len(test) == 50 and not set(train) & set(test) and test[-1] == 294
+    assert B.parse_worlds("1,2,10-12") == [1, 2, 10, 11, 12]
+    for bad in ("x", "5-2", "300", ""):
+        with pytest.raises(B.BarnError):
+            B.parse_worlds(bad)
+
+
+def test_barn_scenario_is_discs_on_an_empty_map(tmp_path):
+    data_path("barn")
+    from services.sim import bench
+    t = bench.tasks("barn", worlds="1", out=tmp_path)[0]
+    sc, facts = bench.build(t)
+    assert sc.empty_map and sc.success_radius == 1.0 and sc.time_limit == 100.0
+    assert len(sc.people) == len(B.load(t.barn_data, 1).cylinders) and all(len(p) == 3 for p in sc.people)
+    assert 9.0 < facts["optimal_m"] < 12.0 and facts["t_opt"] > 5.0
+    assert Path(sc.world).is_file()
+    # the replay file loads as a scenario
+    f = tmp_path / "replay.toml"
+    f.write_text(bench.scenario_toml(dataclasses.replace(sc, world=str(Path(sc.world).resolve()))))
+    assert S.load_scenario(f).people == sc.people
