@@ -87,6 +87,9 @@ class Daemon:
         prior = load_prior(cfg)
         log.info("prior map %s: %dx%d cells at %.3f m", prior.source or "empty", prior.width, prior.height,
                  prior.resolution)
+        rb = cfg.robot
+        log.info("robot: radius %.3f m, safety %.3f m, v_max %.2f m/s, w_max %.2f rad/s, a_max %.2f m/s^2; "
+                 "cruise %.2f m/s", rb.radius, rb.safety, rb.v_max, rb.w_max, rb.a_max, cfg.navigator.cruise_speed)
         core = PathPlanner(prior, robot_radius=cfg.robot.radius, safety=cfg.robot.safety,
                            connectivity=cfg.planner.connectivity, min_step=cfg.planner.min_step,
                            hysteresis=cfg.planner.hysteresis, unknown_is_free=cfg.map.unknown_is_free,
