@@ -29,6 +29,7 @@ from navd.nodes.avoider_node import AvoiderNode
 from navd.nodes.localiser_node import LocaliserNode
 from navd.nodes.mapper_node import MapperNode
 from navd.nodes.navigator_node import NavigatorNode
+from navd.nodes.persist_node import StateKeeper
 from navd.nodes.planner_node import PlannerNode
 from navd.planner import PathPlanner
 from navd.scanfilter import KnownWalls
@@ -81,6 +82,7 @@ class Daemon:
         self.nodes: list = []
         self.navigator: NavigatorNode | None = None
         self.drivers: list = []
+        self.keeper: StateKeeper | None = None
 
     def build(self, bus: Bus) -> None:
         cfg = self.cfg
@@ -93,7 +95,8 @@ class Daemon:
         core = PathPlanner(prior, robot_radius=cfg.robot.radius, safety=cfg.robot.safety,
                            connectivity=cfg.planner.connectivity, min_step=cfg.planner.min_step,
                            hysteresis=cfg.planner.hysteresis, unknown_is_free=cfg.map.unknown_is_free,
-                           check_cheaper=cfg.planner.check_cheaper, relax=cfg.relax)
+                           check_cheaper=cfg.planner.check_cheaper, relax=cfg.relax,
+                           narrow_safety=cfg.planner.narrow_safety if cfg.planner.narrow_retry else None)
         # Hits land on either side of a wall's edge: those within one cell of a prior wall are the wall's,
         # so the given walls never grow a fringe of learned "objects".
         wall_hits = ndimage.binary_dilation(core.cspace.walls, structure=np.ones((3, 3), bool))
@@ -102,16 +105,26 @@ class Daemon:
         self.navigator = NavigatorNode(bus, cfg.navigator, cfg.monitor.state_rate_hz, cfg.monitor.scan_timeout_s,
                                        pose_topic=pose)
         self.drivers = build_drivers(cfg, bus)
-        known = None
-        if cfg.scan_filter.ignore_known_walls:
-            keep = cfg.scan_filter.keep_within or (cfg.robot.radius + cfg.robot.safety / 2)
-            known = KnownWalls(core.cspace.walls, prior.resolution, prior.origin, keep_within=keep)
         loc_nodes = []
         if cfg.localiser.enabled:
             loc_nodes = [LocaliserNode(bus, Localiser(prior.occupied(), prior.resolution, prior.origin, cfg.localiser))]
-        self.nodes = [*self.drivers, *loc_nodes, MapperNode(bus, om, pose, cfg.robot.laser_offset),
-                      PlannerNode(bus, core, cfg.monitor.map_rate_hz, static_mask=om.static_mask, pose_topic=pose,
-                                  grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells),
+        mapper_node = MapperNode(bus, om, pose, cfg.robot.laser_offset,
+                                 clear_radius=cfg.navigator.recovery_clear_radius)
+        planner_node = PlannerNode(bus, core, cfg.monitor.map_rate_hz, static_mask=om.static_mask, pose_topic=pose,
+                                   grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells,
+                                   clear_radius=cfg.navigator.recovery_clear_radius)
+        if cfg.state.dir:
+            self.keeper = StateKeeper(cfg.path(cfg.state.dir), cfg.state.save_period_s, prior, mapper_node,
+                                      planner_node, self.navigator)
+            self.navigator.restored_goal = self.keeper.restore(cfg.state.age_on_restore)
+        known = None
+        if cfg.scan_filter.ignore_known_walls:
+            # Built after a restore, on the geometry the planner has now, knowing the restored objects.
+            keep = cfg.scan_filter.keep_within or (cfg.robot.radius + cfg.robot.safety / 2)
+            known = KnownWalls(core.cspace.walls, core.grid.resolution, core.grid.origin, keep_within=keep,
+                               objects=cfg.scan_filter.ignore_known_objects, offsets=core.offsets)
+            known.update_objects(np.argwhere(core.cspace.objects), np.zeros((0, 2), np.int64), core.version)
+        self.nodes = [*self.drivers, *loc_nodes, mapper_node, planner_node,
                       AvoiderNode(bus, fuzzy.Avoider(cfg.avoider), known, cfg.guard, cfg.robot.radius, pose,
                                   cfg.robot.laser_offset),
                       self.navigator]
@@ -156,6 +169,8 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
             sd_notify("READY=1")
             log.info("navd ready: robot %s, listening on %s", cfg.robot_name, ", ".join(cfg.bus.listen) or "-")
             tg.create_task(_watchdog_pinger(), name="sd-watchdog")
+            if daemon.keeper is not None:
+                tg.create_task(daemon.keeper.run(asyncio.Event()), name="state-keeper")
             await stop.wait()
             raise _Stop()
     except* _Stop:
@@ -172,6 +187,8 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
         sd_notify("STOPPING=1")
         if daemon.navigator is not None and hasattr(daemon.navigator, "_cmd"):
             daemon.navigator.stop_motion()
+        if daemon.keeper is not None:
+            daemon.keeper.save_now()          # after a crash too: what was learned is still good
         for d in daemon.drivers:
             try:
                 await asyncio.shield(asyncio.wait_for(d.close(), 2.0))

@@ -23,6 +23,7 @@ import msgspec
 
 from drivers.lms200.driver import LMS200Config
 from drivers.p2os.driver import P2OSConfig
+from navd.dwa import TrajectoryConfig, TrajectoryConfigError
 from navd.fuzzy import FuzzyConfig
 from navd.guard import GuardConfig
 from navd.relax import RelaxConfig
@@ -86,11 +87,45 @@ class PlannerSection(Section, frozen=True, kw_only=True):
     min_step: float = 0.2              # steps shorter than this merge into the previous one (m)
     hysteresis: float = 0.8            # a new path replaces the current one only below this fraction of its cost
     check_cheaper: bool = True         # look for clearly cheaper paths when objects vanish
+    narrow_retry: bool = True          # before "no_path", retry with the safety margin cut to narrow_safety
+    narrow_safety: float = 0.01        # m beyond the robot radius for that retry (the true body and a hair)
 
 
 class ScanFilterSection(Section, frozen=True, kw_only=True):
     ignore_known_walls: bool = True    # the avoider skips readings on prior-map walls the path already clears
     keep_within: float = 0.0           # ...unless closer than this (m); 0 = robot.radius + robot.safety / 2
+    ignore_known_objects: bool = True  # ...and readings on learned objects the planner has mapped (and goes round)
+
+
+_TC = TrajectoryConfig()  # the trajectory controller's defaults live next to its code
+
+
+class ControllerSection(Section, frozen=True, kw_only=True):
+    """The local controller and the trajectory-scoring one's tuning (navd/dwa.py); its radius and
+    soft clearance margin are robot.radius and robot.safety."""
+    kind: str = "fuzzy"                # fuzzy = the paper's avoider ([avoider]); dwa = trajectory scoring
+    v_max: float = _TC.v_max           # m/s
+    w_max: float = _TC.w_max           # rad/s
+    a_max: float = _TC.a_max           # m/s^2, accelerating and braking
+    alpha_max: float = _TC.alpha_max   # rad/s^2
+    v_min: float = _TC.v_min           # m/s, in [-v_max, 0]: < 0 lets it reverse that slowly
+    dt: float = _TC.dt                 # s: the control period (one scan)
+    horizon_s: float = _TC.horizon_s   # s each sampled (v, w) is held; >= dt
+    n_v: int = _TC.n_v                 # speed samples across the dynamic window, 3..41
+    n_w: int = _TC.n_w                 # turn-rate samples, 3..61
+    lookahead: float = _TC.lookahead   # m: carrot this far beyond the horizon's reach along the path
+    narrow_speed: float = _TC.narrow_speed      # fraction of v_max at zero clearance, (0, 1]
+    slow_clearance: float = _TC.slow_clearance  # m: clearance from which full speed is allowed
+    range_max: float = _TC.range_max   # m: readings at or beyond are no returns
+    w_progress: float = _TC.w_progress  # score weights, each >= 0: progress toward the carrot,
+    w_path: float = _TC.w_path          # end point's distance from the path,
+    w_heading: float = _TC.w_heading    # end heading's error,
+    w_clearance: float = _TC.w_clearance  # clearance (saturating at robot.safety),
+    w_speed: float = _TC.w_speed        # speed
+
+    def trajectory_config(self, radius: float, safety: float) -> TrajectoryConfig:
+        kw = {k: getattr(self, k) for k in self.__struct_fields__ if k != "kind"}
+        return TrajectoryConfig(radius=radius, safety=safety, **kw)
 
 
 class MonitorSection(Section, frozen=True, kw_only=True):
@@ -106,6 +141,12 @@ class DriversSection(Section, frozen=True, kw_only=True):
     lms200: LMS200Config | None = None # the SICK laser (see drivers/lms200/driver.py)
 
 
+class StateSection(Section, frozen=True, kw_only=True):
+    dir: str = ""                      # folder for the learned map (relative to the config file); "" = not kept
+    save_period_s: float = 5.0         # wall-clock seconds between saves (and one on stop)
+    age_on_restore: bool = False       # age the restored counts for the time the daemon was away
+
+
 class LogSection(Section, frozen=True, kw_only=True):
     level: str = "INFO"
 
@@ -118,12 +159,14 @@ class Config(Section, frozen=True, kw_only=True):
     planner: PlannerSection = PlannerSection()
     mapper: MapperConfig = MapperConfig()
     avoider: FuzzyConfig = FuzzyConfig()
+    controller: ControllerSection = ControllerSection()
     scan_filter: ScanFilterSection = ScanFilterSection()
     guard: GuardConfig = GuardConfig()
     relax: RelaxConfig = RelaxConfig()
     localiser: LocaliserConfig = LocaliserConfig()
     navigator: NavigatorConfig = NavigatorConfig()
     monitor: MonitorSection = MonitorSection()
+    state: StateSection = StateSection()
     log: LogSection = LogSection()
     drivers: DriversSection = DriversSection()
     base_dir: str = "."                # folder of the config file (set by load)
@@ -189,6 +232,14 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("robot.laser_offset", "a number of metres in (-1, 1)", cfg.robot.laser_offset)
     if not (math.isfinite(cfg.robot.safety) and cfg.robot.safety >= 0):
         raise bad("robot.safety", "a number >= 0", cfg.robot.safety)
+    if cfg.controller.kind not in ("fuzzy", "dwa"):
+        raise bad("controller.kind", "fuzzy or dwa", cfg.controller.kind)
+    try:
+        cfg.controller.trajectory_config(cfg.robot.radius, cfg.robot.safety)
+    except TrajectoryConfigError as exc:
+        key = exc.field if exc.field in cfg.controller.__struct_fields__ else f"robot.{exc.field}"
+        raise ConfigError(f"{file}: key '{key if key.startswith('robot.') else 'controller.' + key}': "
+                          f"{str(exc).split(': ', 1)[1]}") from None
     t = cfg.bus.tls
     for key in ("root_ca_certificate", "listen_certificate", "listen_private_key", "connect_certificate",
                 "connect_private_key"):
@@ -203,10 +254,16 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("planner.connectivity", "4 or 8", cfg.planner.connectivity)
     if not (0 < cfg.planner.hysteresis <= 1):
         raise bad("planner.hysteresis", "a fraction in (0, 1]", cfg.planner.hysteresis)
+    if not (math.isfinite(cfg.planner.narrow_safety) and 0 <= cfg.planner.narrow_safety <= cfg.robot.safety):
+        raise bad("planner.narrow_safety", "a number of metres in [0, robot.safety]", cfg.planner.narrow_safety)
     if not (cfg.planner.min_step >= 0):
         raise bad("planner.min_step", "a number of metres >= 0", cfg.planner.min_step)
     if cfg.drivers.enabled and cfg.drivers.p2os is None and cfg.drivers.lms200 is None:
         raise bad("drivers", "[drivers.p2os] and/or [drivers.lms200] when drivers.enabled = true", "neither")
+    if not (math.isfinite(cfg.state.save_period_s) and 0.1 <= cfg.state.save_period_s <= 3600):
+        raise bad("state.save_period_s", "seconds in [0.1, 3600]", cfg.state.save_period_s)
+    if cfg.state.dir and cfg.path(cfg.state.dir).exists() and not cfg.path(cfg.state.dir).is_dir():
+        raise bad("state.dir", "a folder (created if missing)", cfg.state.dir)
     if cfg.log.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
         raise bad("log.level", "DEBUG, INFO, WARNING or ERROR", cfg.log.level)
     if not cfg.robot_name or "/" in cfg.robot_name or "*" in cfg.robot_name:
@@ -246,7 +303,8 @@ def _given(data: dict, section: str, key: str) -> bool:
 
 
 def _apply_limits(cfg: Config, data: dict, file: str) -> Config:
-    """[robot]'s limits bound what the cores may command; keys left out default from them.
+    """[robot]'s limits bound what the cores may command; keys left out default from them
+    (navigator, avoider, guard, and the trajectory controller of [controller]).
 
     The avoider's scale defaults to what the navigator may command (its speed sets are fractions of
     v_max, so a scale above the cruise speed would only be clipped), which keeps the paper's avoider
@@ -278,11 +336,21 @@ def _apply_limits(cfg: Config, data: dict, file: str) -> Config:
             av = dataclasses.replace(av, **changes)
         if not _given(data, "guard", "brake_decel"):
             gd = dataclasses.replace(gd, brake_decel=rb.a_max)
+        # the trajectory controller: the same caps as the avoider, the base's own accelerations
+        ct, cchanges = cfg.controller, {}
+        for key, cap in (("v_max", min(rb.v_max, nav.cruise_speed)), ("w_max", min(rb.w_max, nav.max_turn_rate)),
+                         ("a_max", rb.a_max), ("alpha_max", rb.alpha_max)):
+            if not _given(data, "controller", key):
+                cchanges[key] = cap
+            elif getattr(ct, key) > getattr(rb, key) + 1e-12:
+                raise ConfigError(f"{file}: key 'controller.{key}': expected at most robot.{key} = "
+                                  f"{getattr(rb, key):g}, got {getattr(ct, key)!r}")
+        ct = msgspec.structs.replace(ct, **cchanges)
     except ValueError as exc:  # a core refused the derived value
         if isinstance(exc, ConfigError):
             raise
         raise ConfigError(f"{file}: {exc}") from None
-    return msgspec.structs.replace(cfg, navigator=nav, avoider=av, guard=gd)
+    return msgspec.structs.replace(cfg, navigator=nav, avoider=av, guard=gd, controller=ct)
 
 
 def load(path: str | Path, overrides: dict | None = None) -> Config:

@@ -41,6 +41,12 @@ flag is dropped only when the cell stops being an object, which then needs ray c
 hit and clear nothing. Returns whose endpoint is off the grid are counted in ``off_map_hits`` and
 otherwise ignored: the robot leaving the map is an event for the caller, not an error.
 
+*Persistence* (navd/persist.py): :meth:`ObjectMapper.export_counts` gives the counts and static
+flags, sparse; :meth:`ObjectMapper.import_counts` takes them back on a grid of the same shape and
+re-judges objects by the current config; :meth:`ObjectMapper.age` applies n scans of ageing at once
+(the time a restarted daemon was away, if wanted). Objects and the ageing list are derived, never
+stored.
+
 *Cost*: ageing walks only the list of live cells (count > 0 and not static), never the whole grid,
 and each scan touches its endpoint cells (plus the ray cells when clearing). Everything runs in
 one compiled kernel per scan.
@@ -54,7 +60,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-__all__ = ["MapperConfig", "MapUpdate", "ObjectMapper", "MapperError", "SCALE", "warm_up"]
+__all__ = ["MapperConfig", "MapUpdate", "ObjectMapper", "MapperError", "SCALE", "sparse", "warm_up"]
 
 SCALE = 10_000  # count units per hit: counts are exact multiples of 1e-4
 _MAX_Q = 2**31 - 1
@@ -516,6 +522,32 @@ class ObjectMapper:
         self._state[1] = 0
         return MapUpdate(added=_EMPTY_CELLS, removed=removed, off_map_hits=0, hits=0)
 
+    def clear_near(self, x: float, y: float, radius: float) -> MapUpdate:
+        """Forget the counts and objects whose cell centres lie within radius m of (x, y) (the
+        navigator's "clear" recovery); walls stay. Cells stay on the ageing list with count 0 and
+        leave it at the next ageing pass, as after a ray clears them."""
+        res = self.resolution
+        h, w = self.shape
+        cx = (x - self.origin[0]) / res - 0.5
+        cy = (y - self.origin[1]) / res - 0.5
+        rc = radius / res
+        if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(rc)) or rc < 0:
+            raise MapperError(f"clear_near needs a finite point and radius >= 0, got ({x!r}, {y!r}), {radius!r}")
+        y0, y1 = max(0, int(math.floor(cy - rc))), min(h, int(math.ceil(cy + rc)) + 1)
+        x0, x1 = max(0, int(math.floor(cx - rc))), min(w, int(math.ceil(cx + rc)) + 1)
+        if y0 >= y1 or x0 >= x1:
+            return MapUpdate(added=_EMPTY_CELLS, removed=_EMPTY_CELLS, off_map_hits=0, hits=0)
+        iy, ix = np.mgrid[y0:y1, x0:x1]
+        disc = (iy - cy) ** 2 + (ix - cx) ** 2 <= rc * rc
+        win = (slice(y0, y1), slice(x0, x1))
+        gone = disc & self._objects[win]
+        removed = (np.argwhere(gone) + np.array([y0, x0])).astype(np.int32)
+        self._q[win][disc] = 0
+        self._objects[win][gone] = False
+        self._static[win][disc] = False
+        self._state[1] -= len(removed)
+        return MapUpdate(added=_EMPTY_CELLS, removed=removed, off_map_hits=0, hits=0)
+
     def set_walls(self, walls: np.ndarray | None) -> MapUpdate:
         """Replace the given map (same shape). Counts on new wall cells are dropped; objects
         there are reported removed."""
@@ -552,6 +584,75 @@ class ObjectMapper:
         self.walls = _readonly(self._walls)
         self._set_walls_mask(new_walls)
 
+    # -- persistence ---------------------------------------------------------------------------
+
+    def copy_counts(self) -> tuple[np.ndarray, np.ndarray]:
+        """Copies of the raw counts (int32, 1e-4 units) and static flags [iy, ix]: a plain memory
+        copy, cheap enough between two scans even for millions of cells; :func:`sparse` them elsewhere."""
+        return self._q.copy(), self._static.copy()
+
+    def export_counts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The learned state, sparse: (flat indices of cells with a count, their counts in 1e-4
+        units, flat indices of static cells), all int32. Objects and the ageing list follow
+        from these and the config, so they are not exported."""
+        return sparse(self._q, self._static)
+
+    def import_counts(self, idx: np.ndarray, counts: np.ndarray, static_idx: np.ndarray) -> MapUpdate:
+        """Replace every count by an exported state (same grid shape). Counts are clamped to this
+        config's cap, wall cells stay empty, objects are re-judged by this config's threshold, and
+        static flags are kept only where the option is on and the cell is still an object."""
+        n = self.shape[0] * self.shape[1]
+        idx = np.asarray(idx, dtype=np.int64).reshape(-1)
+        counts = np.asarray(counts, dtype=np.int64).reshape(-1)
+        static_idx = np.asarray(static_idx, dtype=np.int64).reshape(-1)
+        if idx.shape != counts.shape:
+            raise MapperError(f"{len(idx)} cell indices but {len(counts)} counts")
+        for name, a in (("cell index", idx), ("static cell index", static_idx)):
+            if len(a) and not (0 <= int(a.min()) and int(a.max()) < n):
+                raise MapperError(f"{name} outside the {self.shape[0]}x{self.shape[1]} grid")
+        if len(counts) and int(counts.min()) < 0:
+            raise MapperError("counts must be >= 0")
+        before = self._objects.copy()
+        q = self._q.reshape(-1)
+        q[:] = 0
+        q[idx] = np.minimum(counts, self._cap_q).astype(np.int32)
+        walls = self._walls.reshape(-1)
+        q[walls] = 0
+        objects = self._objects.reshape(-1)
+        objects[:] = q >= self._thr_q
+        static = self._static.reshape(-1)
+        static[:] = False
+        if self._static_q >= 0:
+            static[static_idx] = True
+            static &= objects
+        self._rebuild_live()
+        return MapUpdate(added=np.argwhere(self._objects & ~before).astype(np.int32),
+                         removed=np.argwhere(before & ~self._objects).astype(np.int32),
+                         off_map_hits=0, hits=0)
+
+    def age(self, scans: int) -> MapUpdate:
+        """Apply `scans` scans' worth of ageing and no hits at once (static cells keep their count),
+        e.g. for the time the daemon was away."""
+        if isinstance(scans, bool) or not isinstance(scans, (int, np.integer)) or scans < 0:
+            raise MapperError(f"scans must be an int >= 0, got {scans!r}")
+        if scans == 0 or self._age_q == 0:
+            return MapUpdate(added=_EMPTY_CELLS, removed=_EMPTY_CELLS, off_map_hits=0, hits=0)
+        before = self._objects.copy()
+        drop = min(int(scans) * self._age_q, _MAX_Q)       # no int overflow for a long time away
+        ageing = ~self._static
+        self._q[ageing] = np.maximum(self._q[ageing].astype(np.int64) - drop, 0).astype(np.int32)
+        self._objects &= self._q >= self._thr_q
+        self._rebuild_live()
+        return MapUpdate(added=_EMPTY_CELLS, removed=np.argwhere(before & ~self._objects).astype(np.int32),
+                         off_map_hits=0, hits=0)
+
+    def _rebuild_live(self) -> None:
+        self._is_live[:] = (self._q > 0) & ~self._static
+        live = np.flatnonzero(self._is_live)
+        self._live[: len(live)] = live
+        self._state[0] = len(live)
+        self._state[1] = int(self._objects.sum())
+
     def _set_walls_mask(self, walls: np.ndarray) -> None:
         m = np.asarray(walls)
         if m.dtype != np.bool_:
@@ -562,11 +663,42 @@ class ObjectMapper:
         self._q[m] = 0
         self._objects[m] = False
         self._static[m] = False
-        self._is_live[:] = (self._q > 0) & ~self._static
-        live = np.flatnonzero(self._is_live)
-        self._live[: len(live)] = live
-        self._state[0] = len(live)
-        self._state[1] = int(self._objects.sum())
+        self._rebuild_live()
+
+
+@njit(cache=True, nogil=True)
+def _sparse(q: np.ndarray, static: np.ndarray):
+    nq = 0
+    ns = 0
+    for i in range(q.shape[0]):
+        if q[i] != 0:
+            nq += 1
+        if static[i]:
+            ns += 1
+    idx = np.empty(nq, dtype=np.int32)
+    val = np.empty(nq, dtype=np.int32)
+    st = np.empty(ns, dtype=np.int32)
+    nq = 0
+    ns = 0
+    for i in range(q.shape[0]):
+        if q[i] != 0:
+            idx[nq] = i
+            val[nq] = q[i]
+            nq += 1
+        if static[i]:
+            st[ns] = i
+            ns += 1
+    return idx, val, st
+
+
+def sparse(q: np.ndarray, static: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(flat indices of non-zero counts, those counts, flat indices of static cells), int32.
+    Compiled without the GIL, so a writer thread running it never holds up the event loop."""
+    qf = np.ascontiguousarray(q, dtype=np.int32).reshape(-1)
+    sf = np.ascontiguousarray(static, dtype=np.bool_).reshape(-1)
+    if qf.shape != sf.shape:
+        raise MapperError(f"counts ({qf.shape}) and static flags ({sf.shape}) differ in size")
+    return _sparse(qf, sf)
 
 
 def warm_up() -> None:
@@ -580,3 +712,4 @@ def warm_up() -> None:
                                       clear_along_ray=clear))
         for k in range(4):
             m.update((4.0, 4.0, 0.1 * k), np.full(7, 3.0), ang, 10.0, float(k))
+        m.export_counts()

@@ -185,6 +185,7 @@ def daemon_config(sc: Scenario, world: Grid, endpoint: str, workdir: Path) -> di
         "robot": {**{k: getattr(body, k) for k in ROBOT_KEYS}, "laser_offset": sc.laser_offset},
         "avoider": {"v_max": sc.speed},
         "monitor": {"scan_timeout_s": 3.0},
+        "state": {"dir": str(workdir / "state")},     # kept with the run, gone with its temp dir
         "log": {"level": "INFO"},
     }
     return C.deep_merge(base, sc.daemon)
@@ -548,7 +549,9 @@ def main_scenario(args) -> int:
         print(f"navd-sim scenario: {exc}", file=sys.stderr)
         return 2
     try:
-        res = asyncio.run(run_scenario(sc, png=args.png, lockstep=not args.realtime, speedup=args.speed_up))
+        log_file = Path(args.daemon_log) if getattr(args, "daemon_log", None) else None
+        res = asyncio.run(run_scenario(sc, png=args.png, lockstep=not args.realtime, speedup=args.speed_up,
+                                       daemon_log=log_file))
     except (ScenarioError, MapError, C.ConfigError) as exc:
         print(f"navd-sim scenario: {exc}", file=sys.stderr)
         return 2

@@ -55,10 +55,13 @@ def test_daemon_limits_are_the_one_source():
     fast = C.from_dict({"robot": {"v_max": 2.0, "w_max": 0.8, "a_max": 2.0}, "navigator": {"cruise_speed": 1.5}})
     assert fast.navigator.max_turn_rate == 0.8 and fast.avoider.w_max == 0.8     # capped by w_max
     assert fast.avoider.v_max == 1.5 and fast.guard.brake_decel == 2.0
+    assert (fast.controller.v_max, fast.controller.w_max, fast.controller.a_max) == (1.5, 0.8, 2.0)
+    assert cfg.controller.alpha_max == cfg.robot.alpha_max
     assert C.from_dict({"guard": {"brake_decel": 0.2}}).guard.brake_decel == 0.2  # given: kept
     for data, key in (({"navigator": {"cruise_speed": 0.8}}, "navigator.cruise_speed"),
                       ({"robot": {"w_max": 0.5}, "navigator": {"max_turn_rate": 0.9}}, "navigator.max_turn_rate"),
                       ({"avoider": {"v_max": 0.9}}, "avoider.v_max"),
+                      ({"controller": {"alpha_max": 9.0}}, "controller.alpha_max"),
                       ({"robot": {"a_max": 0}}, "robot.a_max")):
         with pytest.raises(C.ConfigError, match=key):
             C.from_dict(data)
