@@ -24,7 +24,7 @@ import statistics
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
 
@@ -62,7 +62,6 @@ class Task:
     barn_data: str = ""
     world_seed: int = 0
     kind: str = ""
-    extra: dict = field(default_factory=dict)
 
     @property
     def name(self) -> str:

@@ -145,3 +145,14 @@ def test_barn_scenario_is_discs_on_an_empty_map(tmp_path):
     f = tmp_path / "replay.toml"
     f.write_text(bench.scenario_toml(dataclasses.replace(sc, world=str(Path(sc.world).resolve()))))
     assert S.load_scenario(f).people == sc.people
+
+
+def test_bench_tasks_are_checked(tmp_path):
+    from services.sim import bench
+    with pytest.raises(bench.BenchError, match="not present"):
+        bench.tasks("barn", out=tmp_path, barn_data=tmp_path)
+    for kw in ({"runs": 0}, {"worlds": "train"}, {"robot": "huge"}, {"seed": -1}):
+        with pytest.raises(bench.BenchError):
+            bench.tasks("office", out=tmp_path, **kw)
+    t = bench.tasks("office", runs=20, seed=2, out=tmp_path)
+    assert [x.kind for x in t[:10]].count("known") == 4 and t[7].kind == "explore" and t[5].world_seed == 2 * 100003 + 5
