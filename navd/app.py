@@ -105,6 +105,9 @@ class Daemon:
         prior = load_prior(cfg)
         log.info("prior map %s: %dx%d cells at %.3f m", prior.source or "empty", prior.width, prior.height,
                  prior.resolution)
+        rb = cfg.robot
+        log.info("robot: radius %.3f m, safety %.3f m, v_max %.2f m/s, w_max %.2f rad/s, a_max %.2f m/s^2; "
+                 "cruise %.2f m/s", rb.radius, rb.safety, rb.v_max, rb.w_max, rb.a_max, cfg.navigator.cruise_speed)
         core = PathPlanner(prior, robot_radius=cfg.robot.radius, safety=cfg.robot.safety,
                            connectivity=cfg.planner.connectivity, min_step=cfg.planner.min_step,
                            hysteresis=cfg.planner.hysteresis, unknown_is_free=cfg.map.unknown_is_free,
@@ -147,12 +150,10 @@ class Daemon:
 
 def make_controller(cfg: C.Config) -> dwa.TrajectoryController | None:
     """The trajectory-scoring local controller when [controller] kind = "dwa" (else the fuzzy
-    avoider alone). Its speed and turn-rate limits are the navigator's cruise speed and max_turn_rate."""
+    avoider alone). Its limits default from [robot] and the navigator's cruise speed (navd.config)."""
     if cfg.controller.kind != "dwa":
         return None
-    tc = cfg.controller.trajectory_config(cfg.robot.radius, cfg.robot.safety)
-    tc = dataclasses.replace(tc, v_max=cfg.navigator.cruise_speed, w_max=cfg.navigator.max_turn_rate)
-    return dwa.TrajectoryController(tc)
+    return dwa.TrajectoryController(cfg.controller.trajectory_config(cfg.robot.radius, cfg.robot.safety))
 
 
 def build_drivers(cfg: C.Config, bus: Bus) -> list:
