@@ -17,7 +17,6 @@ that ends the process EXIT_GUARD_S after it, so systemd never has to escalate to
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import logging
 import os
 import signal
