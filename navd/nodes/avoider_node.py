@@ -90,17 +90,26 @@ class AvoiderNode:
         self.controller = controller
         self._path: PathWindow | None = None
         self._map_stamp = -math.inf          # newest map update taken (lockstep pairing)
+        self._held_updates: list[m.MapUpdate] = []   # lockstep: updates of a scan not yet due
         if controller is not None:
             c = controller.cfg
             self._reach = c.v_max * c.horizon_s + c.lookahead + 2.0 * c.radius + 0.5
 
-    def _follow_map(self, geometry, updates, first: m.MapUpdate | None = None) -> None:
+    def _follow_map(self, geometry, updates, given: list | None = None) -> None:
         """Keep the known-object filter in step with what the mapper reported (see scanfilter)."""
         kw = self.known_walls
         for g in geometry.drain():
-            if g.version == kw.version + 1:
+            h, w = kw.walls.shape
+            b, l, t, r = g.grow
+            # only a growth that leads exactly to the announced grid, one a snapshot can hold (as
+            # the mapper checks): a forged geometry must not make this node allocate terabytes
+            if g.version == kw.version + 1 and (h + b + t, w + l + r) == (g.height, g.width) \
+                    and g.width * g.height <= m.MAX_LAYERS:
                 kw.grow(*g.grow)
-        for u in ([first] if first is not None else []) + updates.drain():
+            elif g.version > kw.version:
+                self.bus.report_error(self.name, "invalid", f"map_geometry v{g.version} {g.width}x{g.height} "
+                                      f"(grow {g.grow}) does not follow v{kw.version} {w}x{h}")
+        for u in (given or []) + (updates.drain() if updates is not None else []):
             self._map_stamp = max(self._map_stamp, u.stamp)
             try:
                 kw.update_objects(u.added, u.removed, u.version)
@@ -170,18 +179,25 @@ class AvoiderNode:
                 self._scan(scan, odom, targets, pub, angles, geometry, updates, paths)
 
     async def _map_until(self, geometry, updates, stamp: float) -> None:
-        """Lockstep: take the map updates up to the one of scan `stamp` (bounded wait)."""
-        self._follow_map(geometry, updates)
+        """Lockstep: take the map updates up to the one of scan `stamp` (bounded wait), and no
+        later one: the mapper may already be sending the current scan's, which the navigator's
+        tick for it has not seen either."""
+        self._held_updates.extend(updates.drain())
         try:
             async with asyncio.timeout(self.lockstep_wait_s):
-                while self._map_stamp < stamp:
-                    u = await updates.next()
-                    self._follow_map(geometry, updates, first=u)
+                while not any(u.stamp >= stamp for u in self._held_updates) and self._map_stamp < stamp:
+                    self._held_updates.append(await updates.next())
         except TimeoutError:
             pass
+        now = [u for u in self._held_updates if u.stamp <= stamp]
+        self._held_updates = [u for u in self._held_updates if u.stamp > stamp]
+        self._follow_map(geometry, None, now)
 
     def _scan(self, scan: m.Scan, odom, targets, pub, angles: AngleCache, geometry, updates, paths) -> None:
-        if self.known_walls is not None:
+        if self.lockstep:             # the barrier has taken exactly what the previous tick saw
+            if self.known_walls is None:
+                updates.drain(), geometry.drain()
+        elif self.known_walls is not None:
             self._follow_map(geometry, updates)
         else:
             updates.drain(), geometry.drain()
@@ -192,7 +208,8 @@ class AvoiderNode:
             # The trajectory controller only commands arcs along which the true body can brake to
             # a stop before any reading: it is its own guard. The straight-corridor guard (wider
             # than the body, blind to curvature) would stop it in every gap it threads.
-            self._take_paths(paths)
+            if not self.lockstep:
+                self._take_paths(paths)
             pub.put(self._trajectory(scan, odom, target, ranges, angs, math.inf))
             return
         v_limit = guard.limit(ranges, angs, self.robot_radius, self.guard_cfg)   # every reading counts

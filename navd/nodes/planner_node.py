@@ -103,12 +103,10 @@ class PlannerNode:
         if upd.off_map_box is not None:
             b = upd.off_map_box
             geometry = self._grow_for(upd.stamp, [(b[0], b[1]), (b[2], b[3])])
-        try:
-            change = self.core.apply_objects(np.asarray(upd.added, dtype=np.int64).reshape(-1, 2),
-                                             np.asarray(upd.removed, dtype=np.int64).reshape(-1, 2),
-                                             version=upd.version)
-        except ValueError as exc:
-            return geometry, False, None, f"map_update: {exc}", self.core.version
+        # a ValueError (cells of an unknown geometry, ...) reaches the node's boundary: counted, reported
+        change = self.core.apply_objects(np.asarray(upd.added, dtype=np.int64).reshape(-1, 2),
+                                         np.asarray(upd.removed, dtype=np.int64).reshape(-1, 2),
+                                         version=upd.version)
         changed = change is not None and bool(len(change.newly_blocked) or len(change.newly_freed))
         res = self.core.check(pose) if check and pose is not None else None
         return geometry, changed or geometry is not None, res, None, self.core.version

@@ -111,7 +111,11 @@ async def test_reproductions_do_not_stop_the_daemon(rig):
     await asyncio.sleep(0.3)
     # odom is a stream read at each scan (the newest sample wins): send it while the robot drives
     bus.publish(T.GOAL, m.Goal(id="after", x=3.0, y=2.0))
-    await wait_state(states, lambda s: s.goal_id == "after" and s.state == "follow_path", 60, "follow_path")
+    try:
+        await wait_state(states, lambda s: s.goal_id == "after" and s.state == "follow_path", 60, "follow_path")
+    except AssertionError:
+        print(daemon.text()[-6000:])
+        raise
     for _ in range(30):
         put(plain, T.ODOM, dict(stamp=1.0, x=1e308, y=1.0, theta=0.0))
         await asyncio.sleep(0.02)
