@@ -43,7 +43,8 @@ RUN_WALL_CAP_S = 900.0       # a run that hangs (a daemon that stops answering) 
 ROBOTS = {
     "paper": {"robot": {}, "speed": 0.3, "daemon": {}},
     "fast": {"robot": {"radius": 0.33, "v_max": 2.0, "w_max": 3.0, "a_max": 2.0, "alpha_max": 6.0},
-             "speed": 1.5, "daemon": {"robot": {"safety": 0.03}}},
+             "speed": 1.5, "daemon": {"robot": {"safety": 0.03}, "navigator": {"max_turn_rate": 3.0},
+                                      "controller": {"horizon_s": 0.6}}},
 }
 
 

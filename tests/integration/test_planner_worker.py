@@ -121,7 +121,7 @@ async def test_bad_map_update_is_reported_and_the_worker_goes_on(node):
     await asyncio.sleep(0.2)
     bus.publish(T.MAP_UPDATE, m.MapUpdate(stamp=1.0, version=7, added=[(1, 1)]))   # unknown geometry
     err = await errors.next(timeout=10)
-    assert err.source == "planner" and "geometry" in err.detail
+    assert err.source == "map_update" and "geometry" in err.detail and err.kind == "ValueError"   # at the boundary
     bus.publish(T.PLAN_REQUEST, request(2.0, (3.5, 3.5)))
     p = await paths.next(timeout=10)
     assert p.status == "ok"
