@@ -467,16 +467,26 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     mx = buf[5, :n]  # mirrored x, for reversing
     rs = buf[6, :n]
     r2 = radius * radius
+    # A point already inside the body (a reading a hair too near, a map cell's corner) blocks every
+    # motion but one that leaves it: a point behind the centre is left by driving forward (and a
+    # disc turning on the spot sweeps nothing), so only points inside and ahead block; those behind
+    # are dropped from the forward arcs' test. Reversing is never offered then (v_min < 0 only).
     inside = False
+    m = 0
     for j in range(n):
         i = order[j]
-        xs[j] = buf[0, i]
-        ys[j] = buf[1, i]
-        qs[j] = q0[i]
-        rs[j] = math.sqrt(q0[i])
-        mx[j] = -xs[j]
-        if qs[j] < r2:
-            inside = True
+        if q0[i] < r2:
+            if buf[0, i] >= 0.0 or v_min < 0.0:
+                inside = True
+            else:
+                continue
+        xs[m] = buf[0, i]
+        ys[m] = buf[1, i]
+        qs[m] = q0[i]
+        rs[m] = math.sqrt(q0[i])
+        mx[m] = -xs[m]
+        m += 1
+    n = m
 
     d0 = math.hypot(cx, cy)
     unit = max(v_max * horizon, 1e-9)

@@ -116,8 +116,10 @@ class KnownWalls:
     def points_near(self, pose: tuple[float, float, float], reach: float, min_bearing: float) -> np.ndarray:
         """(M, 2) robot-frame points of the walls and learned objects within `reach` m of the robot
         whose bearing is at least `min_bearing` rad off its heading: what the laser, which looks
-        ahead, cannot show but a turning body can sweep. Each cell's centre is moved half a cell
-        diagonal toward the robot, so a point never lies farther than the cell's nearest corner."""
+        ahead, cannot show but a turning body can sweep. The points are the cells' centres: a learned
+        cell holds a hit on a surface but may reach up to a cell into free space, so its near corner
+        would put a wall the robot stands beside inside its body; the centre is within a cell's
+        half-diagonal of the surface, about the controller's contact margin plus a few mm."""
         res = self.resolution
         h, w = self.walls.shape
         cx = (pose[0] - self.origin[0]) / res
@@ -140,8 +142,7 @@ class KnownWalls:
         d = np.hypot(lx, ly)
         keep = (d <= reach) & (np.abs(np.arctan2(ly, lx)) >= min_bearing) & (d > 0)
         lx, ly, d = lx[keep], ly[keep], d[keep]
-        shrink = np.maximum(d - res * 0.7072, 0.0) / d
-        return np.stack([lx * shrink, ly * shrink], axis=1)
+        return np.stack([lx, ly], axis=1)
 
     def update_objects(self, added, removed, version: int = 0) -> None:
         """Object cells ([iy, ix] of geometry ``version``) the mapper added / removed."""

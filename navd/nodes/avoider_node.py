@@ -140,7 +140,7 @@ class AvoiderNode:
             # the map covers what the laser (looking ahead) does not: the sides and behind
             c = self.controller.cfg
             obstacles = self.known_walls.points_near(pose, c.radius + max(c.safety, c.slow_clearance) + 0.3,
-                                                     math.radians(75.0))
+                                                     math.radians(85.0))
         r = self.controller(ranges, angs, local, odom.v, odom.w, goal_dist=left, obstacles=obstacles)
         return m.Avoidance(stamp=scan.stamp, v=max(0.0, float(r.v)), w=float(r.w), active=True,
                            nearest=float(r.nearest), v_limit=v_limit, controller="dwa", ok=bool(r.ok),
