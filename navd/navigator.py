@@ -917,18 +917,26 @@ def _start_recovery(s: NavState, pose: tuple[float, float, float], now: float,
         return _request(s, pose, now, "clear", 1)
     if kind == "backoff" and _backoff_target(s, pose, cfg) is None:
         return _request(s, pose, now, "recovery", 1)     # nothing driven to back along
+    # rotate: (x, y, last theta, angle turned); backoff: (x, y, theta, trail index being backed to)
+    start = float(len(s.trail) - 1) if kind == "backoff" else 0.0
     s = _evolve(s, state=State.RECOVERY, recovery=kind, recovery_since=now,
-                recovery_ref=(pose[0], pose[1], pose[2], 0.0))
+                recovery_ref=(pose[0], pose[1], pose[2], start))
     return _recover(s, pose, now, cfg)
 
 
 def _backoff_target(s: NavState, pose: tuple[float, float, float],
                     cfg: NavigatorConfig) -> tuple[float, float] | None:
-    """The driven position about recovery_backoff behind the robot, or None with no such trail."""
-    for x, y in reversed(s.trail):
-        if math.hypot(x - pose[0], y - pose[1]) >= cfg.recovery_backoff:
-            return (x, y)
+    """Whether there is a driven trail of recovery_backoff to back along: its far end, or None."""
+    run = 0.0
+    t = s.trail
+    for j in range(len(t) - 1, 0, -1):
+        run += math.hypot(t[j][0] - t[j - 1][0], t[j][1] - t[j - 1][1])
+        if run >= cfg.recovery_backoff:
+            return t[j - 1]
     return None
+
+
+_BACK_STEP = 0.08    # m: a trail point this near is passed; the next one back is steered to
 
 
 def _recover(s: NavState, pose: tuple[float, float, float], now: float,
@@ -950,11 +958,22 @@ def _recover(s: NavState, pose: tuple[float, float, float], now: float,
             side = 1.0 if _wrap(math.atan2(t[1] - pose[1], t[0] - pose[0]) - pose[2]) >= 0 else -1.0
         return s, (Command(0.0, side * cfg.max_turn_rate),)
     if kind == "backoff":
-        goal = _backoff_target(s, (x0, y0, 0.0), cfg)
-        moved = math.hypot(pose[0] - x0, pose[1] - y0)
+        # Reverse *along* the driven trail, point by point (the laser does not see behind; the
+        # trail is where the body has just been), not straight to a point some way back, which may
+        # cut a corner the robot drove round.
+        t = s.trail
+        j = int(acc)
+        while j > 0 and (math.hypot(t[j][0] - pose[0], t[j][1] - pose[1]) < _BACK_STEP
+                         or math.hypot(t[j - 1][0] - pose[0], t[j - 1][1] - pose[1])
+                         <= math.hypot(t[j - 1][0] - t[j][0], t[j - 1][1] - t[j][1])):
+            j -= 1         # passed: nearer the point before it than this one is
+        start = len(t) - 1
+        backed = sum(math.hypot(t[i][0] - t[i - 1][0], t[i][1] - t[i - 1][1]) for i in range(j + 1, start + 1))
         limit = 2.0 * cfg.recovery_backoff / cfg.recovery_backoff_speed + 2.0
-        if goal is None or moved >= cfg.recovery_backoff or elapsed > limit:
+        if j <= 0 or backed >= cfg.recovery_backoff or elapsed > limit:
             return _request(s, pose, now, "recovery", 1)
+        s = _evolve(s, recovery_ref=(x0, y0, th_prev, float(j)))
+        goal = t[j]
         rear = pose[2] + math.pi
         err = _wrap(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - rear)
         w = _clamp(cfg.align_gain * err, -cfg.max_turn_rate, cfg.max_turn_rate)
