@@ -63,6 +63,13 @@ class Task:
     barn_data: str = ""
     world_seed: int = 0
     kind: str = ""
+    controller: str = ""              # "" = the daemon's default; dwa | fuzzy to compare the two
+
+    def daemon(self) -> dict:
+        d = {k: dict(v) if isinstance(v, dict) else v for k, v in ROBOTS[self.robot]["daemon"].items()}
+        if self.controller:
+            d["controller"] = {**d.get("controller", {}), "kind": self.controller}
+        return d
 
     @property
     def name(self) -> str:
@@ -74,11 +81,14 @@ def barn_folder() -> Path | None:
 
 
 def tasks(suite: str, *, runs: int | None = None, worlds: str | None = None, seed: int = 0, robot: str = "paper",
+          controller: str = "",
           out: str | Path = "out/bench", time_limit: float | None = None, barn_data: str | Path | None = None) -> list[Task]:
     if suite not in SUITES:
         raise BenchError(f"unknown suite {suite!r} (one of {', '.join(SUITES)})")
     if robot not in ROBOTS:
         raise BenchError(f"unknown robot {robot!r} (one of {', '.join(ROBOTS)})")
+    if controller not in ("", "dwa", "fuzzy"):
+        raise BenchError(f"unknown controller {controller!r} (dwa or fuzzy)")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise BenchError(f"--seed must be an integer >= 0, got {seed!r}")
     if time_limit is not None and not (math.isfinite(time_limit) and time_limit > 0):
@@ -90,7 +100,8 @@ def tasks(suite: str, *, runs: int | None = None, worlds: str | None = None, see
         n = 100 if runs is None else runs
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise BenchError(f"--runs must be a positive integer, got {runs!r}")
-        return [Task("office", i, seed, robot, out, time_limit, world_seed=seed * 100003 + i, kind=KINDS[i % 10])
+        return [Task("office", i, seed, robot, out, time_limit, world_seed=seed * 100003 + i, kind=KINDS[i % 10],
+                     controller=controller)
                 for i in range(n)]
     folder = Path(barn_data) if barn_data else barn_folder()
     if folder is None or not (folder / "grid_files").is_dir():
@@ -101,7 +112,8 @@ def tasks(suite: str, *, runs: int | None = None, worlds: str | None = None, see
         if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
             raise BenchError(f"--runs must be a positive integer, got {runs!r}")
         idx = idx[:runs]
-    return [Task("barn", i, seed, robot, out, time_limit, barn_data=str(folder.resolve()), world_seed=seed, kind="barn")
+    return [Task("barn", i, seed, robot, out, time_limit, barn_data=str(folder.resolve()), world_seed=seed, kind="barn",
+                 controller=controller)
             for i in idx]
 
 
@@ -138,7 +150,7 @@ def build(task: Task):
         sc = Scenario(name=task.name, world=world, boxes=office.boxes, start=office.start, goal=office.goal,
                       empty_map=task.kind == "explore", walkers=2 if task.kind == "walkers" else 0,
                       seed=task.world_seed, speed=speed, time_limit=limit, robot=dict(preset["robot"]),
-                      daemon=dict(preset["daemon"]), base_dir=str(worlds))
+                      daemon=task.daemon(), base_dir=str(worlds))
         return sc, {"optimal_m": office.optimal_m}
     from navd.grid import empty
     bw = B.load(task.barn_data, task.index)
@@ -147,7 +159,7 @@ def build(task: Task):
     radius = float(preset["robot"].get("radius", 0.275))
     sc = Scenario(name=task.name, world=world, people=bw.discs(), start=B.START, goal=B.GOAL, empty_map=True,
                   seed=task.world_seed, speed=speed, time_limit=task.time_limit or B.TIME_LIMIT,
-                  success_radius=B.SUCCESS_RADIUS, robot=dict(preset["robot"]), daemon=dict(preset["daemon"]),
+                  success_radius=B.SUCCESS_RADIUS, robot=dict(preset["robot"]), daemon=task.daemon(),
                   base_dir=str(worlds))
     return sc, {"optimal_m": barn_optimal(bw, radius), "t_opt": bw.t_opt}
 
@@ -373,7 +385,7 @@ def main_bench(args) -> int:
     out = Path(args.out or f"out/bench-{args.suite}")
     try:
         tl = tasks(args.suite, runs=args.runs, worlds=args.worlds, seed=args.seed, robot=args.robot, out=out,
-                   time_limit=args.time_limit)
+                   time_limit=args.time_limit, controller=args.controller or "")
     except (BenchError, B.BarnError) as exc:
         print(f"navd-sim bench: {exc}", file=sys.stderr)
         return 2

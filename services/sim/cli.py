@@ -91,6 +91,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", help="folder for summary.json and failure pictures (default out/bench-SUITE)")
     b.add_argument("--robot", choices=("paper", "fast"), default="paper",
                    help="paper: the Pioneer at 0.3 m/s; fast: radius 0.33, 2 m/s, cruise 1.5 m/s, safety 0.03")
+    b.add_argument("--controller", choices=("dwa", "fuzzy"),
+                   help="the local controller (default: the daemon's, dwa); fuzzy = the paper's avoider")
     b.add_argument("--time-limit", type=float, dest="time_limit", help="simulated seconds per run (override)")
     b.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     b.add_argument("--quiet", action="store_true", help="no progress line per run")
