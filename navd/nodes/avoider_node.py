@@ -71,6 +71,15 @@ class PathWindow:
         return local, float(self.tail[i] + math.hypot(pts[i, 0] - pose[0], pts[i, 1] - pose[1]))
 
 
+class _Log:
+    """Messages of one topic in arrival order not yet taken; ``base`` of them have been taken
+    since the node started (lockstep pairs by count: the navigator says how many it had sent)."""
+
+    def __init__(self) -> None:
+        self.items: list = []
+        self.base = 0
+
+
 class AvoiderNode:
     name = "avoider"
 
@@ -91,6 +100,9 @@ class AvoiderNode:
         self._path: PathWindow | None = None
         self._map_stamp = -math.inf          # newest map update taken (lockstep pairing)
         self._held_updates: list[m.MapUpdate] = []   # lockstep: updates of a scan not yet due
+        self._future: list[m.MapUpdate] = []         # updates of a geometry not yet announced
+        self._targets_log, self._paths_log = _Log(), _Log()   # lockstep: messages in arrival order
+        self._target: m.Target | None = None
         if controller is not None:
             c = controller.cfg
             self._reach = c.v_max * c.horizon_s + c.lookahead + 2.0 * c.radius + 0.5
@@ -99,22 +111,35 @@ class AvoiderNode:
         """Keep the known-object filter in step with what the mapper reported (see scanfilter)."""
         kw = self.known_walls
         for g in geometry.drain():
-            h, w = kw.walls.shape
-            b, l, t, r = g.grow
-            # only a growth that leads exactly to the announced grid, one a snapshot can hold (as
-            # the mapper checks): a forged geometry must not make this node allocate terabytes
-            if g.version == kw.version + 1 and (h + b + t, w + l + r) == (g.height, g.width) \
-                    and g.width * g.height <= m.MAX_LAYERS:
-                kw.grow(*g.grow)
-            elif g.version > kw.version:
-                self.bus.report_error(self.name, "invalid", f"map_geometry v{g.version} {g.width}x{g.height} "
-                                      f"(grow {g.grow}) does not follow v{kw.version} {w}x{h}")
-        for u in (given or []) + (updates.drain() if updates is not None else []):
+            self._apply_geometry(g)
+        ahead = []
+        for u in self._future + (given or []) + (updates.drain() if updates is not None else []):
+            if u.version > kw.version:
+                ahead.append(u)       # its geometry has not arrived yet (zenoh keeps no order across keys)
+                continue
             self._map_stamp = max(self._map_stamp, u.stamp)
             try:
                 kw.update_objects(u.added, u.removed, u.version)
             except ValueError as exc:
                 self.bus.report_error(self.name, "invalid", f"map_update: {exc}")
+        if len(ahead) > 4096:         # a geometry that never comes (a forged version): bounded
+            self.bus.report_error(self.name, "invalid", f"map_update: {len(ahead) - 4096} updates of an "
+                                  f"unknown geometry dropped")
+            ahead = ahead[-4096:]
+        self._future = ahead
+
+    def _apply_geometry(self, g: m.MapGeometry) -> None:
+        kw = self.known_walls
+        h, w = kw.walls.shape
+        b, l, t, r = g.grow
+        # only a growth that leads exactly to the announced grid, one a snapshot can hold (as
+        # the mapper checks): a forged geometry must not make this node allocate terabytes
+        if g.version == kw.version + 1 and (h + b + t, w + l + r) == (g.height, g.width) \
+                and g.width * g.height <= m.MAX_LAYERS:
+            kw.grow(*g.grow)
+        elif g.version > kw.version:
+            self.bus.report_error(self.name, "invalid", f"map_geometry v{g.version} {g.width}x{g.height} "
+                                  f"(grow {g.grow}) does not follow v{kw.version} {w}x{h}")
 
     def _take_paths(self, paths) -> None:
         for p in paths.drain():
@@ -166,19 +191,37 @@ class AvoiderNode:
                 # scan's command left
                 done = await barrier.before(scan.stamp)
                 if done is not None:
-                    await targets.until(lambda: targets.received >= done.targets, self.lockstep_wait_s)
+                    # exactly the n-th target and path the navigator had sent / taken by then: later
+                    # ones (a replan the planner sends meanwhile) belong to the next tick
+                    got = await self._upto(targets, self._targets_log, done.targets)
+                    self._target = got[-1] if got else self._target
                     if self.controller is not None:
-                        last = await paths.until(lambda: paths.received >= done.paths, self.lockstep_wait_s)
-                        self._take_path(last)
+                        for p in await self._upto(paths, self._paths_log, done.paths):
+                            self._take_path(p)
                     if self.known_walls is not None:
-                        await self._map_until(geometry, updates, done.stamp)
+                        await self._map_until(geometry, updates, done.stamp, done.version)
                 odom = await odoms.latest_at(scan.stamp, self.lockstep_wait_s)
             else:
                 odom = odoms.latest()
             with self.bus.boundary(T.SCAN.name, self.name):
                 self._scan(scan, odom, targets, pub, angles, geometry, updates, paths)
 
-    async def _map_until(self, geometry, updates, stamp: float) -> None:
+    async def _upto(self, sub, log: "_Log", n: int) -> list:
+        """Lockstep: the messages of `sub` numbered (since start) up to n not yet taken, waiting a
+        bounded time for the n-th; later ones stay for the next scan."""
+        log.items.extend(sub.drain())
+        try:
+            async with asyncio.timeout(self.lockstep_wait_s):
+                while log.base + len(log.items) < n:
+                    log.items.append(await sub.next())
+        except TimeoutError:
+            pass
+        k = max(0, min(n - log.base, len(log.items)))
+        out, log.items = log.items[:k], log.items[k:]
+        log.base += k
+        return out
+
+    async def _map_until(self, geometry, updates, stamp: float, version: int) -> None:
         """Lockstep: take the map updates up to the one of scan `stamp` (bounded wait), and no
         later one: the mapper may already be sending the current scan's, which the navigator's
         tick for it has not seen either."""
@@ -191,6 +234,17 @@ class AvoiderNode:
             pass
         now = [u for u in self._held_updates if u.stamp <= stamp]
         self._held_updates = [u for u in self._held_updates if u.stamp > stamp]
+        # the geometry those updates (and the previous tick) were on, before they are applied
+        need = max([version] + [u.version for u in now])
+        kw = self.known_walls
+        try:
+            async with asyncio.timeout(self.lockstep_wait_s):
+                for g in geometry.drain():
+                    self._apply_geometry(g)
+                while kw.version < need:
+                    self._apply_geometry(await geometry.next())
+        except TimeoutError:
+            pass
         self._follow_map(geometry, None, now)
 
     def _scan(self, scan: m.Scan, odom, targets, pub, angles: AngleCache, geometry, updates, paths) -> None:
@@ -201,7 +255,7 @@ class AvoiderNode:
             self._follow_map(geometry, updates)
         else:
             updates.drain(), geometry.drain()
-        target = targets.latest()
+        target = self._target if self.lockstep else targets.latest()
         pose = (odom.x, odom.y, odom.theta) if odom is not None else None
         ranges, angs = recentre(scan.ranges, angles(scan), self.laser_offset)   # about the robot's centre
         if self.controller is not None:
