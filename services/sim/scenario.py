@@ -402,7 +402,16 @@ async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, 
             except Exception as exc:
                 log.warning("no map snapshot: %s", exc)
         consume()
-        st = final or last
+        st = final
+        if st is None:
+            # No outcome (the run's own limit, a collision): ask the navigator for its state now,
+            # while the simulator stands still; the last state *message* may be up to a timer
+            # period old, which made the replan count of a lockstep run vary with timing.
+            try:
+                st = await bus.query(T.STATE, timeout=3.0)
+            except Exception as exc:
+                log.warning("no final state: %s", exc)
+            st = st or last
         res = Result(outcome=outcome, reason=reason, sim_time_s=world.time, wall_time_s=time.monotonic() - t_wall,
                      path_length_m=rec.path_length, min_clearance_m=rec.min_clearance,
                      collisions=world.collisions("r1"), replans=st.replans if st else 0,

@@ -15,13 +15,12 @@ from services.sim.scenario import SCENARIOS, load_scenario, run_scenario
 pytestmark = pytest.mark.timeout(300)
 
 
-async def test_same_scenario_same_seed_same_run():
-    # 45 s simulated is enough for the first plan, avoidance of a walker and several replans.
-    # With the paper's fuzzy avoider. Under the trajectory controller (the default) the trajectory
-    # repeated in the runs tried, but the count of planner-sent replans can still differ between
-    # runs (a replan from a map update racing a plan request in the planner's worker): issue 7.
+@pytest.mark.parametrize("controller", ["dwa", "fuzzy"])
+async def test_same_scenario_same_seed_same_run(controller):
+    # 45 s simulated is enough for the first plan, avoidance of a walker and several replans; both
+    # local controllers (the trajectory controller, the default, and the paper's fuzzy avoider).
     sc = load_scenario(SCENARIOS / "walkers_crossing.toml")
-    sc = replace(sc, time_limit=45.0, daemon={**sc.daemon, "controller": {"kind": "fuzzy"}})
+    sc = replace(sc, time_limit=45.0, daemon={**sc.daemon, "controller": {"kind": controller}})
     runs = [await run_scenario(sc, lockstep=True) for _ in range(2)]
     a, b = runs
     assert a.replans >= 1, a
