@@ -157,6 +157,25 @@ class Grid:
 # -- readers ---------------------------------------------------------------------------------
 
 
+def disc_window(shape: tuple[int, int], resolution: float, origin: tuple[float, float], x: float, y: float,
+                radius: float) -> tuple[tuple[slice, slice], np.ndarray] | None:
+    """The cells whose centres lie within `radius` m of (x, y): the bounding window of the grid
+    (a pair of slices) and a bool mask of the disc over it; None when no cell qualifies or the
+    input is not finite (radius < 0 included)."""
+    cx = (x - origin[0]) / resolution - 0.5          # fractional index of (x, y) among cell centres
+    cy = (y - origin[1]) / resolution - 0.5
+    rc = radius / resolution
+    if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(rc)) or rc < 0:
+        return None
+    h, w = shape
+    y0, y1 = max(0, int(math.floor(cy - rc))), min(h, int(math.ceil(cy + rc)) + 1)
+    x0, x1 = max(0, int(math.floor(cx - rc))), min(w, int(math.ceil(cx + rc)) + 1)
+    if y0 >= y1 or x0 >= x1:
+        return None
+    iy, ix = np.mgrid[y0:y1, x0:x1]
+    return (slice(y0, y1), slice(x0, x1)), (iy - cy) ** 2 + (ix - cx) ** 2 <= rc * rc
+
+
 def empty(width_m: float, height_m: float, resolution: float, origin: tuple[float, float] = (0.0, 0.0),
           value: int = FREE) -> Grid:
     """A map with every cell `value` (FREE, or UNKNOWN for exploration)."""

@@ -60,6 +60,8 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
+from navd.grid import disc_window
+
 __all__ = ["MapperConfig", "MapUpdate", "ObjectMapper", "MapperError", "SCALE", "sparse", "warm_up"]
 
 SCALE = 10_000  # count units per hit: counts are exact multiples of 1e-4
@@ -528,20 +530,13 @@ class ObjectMapper:
         """Forget the counts and objects whose cell centres lie within radius m of (x, y) (the
         navigator's "clear" recovery); walls stay. Cells stay on the ageing list with count 0 and
         leave it at the next ageing pass, as after a ray clears them."""
-        res = self.resolution
-        h, w = self.shape
-        cx = (x - self.origin[0]) / res - 0.5
-        cy = (y - self.origin[1]) / res - 0.5
-        rc = radius / res
-        if not (math.isfinite(cx) and math.isfinite(cy) and math.isfinite(rc)) or rc < 0:
+        if not all(math.isfinite(v) for v in (x, y, radius)) or radius < 0:
             raise MapperError(f"clear_near needs a finite point and radius >= 0, got ({x!r}, {y!r}), {radius!r}")
-        y0, y1 = max(0, int(math.floor(cy - rc))), min(h, int(math.ceil(cy + rc)) + 1)
-        x0, x1 = max(0, int(math.floor(cx - rc))), min(w, int(math.ceil(cx + rc)) + 1)
-        if y0 >= y1 or x0 >= x1:
+        found = disc_window(self.shape, self.resolution, self.origin, x, y, radius)
+        if found is None:
             return MapUpdate(added=_EMPTY_CELLS, removed=_EMPTY_CELLS, off_map_hits=0, hits=0)
-        iy, ix = np.mgrid[y0:y1, x0:x1]
-        disc = (iy - cy) ** 2 + (ix - cx) ** 2 <= rc * rc
-        win = (slice(y0, y1), slice(x0, x1))
+        win, disc = found
+        y0, x0 = win[0].start, win[1].start
         gone = disc & self._objects[win]
         removed = (np.argwhere(gone) + np.array([y0, x0])).astype(np.int32)
         self._q[win][disc] = 0

@@ -48,7 +48,7 @@ import numpy as np
 from navd import relax as R
 from navd import steps
 from navd.cspace import Change, CSpace
-from navd.grid import Grid
+from navd.grid import Grid, disc_window
 from navd.wavefront import FailureKind, IncrementalPlanner, PlanFailure, nearest_free
 
 SQRT2 = float(np.sqrt(2.0))
@@ -379,19 +379,8 @@ class PathPlanner:
 
 def objects_near(objects: np.ndarray, grid: Grid, xy: tuple[float, float], radius: float) -> np.ndarray:
     """(N, 2) [iy, ix] of the True cells of `objects` whose centres lie within radius of xy."""
-    res = grid.resolution
-    cx = (xy[0] - grid.origin[0]) / res - 0.5
-    cy = (xy[1] - grid.origin[1]) / res - 0.5
-    rc = radius / res
-    h, w = objects.shape
-    if not (np.isfinite(cx) and np.isfinite(cy) and np.isfinite(rc)) or rc < 0:
+    found = disc_window(objects.shape, grid.resolution, grid.origin, xy[0], xy[1], radius)
+    if found is None:
         return np.zeros((0, 2), np.int64)
-    y0, y1 = max(0, int(np.floor(cy - rc))), min(h, int(np.ceil(cy + rc)) + 1)
-    x0, x1 = max(0, int(np.floor(cx - rc))), min(w, int(np.ceil(cx + rc)) + 1)
-    if y0 >= y1 or x0 >= x1:
-        return np.zeros((0, 2), np.int64)
-    sub = objects[y0:y1, x0:x1]
-    iy, ix = np.nonzero(sub)
-    iy, ix = iy + y0, ix + x0
-    keep = (iy - cy) ** 2 + (ix - cx) ** 2 <= rc * rc
-    return np.stack([iy[keep], ix[keep]], axis=1).astype(np.int64)
+    (sy, sx), disc = found
+    return (np.argwhere(disc & objects[sy, sx]) + np.array([sy.start, sx.start])).astype(np.int64)

@@ -142,3 +142,15 @@ def test_negate_and_trinary(tmp_path):
                                      "occupied_thresh: 0.65\nfree_thresh: 0.196\n")
     g = load_map_yaml(tmp_path / "n.yaml")
     assert g.data[0].tolist() == [FREE, UNKNOWN, OCCUPIED]
+
+
+def test_disc_window_selects_cell_centres_within_the_radius():
+    from navd.grid import disc_window
+    win, disc = disc_window((10, 10), 0.1, (0.0, 0.0), 0.55, 0.55, 0.1)   # centre of cell (5, 5)
+    cells = {(iy + win[0].start, ix + win[1].start) for iy, ix in np.argwhere(disc)}
+    assert cells == {(5, 5), (4, 5), (6, 5), (5, 4), (5, 6)}               # the 4-neighbours are 0.1 away
+    win, disc = disc_window((10, 10), 0.1, (0.0, 0.0), 0.0, 0.0, 0.3)      # clipped at the corner
+    assert win[0].start == 0 and win[1].start == 0 and disc[0, 0] and disc.shape[0] <= 4
+    assert disc_window((10, 10), 0.1, (0.0, 0.0), 5.0, 5.0, 0.2) is None   # far off the grid
+    assert disc_window((10, 10), 0.1, (0.0, 0.0), float("nan"), 0.0, 0.2) is None
+    assert disc_window((10, 10), 0.1, (0.0, 0.0), 0.5, 0.5, -1.0) is None

@@ -33,3 +33,16 @@ def test_bad_guard_config():
         GuardConfig(brake_decel=0.0)
     with pytest.raises(ValueError):
         GuardConfig(margin=-1)
+
+
+def test_in_way_marks_exactly_what_the_guard_brakes_for():
+    from navd.guard import in_way
+    cfg = GuardConfig(margin=0.05, brake_decel=0.3, latency=0.15)
+    r = np.array([0.4, 0.4, 2.0, 0.4, np.inf])
+    a = np.array([0.0, math.radians(80), 0.0, math.radians(-5), 0.0])
+    got = in_way(r, a, 0.275, cfg, speed=0.3)
+    # ahead and near: yes; beside (outside the corridor): no; ahead but far beyond stopping: no; no return: no
+    assert got.tolist() == [True, False, False, True, False]
+    # at rest the stopping distance is the margin alone: 0.4 m (0.075 m of run) is no longer in the way,
+    # 0.36 m (0.035 m of run) still is
+    assert in_way(np.array([0.4, 0.36]), np.zeros(2), 0.275, cfg, speed=0.0).tolist() == [False, True]

@@ -488,3 +488,21 @@ def test_bad_input_gets_clear_errors() -> None:
         ObjectMapper((5, 0), 0.1, (0.0, 0.0), None)
     assert issubclass(MapperError, ValueError)
     assert m.scans == 0 and not m.counts.any()
+
+
+def test_clear_near_forgets_counts_and_objects_in_the_disc_only():
+    m = new(MapperConfig(threshold=1.0))
+    m.update((0.0, 0.0, 0.0), np.array([1.0, 1.5]), np.array([0.0, 0.0]), 8.0, 0.0)   # cells near x 1.0 and 1.5
+    before = {tuple(c) for c in np.argwhere(m.objects)}
+    assert len(before) == 2 and m.n_objects == 2
+    upd = m.clear_near(1.0, 0.0, 0.2)
+    gone = reported(upd.removed)
+    assert len(gone) == 1 and gone < before and m.n_objects == 1
+    assert not m.objects[next(iter(gone))] and m.counts[next(iter(gone))] == 0
+    assert m.counts[next(iter(before - gone))] > 0                    # the one 0.5 m away stays
+    assert len(m.clear_near(50.0, 50.0, 1.0).removed) == 0             # off the grid: nothing
+    with pytest.raises(MapperError):
+        m.clear_near(float("nan"), 0.0, 1.0)
+    # the cleared cell is counted afresh by later hits
+    m.update((0.0, 0.0, 0.0), np.array([1.0]), np.array([0.0]), 8.0, 1.0)
+    assert m.objects[next(iter(gone))]

@@ -913,3 +913,29 @@ def test_recovery_config_is_checked():
     with pytest.raises(NavigatorError):
         NavigatorConfig(progress_time_s=0.0)
     assert NavigatorConfig(recoveries=()).recoveries == ()
+
+
+@dataclass(frozen=True)
+class Drive:
+    """A trajectory controller's answer (navd.nodes.avoider_node with [controller] kind = "dwa")."""
+    v: float
+    w: float
+    active: bool
+    nearest: float = math.inf
+    controller: str = "dwa"
+
+
+def test_trajectory_controller_command_is_driven_and_never_enters_avoidance():
+    s = following()
+    pose = (1.0, 0.0, 0.0)
+    s, eff = run(s, [Tick(2.0, pose, Drive(0.12, -0.4, True))])
+    assert eff == [Command(0.12, -0.4)] and s.state is State.FOLLOW_PATH
+    s, eff = run(s, [Tick(2.1, pose, Drive(0.9, 5.0, True))])          # capped to cruise / max turn
+    assert eff == [Command(CFG.cruise_speed, CFG.max_turn_rate)] and s.avoidance_episodes == 0
+    # no path at the controller yet (inactive): pure pursuit drives, as with a quiet avoider
+    s_q, eff_q = step(s, Tick(2.2, pose, QUIET), CFG)
+    s_d, eff_d = step(s, Tick(2.2, pose, Drive(0.0, 0.0, False)), CFG)
+    assert eff_d == eff_q and eff_d[0].v > 0
+    # reaching the goal is still the navigator's decision
+    s, eff = run(s, [Tick(3.0, (4.0, 3.95, math.pi / 2), Drive(0.1, 0.0, True))])
+    assert only(eff, Finished).outcome.kind is OutcomeKind.REACHED

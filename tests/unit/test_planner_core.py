@@ -161,3 +161,16 @@ def test_full_margin_path_preferred_when_there_is_one():
     p = PathPlanner(room(), narrow_safety=0.01)
     r = p.plan("g", (2.0, 2.0), (8.0, 2.0))
     assert isinstance(r, PlanOk) and not r.narrow and not p.narrow_mode
+
+
+def test_clear_objects_near_drops_learned_objects_and_reopens_the_path():
+    p = PathPlanner(room())
+    assert isinstance(p.plan("g", (2.0, 2.0), (8.0, 2.0)), PlanOk)
+    # objects fill the door: no path
+    door = [(iy, 50) for iy in range(40, 50)]
+    p.apply_objects(np.array(door), np.zeros((0, 2), np.int64))
+    assert isinstance(p.plan("g", (2.0, 2.0), (8.0, 2.0), reason="blocked"), PlanError)
+    assert p.clear_objects_near((9.0, 9.0), 0.5) == 0               # none there
+    assert p.clear_objects_near((5.05, 4.5), 1.0) == len(door)     # all of them
+    assert not p.cspace.objects.any()
+    assert isinstance(p.plan("g", (2.0, 2.0), (8.0, 2.0), reason="clear"), PlanOk)

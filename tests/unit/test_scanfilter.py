@@ -42,3 +42,37 @@ def test_laser_pose_ahead_of_the_centre():
     from navd.scanfilter import laser_pose
     assert laser_pose((1.0, 2.0, math.pi / 2), 0.2) == pytest.approx((1.0, 2.2, math.pi / 2))
     assert laser_pose((1.0, 2.0, 0.3), 0.0) == (1.0, 2.0, 0.3)
+
+
+def test_learned_objects_are_expected_once_reported_and_no_longer_after_removal():
+    kw = KnownWalls(np.zeros((40, 40), bool), 0.1, (0.0, 0.0), keep_within=0.3)
+    pose, r, a = (1.05, 2.05, 0.0), np.array([1.0]), np.array([0.0])      # a hit at (2.05, 2.05): cell (20, 20)
+    assert not kw.expected(pose, r, a)[0]
+    kw.update_objects([(20, 21)], [])                                        # a neighbour: within the one-cell snap
+    assert kw.expected(pose, r, a)[0]
+    assert not kw.expected(pose, np.array([0.25]), a)[0]                     # ... unless nearer than keep_within
+    kw.update_objects([], [(20, 21), (5, 5)])                                 # removing one never added: no effect
+    assert not kw.expected(pose, r, a)[0] and kw.cover.min() == 0
+    KnownWalls(np.zeros((4, 4), bool), 0.1, (0.0, 0.0), 0.3, objects=False).update_objects([(1, 1)], [])
+
+
+def test_learned_objects_follow_map_growth_and_old_versions_shift():
+    kw = KnownWalls(np.zeros((20, 20), bool), 0.1, (0.0, 0.0), keep_within=0.3)
+    kw.grow(5, 3, 0, 0)                                   # 5 rows below, 3 columns left
+    assert kw.version == 1 and kw.walls.shape == (25, 23) and kw.origin == pytest.approx((-0.3, -0.5))
+    kw.update_objects([(10, 10)], [], version=0)          # a cell of the old geometry ...
+    assert kw.objects[15, 13]                             # ... lands where it is now
+    with pytest.raises(ValueError):
+        kw.update_objects([(1, 1)], [], version=2)
+
+
+def test_points_near_gives_walls_and_objects_beside_and_behind_only():
+    walls = np.zeros((40, 40), bool)
+    walls[20, 25] = True                                  # 0.5 m ahead of the robot at (2.05, 2.05)
+    walls[20, 15] = True                                  # 0.5 m behind
+    kw = KnownWalls(walls, 0.1, (0.0, 0.0), keep_within=0.3)
+    kw.update_objects([(25, 20)], [])                     # 0.5 m to the left (an object)
+    pts = kw.points_near((2.05, 2.05, 0.0), 1.0, math.radians(85.0))
+    got = {(round(x, 2), round(y, 2)) for x, y in pts}
+    assert got == {(-0.5, 0.0), (0.0, 0.5)}               # the one ahead is the laser's business
+    assert len(kw.points_near((2.05, 2.05, 0.0), 0.3, 0.0)) == 0
