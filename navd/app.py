@@ -141,10 +141,11 @@ class Daemon:
             known = KnownWalls(core.cspace.walls, core.grid.resolution, core.grid.origin, keep_within=keep,
                                objects=cfg.scan_filter.ignore_known_objects, offsets=core.offsets)
             known.update_objects(np.argwhere(core.cspace.objects), np.zeros((0, 2), np.int64), core.version)
-        self.nodes = [*self.drivers, *loc_nodes, mapper_node, planner_node,
+        # The navigator starts before the avoider, which hands it each scan's answer in process.
+        self.nodes = [*self.drivers, *loc_nodes, mapper_node, planner_node, self.navigator,
                       AvoiderNode(bus, fuzzy.Avoider(cfg.avoider), known, cfg.guard, cfg.robot.radius, pose,
-                                  cfg.robot.laser_offset, controller=make_controller(cfg), lockstep=lockstep),
-                      self.navigator]
+                                  cfg.robot.laser_offset, controller=make_controller(cfg), lockstep=lockstep,
+                                  sink=self.navigator.on_avoidance)]
 
 
 def make_controller(cfg: C.Config) -> dwa.TrajectoryController | None:
@@ -220,7 +221,7 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
         status = 1
     finally:
         sd_notify("STOPPING=1")
-        if daemon.navigator is not None and hasattr(daemon.navigator, "_cmd"):
+        if daemon.navigator is not None:
             daemon.navigator.stop_motion()
         if daemon.keeper is not None:
             daemon.keeper.save_now()          # after a crash too: what was learned is still good

@@ -87,7 +87,10 @@ class AvoiderNode:
                  guard_cfg: guard.GuardConfig = guard.GuardConfig(), robot_radius: float = 0.275,
                  pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0,
                  controller: TrajectoryController | None = None, lockstep: bool = False,
-                 lockstep_wait_s: float = 1.0):
+                 lockstep_wait_s: float = 1.0, sink=None):
+        # sink(avoidance, odom): awaited with each scan's answer before it is published (the
+        # navigator node, in process: the command then leaves without another bus hop)
+        self.sink = sink
         self.pose_topic = pose_topic
         self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
         self.laser_offset = laser_offset
@@ -203,8 +206,14 @@ class AvoiderNode:
                 odom = await odoms.latest_at(scan.stamp, self.lockstep_wait_s)
             else:
                 odom = odoms.latest()
+            a = None
             with self.bus.boundary(T.SCAN.name, self.name):
-                self._scan(scan, odom, targets, pub, angles, geometry, updates, paths)
+                a = self._scan(scan, odom, targets, angles, geometry, updates, paths)
+            if a is None:
+                continue
+            if self.sink is not None:
+                await self.sink(a, odom)
+            pub.put(a)                # for monitors and recordings, after the command is out
 
     async def _upto(self, sub, log: "_Log", n: int) -> list:
         """Lockstep: the messages of `sub` numbered (since start) up to n not yet taken, waiting a
@@ -247,7 +256,7 @@ class AvoiderNode:
             pass
         self._follow_map(geometry, None, now)
 
-    def _scan(self, scan: m.Scan, odom, targets, pub, angles: AngleCache, geometry, updates, paths) -> None:
+    def _scan(self, scan: m.Scan, odom, targets, angles: AngleCache, geometry, updates, paths) -> m.Avoidance:
         if self.lockstep:             # the barrier has taken exactly what the previous tick saw
             if self.known_walls is None:
                 updates.drain(), geometry.drain()
@@ -264,8 +273,7 @@ class AvoiderNode:
             # than the body, blind to curvature) would stop it in every gap it threads.
             if not self.lockstep:
                 self._take_paths(paths)
-            pub.put(self._trajectory(scan, odom, target, ranges, angs, math.inf))
-            return
+            return self._trajectory(scan, odom, target, ranges, angs, math.inf)
         v_limit = guard.limit(ranges, angs, self.robot_radius, self.guard_cfg)   # every reading counts
         if pose is not None and target is not None:
             wp = to_robot_frame(pose, target.x, target.y)
@@ -276,7 +284,7 @@ class AvoiderNode:
             expected &= ~guard.in_way(ranges, angs, self.robot_radius, self.guard_cfg, self.avoider.cfg.v_max)
             ranges = np.where(expected, np.inf, ranges)
         r = self.avoider(ranges, angs, wp)
-        pub.put(m.Avoidance(stamp=scan.stamp, v=float(r.v), w=float(r.w), active=bool(r.active),
-                            nearest=float(r.nearest), v_limit=v_limit,
-                            rules=[m.Rule(distance=f.distance, angle=f.angle, speed=f.speed, turn=f.turn,
-                                          strength=float(f.strength)) for f in r.rules[:8]]))
+        return m.Avoidance(stamp=scan.stamp, v=float(r.v), w=float(r.w), active=bool(r.active),
+                           nearest=float(r.nearest), v_limit=v_limit,
+                           rules=[m.Rule(distance=f.distance, angle=f.angle, speed=f.speed, turn=f.turn,
+                                         strength=float(f.strength)) for f in r.rules[:8]])

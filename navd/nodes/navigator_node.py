@@ -1,7 +1,8 @@
 """Navigator node: operator input, paths, avoidance and odometry -> the pure state machine -> cmd_vel.
 
-The control loop is driven by the avoider's per-scan output: each one becomes one Tick and exactly
-one velocity command stamped with that scan's time. A wall-clock watchdog (the only clock here)
+The control loop is driven by the avoider's per-scan output, handed over in process
+(``on_avoidance``; the ``avoidance`` topic is only a copy for monitors): each one becomes one Tick
+and exactly one velocity command stamped with that scan's time. A wall-clock watchdog (the only clock here)
 turns a silent sensor stream into a Fault, so the robot is commanded to stop when the laser or the
 simulator vanishes, and into FaultCleared when scans come back.
 
@@ -42,6 +43,7 @@ class NavigatorNode:
         self.pose_topic = pose_topic
         self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
         self._deferred: list[m.CmdVel] | None = None   # a Tick's commands while it is being held
+        self._cmd = None                 # publishers, made by run()
         self._cmds_sent = 0
         self._targets_sent = 0
         self._paths_in = 0
@@ -59,7 +61,7 @@ class NavigatorNode:
         self._last_stamp = 0.0           # the daemon's timeline (navd.clock): what the core sees
         self._scan_stamp = 0.0
         self._cmd_stamp = 0.0            # the scan's own stamp: commands answer the scan they were made for
-        self._clock = SourceClock("avoidance")
+        self._clock = SourceClock("scan")
         self._clock_logged: set[str] = set()
         self._last_scan_wall = time.monotonic()
         self._watchdog_fault = False
@@ -145,7 +147,7 @@ class NavigatorNode:
         re-based (logged once per kind), a lone stamp out of step does not move time at all."""
         r = self._clock.map(stamp, time.monotonic())
         if r.event in ("restart", "jump"):
-            self.bus.clock_rebases[T.AVOIDANCE.name] += 1
+            self.bus.clock_rebases[f"{self.name}/{T.SCAN.name}"] += 1
             if r.event not in self._clock_logged:
                 self._clock_logged.add(r.event)
                 log.warning("scan clock %s (stamp %.3f after %.3f): re-based onto the daemon's timeline",
@@ -236,29 +238,36 @@ class NavigatorNode:
                 and not self._watchdog_fault:
             self._apply(nav.FaultCleared(stamp=self._stamp()))
 
-    async def _ticks(self, sub, odoms):
-        async for a in sub:
-            self._last_scan_wall = time.monotonic()
-            if not self.lockstep:
-                with self.bus.boundary(T.AVOIDANCE.name, self.name):
-                    self._tick(a, odoms.latest())
-                continue
-            odom = await odoms.latest_at(a.stamp, self.lockstep_wait_s)
-            self._deferred = []            # only this Tick's own commands: no await until it is taken back
-            try:
-                with self.bus.boundary(T.AVOIDANCE.name, self.name):
-                    self._tick(a, odom)
-            finally:
-                cmds, self._deferred = self._deferred, None
-            sent = self._cmds_sent
-            await self._hold(a.stamp)
-            p = self._progress
-            self._tick_done.put(m.TickDone(stamp=a.stamp, targets=self._targets_sent,
-                                           version=p.version if p is not None else 0, paths=self._paths_in))
-            # An estop, fault or cancel handled during the hold has commanded since: that is newer.
-            if self._cmds_sent == sent:
-                for c in cmds:
-                    self._put_cmd(c)
+    async def on_avoidance(self, a: m.Avoidance, odom: m.Odom | None) -> None:
+        """The local controller's answer to one scan (and the pose it used): one Tick, its command.
+
+        Called in process by the avoider node, so a scan's command leaves after one bus hop in and
+        one out, and nobody else's "avoidance" on the bus can drive the robot. In real time nothing
+        here waits; in lockstep the command is held until the planner has caught up (see the
+        module's docstring).
+        """
+        if self._cmd is None:            # not started yet: nobody to command
+            return
+        self._last_scan_wall = time.monotonic()
+        if not self.lockstep:
+            with self.bus.boundary(T.AVOIDANCE.name, self.name):
+                self._tick(a, odom)
+            return
+        self._deferred = []            # only this Tick's own commands: no await until it is taken back
+        try:
+            with self.bus.boundary(T.AVOIDANCE.name, self.name):
+                self._tick(a, odom)
+        finally:
+            cmds, self._deferred = self._deferred, None
+        sent = self._cmds_sent
+        await self._hold(a.stamp)
+        p = self._progress
+        self._tick_done.put(m.TickDone(stamp=a.stamp, targets=self._targets_sent,
+                                       version=p.version if p is not None else 0, paths=self._paths_in))
+        # An estop, fault or cancel handled during the hold has commanded since: that is newer.
+        if self._cmds_sent == sent:
+            for c in cmds:
+                self._put_cmd(c)
 
     def _tick(self, a: m.Avoidance, odom: m.Odom | None) -> None:
         # staleness is the receive clock's business (the watchdog); the stamp only orders events
@@ -344,7 +353,9 @@ class NavigatorNode:
         self.bus.report_error(self.name, nav.OutcomeKind.ABORTED.value, P.ABORT_REASON, goal_id=rec.goal_id)
 
     def stop_motion(self) -> None:
-        """Called by the app on the way out: command zero velocity."""
+        """Called by the app on the way out: command zero velocity (a no-op before run() started)."""
+        if self._cmd is None:
+            return
         try:
             self._cmd.put(m.CmdVel(stamp=self._cmd_stamp, v=0.0, w=0.0))
         except Exception as exc:
@@ -359,7 +370,7 @@ class NavigatorNode:
         self._state_pub = b.publisher(T.STATE)
         self._targ = b.publisher(T.TARGET)
         subs = dict(goal=b.subscribe(T.GOAL), cancel=b.subscribe(T.CANCEL), estop=b.subscribe(T.ESTOP),
-                    path=b.subscribe(T.PATH), avoid=b.subscribe(T.AVOIDANCE), odom=b.subscribe(self.pose_topic),
+                    path=b.subscribe(T.PATH),
                     device=b.subscribe(T.DEVICE), progress=b.subscribe(T.PLANNER_PROGRESS))
         b.queryable(T.STATE, lambda params: self.state_message())
         b.serve_stats()
@@ -379,6 +390,5 @@ class NavigatorNode:
             tg.create_task(self._paths(subs["path"]))
             tg.create_task(self._planner_progress(subs["progress"]))
             tg.create_task(self._devices(subs["device"]))
-            tg.create_task(self._ticks(subs["avoid"], subs["odom"]))
             tg.create_task(self._watchdog())
             tg.create_task(self._state_timer())

@@ -190,7 +190,7 @@ async def test_a_goal_after_a_simulator_restart_moves_within_3_s(rig):
     st = await wait_state(states, lambda s: s.goal_id == "after" and s.outcome is not None, 150, "outcome")
     assert st.outcome == "reached", st
     s = await stats(bus)
-    assert s.clock_rebases.get("avoidance", 0) >= 1
+    assert s.clock_rebases.get("navigator/scan", 0) >= 1
 
 
 # -- 4. schema-shaped extremes on every topic, then a goal ----------------------------------------
