@@ -17,6 +17,7 @@ that ends the process EXIT_GUARD_S after it, so systemd never has to escalate to
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import os
 import signal
@@ -141,11 +142,13 @@ class Daemon:
             known = KnownWalls(core.cspace.walls, core.grid.resolution, core.grid.origin, keep_within=keep,
                                objects=cfg.scan_filter.ignore_known_objects, offsets=core.offsets)
             known.update_objects(np.argwhere(core.cspace.objects), np.zeros((0, 2), np.int64), core.version)
-        # The navigator starts before the avoider, which hands it each scan's answer in process.
-        self.nodes = [*self.drivers, *loc_nodes, mapper_node, planner_node, self.navigator,
+        # The navigator starts before the avoider, which hands it each scan's answer in process; the
+        # avoider subscribes to scans before the mapper, so a scan wakes the control path first.
+        self.nodes = [*self.drivers, *loc_nodes, planner_node, self.navigator,
                       AvoiderNode(bus, fuzzy.Avoider(cfg.avoider), known, cfg.guard, cfg.robot.radius, pose,
                                   cfg.robot.laser_offset, controller=make_controller(cfg), lockstep=lockstep,
-                                  sink=self.navigator.on_avoidance)]
+                                  sink=self.navigator.on_avoidance),
+                      mapper_node]
 
 
 def make_controller(cfg: C.Config) -> dwa.TrajectoryController | None:
@@ -202,6 +205,10 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
                 if task.done():
                     break            # the TaskGroup re-raises the node's error
                 log.info("node %s started", node.name)
+            # Everything built so far lives as long as the process: out of the collector's sight,
+            # so a full collection never has to walk the maps, kernels and modules mid-scan.
+            gc.collect()
+            gc.freeze()
             sd_notify("READY=1")
             log.info("navd ready: robot %s, listening on %s", cfg.robot_name, ", ".join(cfg.bus.listen) or "-")
             tg.create_task(_watchdog_pinger(), name="sd-watchdog")

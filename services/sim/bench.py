@@ -151,7 +151,7 @@ def build(task: Task):
                       empty_map=task.kind == "explore", walkers=2 if task.kind == "walkers" else 0,
                       seed=task.world_seed, speed=speed, time_limit=limit, robot=dict(preset["robot"]),
                       daemon=task.daemon(), base_dir=str(worlds))
-        return sc, {"optimal_m": office.optimal_m}
+        return sc, {"optimal_m": office.optimal_m, "optimal_safe_m": office.optimal_safe_m}
     from navd.grid import empty
     bw = B.load(task.barn_data, task.index)
     x0, y0, x1, y1 = B.EXTENT
@@ -262,6 +262,13 @@ def _finish(row: dict) -> dict:
     reached = row.get("outcome") == "reached"
     row["class"] = classify(row.get("outcome"))
     row["path_ratio"] = round(driven / opt, 4) if reached and opt and driven is not None else None
+    safe = row.get("optimal_safe_m")
+    if safe is not None:
+        # over the shortest path that keeps the daemon's safety margin (a gap only the bare body
+        # passes is not one a robot keeping its margin takes)
+        row["path_ratio_safe"] = (round(driven / safe, 4) if reached and driven is not None and math.isfinite(safe)
+                                  else None)
+        row["optimal_safe_m"] = round(safe, 3) if math.isfinite(safe) else None
     t = row.get("barn_time_s") if row.get("suite") == "barn" else row.get("sim_time_s")
     row["time_ratio"] = (round(t / (opt / row["speed"]), 4)
                          if reached and opt and t is not None and row.get("speed") else None)
@@ -312,7 +319,18 @@ def summarise(suite: str, robot: str, rows: list[dict], wall_s: float, jobs: int
     }
     for kind in sorted({r["kind"] for r in rows}):
         rk = [r for r in rows if r["kind"] == kind]
-        s["by_kind"][kind] = {"runs": len(rk), "reached": round(sum(r["class"] == "reached" for r in rk) / len(rk), 4)}
+        s["by_kind"][kind] = {"runs": len(rk), "reached": round(sum(r["class"] == "reached" for r in rk) / len(rk), 4),
+                              "path_ratio_median": _median(r["path_ratio"] for r in rk),
+                              "over_1.15": sum((r["path_ratio"] or 0) > 1.15 for r in rk)}
+        if any(r.get("path_ratio_safe") is not None for r in rk):
+            s["by_kind"][kind]["over_1.15_safe"] = sum((r.get("path_ratio_safe") or 0) > 1.15 for r in rk)
+    s["path_over_1.15"] = sum((r["path_ratio"] or 0) > 1.15 for r in rows)
+    if any(r.get("path_ratio_safe") is not None for r in rows):
+        s["path_ratio_safe"] = {"mean": _mean(r.get("path_ratio_safe") for r in rows),
+                                "median": _median(r.get("path_ratio_safe") for r in rows),
+                                "max": max((r["path_ratio_safe"] for r in rows if r.get("path_ratio_safe") is not None),
+                                           default=None)}
+        s["path_over_1.15_safe"] = sum((r.get("path_ratio_safe") or 0) > 1.15 for r in rows)
     if suite == "barn":
         s["barn_score_k2"] = _mean(r.get("score_k2", 0.0) for r in rows)
         s["barn_score_k4"] = _mean(r.get("score_k4", 0.0) for r in rows)
@@ -358,17 +376,25 @@ def report(s: dict) -> str:
              "  outcomes: " + "  ".join(f"{c} {r[c]:.1%}" for c in OUTCOME_CLASSES),
              f"  runs with a collision: {s['collisions']}",
              f"  path/optimal (reached): mean {_fmt(s['path_ratio']['mean'], '.3f')} median "
-             f"{_fmt(s['path_ratio']['median'], '.3f')} max {_fmt(s['path_ratio']['max'], '.3f')}",
+             f"{_fmt(s['path_ratio']['median'], '.3f')} max {_fmt(s['path_ratio']['max'], '.3f')}; "
+             f"{s['path_over_1.15']} runs over 1.15",
              f"  time/optimal (reached): mean {_fmt(s['time_ratio']['mean'], '.2f')} median "
              f"{_fmt(s['time_ratio']['median'], '.2f')}",
              f"  replans per metre driven: {_fmt(s['replans_per_m'], '.3f')} (median per run "
              f"{_fmt(s['replans_per_m_median'], '.3f')}; {s['metres_driven']:.0f} m driven)"]
+    if "path_ratio_safe" in s:
+        ps = s["path_ratio_safe"]
+        lines.append(f"  path/optimal keeping the safety margin: mean {_fmt(ps['mean'], '.3f')} median "
+                     f"{_fmt(ps['median'], '.3f')} max {_fmt(ps['max'], '.3f')}; {s['path_over_1.15_safe']} runs over 1.15")
     if s["suite"] == "barn":
         lines.append(f"  BARN score: k=2 {_fmt(s['barn_score_k2'], '.4f')}  k=4 {_fmt(s['barn_score_k4'], '.4f')}  "
                      f"mean time of successes {_fmt(s['barn_time_mean_s'], '.1f')} s")
     if len(s["by_kind"]) > 1:
         lines.append("  reached by kind: " + "  ".join(f"{k} {v['reached']:.1%} of {v['runs']}"
                                                         for k, v in s["by_kind"].items()))
+        lines.append("  path/optimal by kind (median; runs over 1.15, bare body / keeping the margin): " + "  ".join(
+            f"{k} {_fmt(v['path_ratio_median'], '.3f')} ({v['over_1.15']}/{v.get('over_1.15_safe', '-')})"
+            for k, v in s["by_kind"].items()))
     lines.append(f"  wall time: {s['wall_time_s']:.0f} s total, per run median {_fmt(s['run_wall_median_s'], '.1f')} s "
                  f"(daemon start-up median {_fmt(s['startup_median_s'], '.1f')} s; simulated median "
                  f"{_fmt(s['sim_time_median_s'], '.1f')} s)")

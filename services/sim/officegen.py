@@ -15,7 +15,8 @@ robot thickened by ``radius + margin`` (the true c-space for margin 0; the bench
 daemon's default safety too, so that it measures navigation, not the safety policy); a box that
 breaks that is dropped and another one tried, and a start/goal pair that cannot connect is drawn
 again. The optimal length reported is the octile length of the wavefront path in the true c-space
-(obstacles, boxes included, thickened by the radius only).
+(obstacles, boxes included, thickened by the radius only), and beside it the same in the c-space of
+radius + margin: a robot that keeps its safety margin cannot take a gap only the bare body passes.
 
 Pure: numpy and the navd cores only; the randomness is one numpy Generator seeded from the seed.
 """
@@ -51,6 +52,7 @@ class Office:
     start: tuple[float, float, float]
     goal: tuple[float, float]
     optimal_m: float               # octile length in the true c-space (radius only)
+    optimal_safe_m: float = math.nan   # the same in the c-space of radius + margin (the daemon's safety)
     size: float = SIZE
     resolution: float = RESOLUTION
 
@@ -202,10 +204,11 @@ def generate(seed: int, radius: float = 0.275, margin: float = 0.07, boxes: tupl
             placed.append(box)
         truth = add_boxes(prior, RESOLUTION, (0.0, 0.0), placed)
         opt = octile_length(true_blocked(truth, radius), (sx, sy), (gx, gy), RESOLUTION)
+        opt_safe = octile_length(true_blocked(truth, check_r), (sx, sy), (gx, gy), RESOLUTION)
         if not math.isfinite(opt):      # pragma: no cover - implied by the check above
             continue
         th = float(rng.uniform(-math.pi, math.pi))
         return Office(seed=int(seed), walls=tuple(tuple(float(v) for v in r) for r in walls), boxes=tuple(placed),
                       rooms=tuple(rooms), start=(round(sx, 3), round(sy, 3), round(th, 3)),
-                      goal=(round(gx, 3), round(gy, 3)), optimal_m=opt)
+                      goal=(round(gx, 3), round(gy, 3)), optimal_m=opt, optimal_safe_m=opt_safe)
     raise OfficeError(f"no connected office for seed {seed} in {max_tries} tries")
