@@ -210,6 +210,9 @@ class AvoidResult:
     active: bool  # any rule fired (with the default sets: any reading within the window)
     nearest: float  # nearest counted reading within the window (inf if none)
     rules: tuple[RuleFiring, ...]  # fired rules (strength > 1e-9), strongest first
+    v_limit: float = math.inf   # no speed cap of its own (the node adds the guard's): navd.navigator.AvoidInput
+    controller: str = "fuzzy"
+    ok: bool = True
 
 
 _OPEN_EDGE = 1e6   # stands for +inf in the edge matrix (see Avoider.__init__)

@@ -222,12 +222,17 @@ class NavigatorConfig:
 
 @runtime_checkable
 class AvoidInput(Protocol):
-    """What the navigator reads of the avoider's answer (navd.fuzzy.AvoidResult fits). Optional:
-    ``v_limit`` (the guard's speed cap) and ``controller`` (anything but "fuzzy": the answer is a
-    trajectory controller's command to drive, not an avoidance request)."""
+    """What the navigator reads of the local controller's answer for a scan (navd.messages.Avoidance,
+    and navd.fuzzy.AvoidResult, fit): ``v_limit`` is the collision guard's cap on forward speed
+    (inf: none), ``controller`` anything but "fuzzy" when the answer is a trajectory controller's
+    command to drive rather than an avoidance request, and ``ok`` False when that controller found
+    no admissible progress."""
     v: float
     w: float
     active: bool
+    v_limit: float
+    controller: str
+    ok: bool
 
 
 @dataclass(frozen=True)
@@ -373,6 +378,7 @@ class NavState:
     recovery_since: float | None = None
     trail: tuple[tuple[float, float], ...] = ()   # recent driven positions, newest last (for backoff)
     enter_count: int = 0              # consecutive scans the avoider disagreed with the follower
+    swerving: bool = False            # trajectory controller: in an avoidance episode (see _controller_episode)
     last_nav_replan: float | None = None
     path_start: tuple[float, float] | None = None   # where the robot was when the path arrived
 
@@ -455,9 +461,10 @@ def _waypoints(value: Any) -> Waypoints:
 def _check_avoid(avoid: Any, effects: tuple[Effect, ...]) -> None:
     if avoid is None:
         return
-    for name in ("v", "w", "active"):
+    for name in ("v", "w", "active", "v_limit", "controller", "ok"):
         if not hasattr(avoid, name):
-            raise InvalidEvent(f"Tick.avoid has no attribute {name!r} (need v, w, active)", effects)
+            raise InvalidEvent(f"Tick.avoid has no attribute {name!r} (need v, w, active, v_limit, controller, ok: "
+                               f"navd.navigator.AvoidInput)", effects)
     v = _num("avoid.v", avoid.v, effects)
     _num("avoid.w", avoid.w, effects)
     if v < 0:
@@ -598,7 +605,7 @@ def _finish(s: NavState, now: float, kind: OutcomeKind,
     outcome = Outcome(kind, reason)
     s2 = _evolve(s, state=State.STOP, outcome=outcome, finished_at=now, plan_reason=None,
                  plan_requested_at=None, plan_attempts=0, settle_count=0, aligning=False,
-                 recovery=None, recovery_ref=None, recovery_since=None, enter_count=0,
+                 recovery=None, recovery_ref=None, recovery_since=None, enter_count=0, swerving=False,
                  distance_remaining=0.0 if kind is OutcomeKind.REACHED else s.distance_remaining)
     return s2, (ZERO, Finished(s.goal.goal_id, outcome))
 
@@ -630,7 +637,7 @@ def _rehold(old: NavState, new: NavState, now: float) -> NavState:
         if is_active(new) and new.state in _DRIVING:
             new = _evolve(new, state=State.PREPARE_MAP, plan_reason="resume", plan_requested_at=None,
                           plan_attempts=0, settle_count=0, aligning=False, progress_ref=None,
-                          recovery=None, recovery_ref=None, recovery_since=None, enter_count=0)
+                          recovery=None, recovery_ref=None, recovery_since=None, enter_count=0, swerving=False)
     return new
 
 
@@ -666,7 +673,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
                  avoidance_episodes=0, outcome=None, finished_at=None, settle_count=0, aligning=False,
                  distance_remaining=None, plan_reason="goal", plan_requested_at=None,
                  plan_attempts=0, last_stamp=now, progress_ref=None, recovery_level=0, recovery=None,
-                 recovery_ref=None, recovery_since=None, trail=(), enter_count=0, last_nav_replan=None)
+                 recovery_ref=None, recovery_since=None, trail=(), enter_count=0, swerving=False, last_nav_replan=None)
     return s2, effects
 
 
@@ -745,7 +752,7 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
                  settle_count=s.settle_count if state is State.AVOID_OBSTACLES else 0,
                  distance_remaining=path_length(wps, s.last_pose), plan_reason=None,
                  plan_requested_at=None, plan_attempts=0, recovery=None, recovery_ref=None,
-                 recovery_since=None, enter_count=0,
+                 recovery_since=None, enter_count=0, swerving=False,
                  progress_ref=None if restart else s.progress_ref,
                  path_start=None if s.last_pose is None else (s.last_pose[0], s.last_pose[1]))
     return s2, ()
@@ -825,12 +832,13 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
     v_f, w_f, idx, remaining = _follow(pose, s.waypoints, s.wp_index, cfg, s.tails)
     s = _evolve(s, wp_index=idx, distance_remaining=remaining)
     active = avoid is not None and bool(avoid.active)
-    if avoid is not None and getattr(avoid, "controller", "fuzzy") != "fuzzy":
+    if avoid is not None and avoid.controller != "fuzzy":
         # A trajectory controller (navd.dwa) follows the path and avoids in one: its answer is the
         # command. Without one yet (it has not seen this path), the pure-pursuit follower drives.
         if s.state is State.AVOID_OBSTACLES:
             s = _evolve(s, state=State.FOLLOW_PATH, settle_count=0)
         if active:
+            s = _controller_episode(s, avoid, v_f, w_f, cfg)
             return s, (_avoid_command(avoid, cfg),)
         return s, (Command(v_f, w_f),)
 
@@ -855,6 +863,23 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
     if settle >= cfg.settle_scans:
         return _leave_avoidance(s, pose, now, cfg, v_f, w_f)
     return _evolve(s, settle_count=settle), (_avoid_command(avoid, cfg),)
+
+
+def _controller_episode(s: NavState, avoid, v_f: float, w_f: float, cfg: NavigatorConfig) -> NavState:
+    """Count avoidance episodes under a trajectory controller as the fuzzy avoider's are counted:
+    one starts when its command has departed from the path follower's (turn by more than
+    ``avoid_enter_dw`` or slower by more than ``avoid_enter_dv``) for ``avoid_enter_scans`` scans,
+    and ends after ``settle_scans`` scans of agreement. Only a figure: the controller drives either way."""
+    disagree = abs(avoid.w - w_f) > cfg.avoid_enter_dw or avoid.v < v_f - cfg.avoid_enter_dv or not avoid.ok
+    if not s.swerving:
+        if disagree and s.enter_count + 1 >= cfg.avoid_enter_scans:
+            return _evolve(s, swerving=True, enter_count=0, settle_count=0,
+                           avoidance_episodes=s.avoidance_episodes + 1)
+        return _evolve(s, enter_count=s.enter_count + 1 if disagree else 0)
+    settle = 0 if disagree else s.settle_count + 1
+    if settle >= cfg.settle_scans:
+        return _evolve(s, swerving=False, settle_count=0)
+    return _evolve(s, settle_count=settle)
 
 
 def _path_distance(pose: tuple[float, float, float], wps: Waypoints, idx: int,
@@ -1032,7 +1057,7 @@ def step(s: NavState, ev: Event, cfg: NavigatorConfig) -> tuple[NavState, tuple[
 def _guarded(effects: tuple[Effect, ...], avoid: Any) -> tuple[Effect, ...]:
     """Cap forward speed by the collision guard's limit for this scan (navd.guard), if the avoid
     input carries one. Turning is left alone: a disc turning on the spot hits nothing."""
-    v_limit = getattr(avoid, "v_limit", None)
+    v_limit = None if avoid is None else avoid.v_limit
     if v_limit is None or not (v_limit >= 0):
         return effects
     return tuple(Command(min(e.v, float(v_limit)), e.w) if isinstance(e, Command) and e.v > v_limit else e

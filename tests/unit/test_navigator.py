@@ -31,6 +31,9 @@ class Avoid:
     active: bool
     nearest: float = 0.4
     rules: tuple = ()
+    v_limit: float = math.inf
+    controller: str = "fuzzy"
+    ok: bool = True
 
 
 QUIET = Avoid(0.3, 0.0, False, math.inf)
@@ -923,6 +926,8 @@ class Drive:
     active: bool
     nearest: float = math.inf
     controller: str = "dwa"
+    v_limit: float = math.inf
+    ok: bool = True
 
 
 def test_trajectory_controller_command_is_driven_and_never_enters_avoidance():
@@ -931,7 +936,9 @@ def test_trajectory_controller_command_is_driven_and_never_enters_avoidance():
     s, eff = run(s, [Tick(2.0, pose, Drive(0.12, -0.4, True))])
     assert eff == [Command(0.12, -0.4)] and s.state is State.FOLLOW_PATH
     s, eff = run(s, [Tick(2.1, pose, Drive(0.9, 5.0, True))])          # capped to cruise / max turn
-    assert eff == [Command(CFG.cruise_speed, CFG.max_turn_rate)] and s.avoidance_episodes == 0
+    # the state stays follow_path; two scans departing from the follower count one episode (a figure)
+    assert eff == [Command(CFG.cruise_speed, CFG.max_turn_rate)] and s.state is State.FOLLOW_PATH
+    assert s.avoidance_episodes == 1 and s.swerving
     # no path at the controller yet (inactive): pure pursuit drives, as with a quiet avoider
     s_q, eff_q = step(s, Tick(2.2, pose, QUIET), CFG)
     s_d, eff_d = step(s, Tick(2.2, pose, Drive(0.0, 0.0, False)), CFG)
@@ -939,3 +946,23 @@ def test_trajectory_controller_command_is_driven_and_never_enters_avoidance():
     # reaching the goal is still the navigator's decision
     s, eff = run(s, [Tick(3.0, (4.0, 3.95, math.pi / 2), Drive(0.1, 0.0, True))])
     assert only(eff, Finished).outcome.kind is OutcomeKind.REACHED
+
+
+def test_trajectory_controller_episode_ends_after_settle_scans_of_agreement():
+    s = following()
+    pose = (1.0, 0.0, 0.0)
+    swerve = [Tick(2.0 + 0.1 * k, pose, Drive(0.1, -0.9, True)) for k in range(4)]
+    s, _ = run(s, swerve)
+    assert s.avoidance_episodes == 1 and s.swerving          # one episode however long it lasts
+    # agreeing with the follower: its own command, fed back
+    _, eff = step(s, Tick(2.5, pose, QUIET), CFG)
+    v_f, w_f = eff[0].v, eff[0].w
+    agree = [Tick(2.5 + 0.1 * k, pose, Drive(v_f, w_f, True)) for k in range(CFG.settle_scans)]
+    s, _ = run(s, agree)
+    assert not s.swerving and s.avoidance_episodes == 1
+    s, _ = run(s, [Tick(3.0 + 0.1 * k, pose, Drive(0.1, 0.9, True)) for k in range(CFG.avoid_enter_scans)])
+    assert s.avoidance_episodes == 2 and s.state is State.FOLLOW_PATH
+    # a controller that finds no admissible progress is swerving too, whatever it commands
+    s2 = following()
+    s2, _ = run(s2, [Tick(2.0 + 0.1 * k, pose, Drive(0.0, 0.0, True, ok=False)) for k in range(2)])
+    assert s2.avoidance_episodes == 1
