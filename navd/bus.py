@@ -27,6 +27,7 @@ import zenoh
 
 from navd import messages as m
 from navd import topics as T
+from navd.errors import NavdValueError
 
 log = logging.getLogger("navd.bus")
 
@@ -66,7 +67,7 @@ def _merge(dst: dict, src: dict) -> None:
             dst[k] = v
 
 
-class DecodeError(ValueError):
+class DecodeError(NavdValueError):
     def __init__(self, kind: str, detail: str):
         super().__init__(detail)
         self.kind = kind

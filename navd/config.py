@@ -31,9 +31,10 @@ from navd.relax import RelaxConfig
 from navd.localiser import LocaliserConfig
 from navd.mapper import MapperConfig
 from navd.navigator import NavigatorConfig
+from navd.errors import NavdValueError
 
 
-class ConfigError(ValueError):
+class ConfigError(NavdValueError):
     pass
 
 

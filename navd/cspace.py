@@ -54,6 +54,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from navd import validate as V
+from navd.errors import NavdValueError
 
 __all__ = [
     "CSpace",
@@ -75,7 +77,7 @@ _EMPTY_CELLS = np.zeros((0, 2), dtype=np.int32)
 _EMPTY_IN = np.zeros((0, 2), dtype=np.int64)  # kernel inputs are int64 (one specialisation)
 
 
-class CSpaceError(ValueError):
+class CSpaceError(NavdValueError):
     """Bad input to the configuration space (wrong shape, dtype, cell off the grid, ...)."""
 
 
@@ -356,12 +358,6 @@ def _check_cells(cells: np.ndarray | None, name: str, shape: tuple[int, int]) ->
     return np.ascontiguousarray(a, dtype=np.int64)
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    v = a.view()
-    v.flags.writeable = False
-    return v
-
-
 class CSpace:
     """Walls and mapped objects thickened by (robot_radius + safety) with an exact disc."""
 
@@ -369,6 +365,7 @@ class CSpace:
         self,
         walls: np.ndarray,
         resolution: float,
+        *,
         robot_radius: float = 0.275,
         safety: float = 0.07,
     ) -> None:
@@ -403,11 +400,11 @@ class CSpace:
         self._object_zone = np.zeros(shape, dtype=np.bool_)
         self._blocked = np.zeros(shape, dtype=np.bool_)
         self._mark = np.zeros(shape, dtype=np.bool_)
-        self.walls = _readonly(self._walls)
-        self.wall_zone = _readonly(self._wall_zone)
-        self.objects = _readonly(self._objects)
-        self.object_zone = _readonly(self._object_zone)
-        self.blocked = _readonly(self._blocked)
+        self.walls = V.readonly(self._walls)
+        self.wall_zone = V.readonly(self._wall_zone)
+        self.objects = V.readonly(self._objects)
+        self.object_zone = V.readonly(self._object_zone)
+        self.blocked = V.readonly(self._blocked)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -416,7 +413,7 @@ class CSpace:
     @property
     def cover(self) -> np.ndarray:
         """Read-only per-cell count of object discs covering the cell."""
-        return _readonly(self._cover)
+        return V.readonly(self._cover)
 
     # -- updates -------------------------------------------------------------------------------
 

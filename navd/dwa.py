@@ -74,6 +74,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from navd.errors import NavdValueError
 
 __all__ = ["TrajectoryConfig", "TrajectoryConfigError", "TrajectoryInputError", "ControlResult",
            "TrajectoryController", "warm_up"]
@@ -85,7 +86,7 @@ _K_STRAIGHT = 1e-9         # |curvature| (1/m) below which an arc is a segment
 _CAP_PENALTY = 8.0
 
 
-class TrajectoryConfigError(ValueError):
+class TrajectoryConfigError(NavdValueError):
     """A TrajectoryConfig value is out of range (``field`` names it)."""
 
     def __init__(self, field: str, msg: str) -> None:
@@ -93,7 +94,7 @@ class TrajectoryConfigError(ValueError):
         self.field = field
 
 
-class TrajectoryInputError(ValueError):
+class TrajectoryInputError(NavdValueError):
     """A scan, path, obstacle list or velocity handed to the controller is malformed."""
 
 

@@ -64,6 +64,7 @@ from types import MappingProxyType
 from typing import Literal
 
 import numpy as np
+from navd.errors import NavdValueError
 
 __all__ = [
     "ANGLE_SETS",
@@ -116,11 +117,11 @@ TURN_TABLE: Mapping[str, Mapping[str, str | tuple[str, str]]] = _table(
 )  # type: ignore[assignment]
 
 
-class FuzzyConfigError(ValueError):
+class FuzzyConfigError(NavdValueError):
     """A FuzzyConfig value is out of range or a membership set is malformed."""
 
 
-class FuzzyInputError(ValueError):
+class FuzzyInputError(NavdValueError):
     """The scan or the waypoint handed to the avoider is malformed."""
 
 

@@ -28,6 +28,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from navd.errors import NavdValueError
 
 FREE = 0
 OCCUPIED = 100
@@ -40,7 +41,7 @@ _MAX_INDEX = float(2 ** 40)
 _PGM_FREE, _PGM_OCCUPIED, _PGM_UNKNOWN = 254, 0, 205
 
 
-class MapError(ValueError):
+class MapError(NavdValueError):
     """A map file or map argument that cannot be used; the message names the file and the fault."""
 
 

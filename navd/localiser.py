@@ -76,12 +76,15 @@ seed and the sequence of calls. Time (``stamp``) is an argument only, recorded f
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
 from scipy.ndimage import distance_transform_edt
+from navd import validate as V
+from navd.errors import NavdValueError
 
 __all__ = [
     "LocaliserError",
@@ -102,20 +105,11 @@ _FIELD_STEP = 0.0125  # m: target cell size of the likelihood field
 _FIELD_BUDGET = 2_000_000  # field cells at most; 16 bytes each (field + 2 tables per range_max)
 
 
-class LocaliserError(ValueError):
+class LocaliserError(NavdValueError):
     """Bad configuration or input to the localiser."""
 
 
-def _finite(name: str, v: object) -> float:
-    if isinstance(v, bool):
-        raise LocaliserError(f"{name} must be a number, got {v!r}")
-    try:
-        f = float(v)  # type: ignore[arg-type]
-    except (TypeError, ValueError):
-        raise LocaliserError(f"{name} must be a number, got {v!r}") from None
-    if not math.isfinite(f):
-        raise LocaliserError(f"{name} must be finite, got {v!r}")
-    return f
+_finite = functools.partial(V.finite, error=LocaliserError)
 
 
 def _int(name: str, v: object, lo: int) -> int:

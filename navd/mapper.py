@@ -54,6 +54,7 @@ one compiled kernel per scan.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -61,6 +62,8 @@ import numpy as np
 from numba import njit
 
 from navd.grid import disc_window
+from navd import validate as V
+from navd.errors import NavdValueError
 
 __all__ = ["MapperConfig", "MapUpdate", "ObjectMapper", "MapperError", "SCALE", "sparse", "warm_up"]
 
@@ -70,18 +73,11 @@ _MAX_Q = 2**31 - 1
 _EMPTY_CELLS = np.zeros((0, 2), dtype=np.int32)
 
 
-class MapperError(ValueError):
+class MapperError(NavdValueError):
     """Bad configuration or input to the object mapper."""
 
 
-def _finite(name: str, v: float) -> float:
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        raise MapperError(f"{name} must be a number, got {v!r}") from None
-    if not math.isfinite(f):
-        raise MapperError(f"{name} must be finite, got {v!r}")
-    return f
+_finite = functools.partial(V.finite, error=MapperError)
 
 
 @dataclass(frozen=True)
@@ -379,12 +375,6 @@ def _scan(
 # Mapper
 
 
-def _readonly(a: np.ndarray) -> np.ndarray:
-    v = a.view()
-    v.flags.writeable = False
-    return v
-
-
 class ObjectMapper:
     """Per-cell hit counts -> objects, for one grid (shape, resolution, origin)."""
 
@@ -432,8 +422,8 @@ class ObjectMapper:
         self._live = np.zeros(h * w, dtype=np.int64)
         self._state = np.zeros(3, dtype=np.int64)
         self._clr = np.zeros(h * w if self._clear_q > 0 else 1, dtype=np.int64)
-        self.objects = _readonly(self._objects)
-        self.walls = _readonly(self._walls)
+        self.objects = V.readonly(self._objects)
+        self.walls = V.readonly(self._walls)
         self.stamp: float | None = None
         if walls is not None:
             self._set_walls_mask(walls)
@@ -577,8 +567,8 @@ class ObjectMapper:
         self._hitn = np.zeros(self.shape, dtype=np.int32)
         self._live = np.zeros(h * w, dtype=np.int64)
         self._clr = np.zeros(h * w if self._clear_q > 0 else 1, dtype=np.int64)
-        self.objects = _readonly(self._objects)
-        self.walls = _readonly(self._walls)
+        self.objects = V.readonly(self._objects)
+        self.walls = V.readonly(self._walls)
         self._set_walls_mask(new_walls)
 
     # -- persistence ---------------------------------------------------------------------------

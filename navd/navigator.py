@@ -84,6 +84,8 @@ from dataclasses import dataclass, fields
 from typing import Any, Protocol, Union, runtime_checkable
 
 import numpy as np
+from navd import validate as V
+from navd.errors import NavdValueError
 
 __all__ = [
     "State", "OutcomeKind", "Outcome", "NavigatorConfig", "Goal", "NavState", "AvoidInput",
@@ -94,7 +96,7 @@ __all__ = [
 ]
 
 
-class NavigatorError(ValueError):
+class NavigatorError(NavdValueError):
     """Bad configuration or arguments given to the navigator."""
 
 
@@ -133,13 +135,11 @@ class Outcome:
 
 
 def _positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise NavigatorError(f"NavigatorConfig.{name} must be a positive finite number, got {value!r}")
+    V.positive(f"NavigatorConfig.{name}", value, NavigatorError)
 
 
 def _non_negative(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-        raise NavigatorError(f"NavigatorConfig.{name} must be a finite number >= 0, got {value!r}")
+    V.non_negative(f"NavigatorConfig.{name}", value, NavigatorError)
 
 
 RECOVERIES = ("clear", "rotate", "backoff", "wait")

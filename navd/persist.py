@@ -38,6 +38,7 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
+from navd.errors import NavdValueError
 
 __all__ = ["PersistError", "GoalRecord", "Snapshot", "MAGIC", "FORMAT_VERSION", "FILE_NAME", "encode", "decode",
            "fingerprint", "growth_from_prior", "write_atomic", "read", "scans_away", "pack", "ABORT_REASON"]
@@ -50,7 +51,7 @@ _HEADER = struct.Struct("<8sIIQ")
 _MAX_BODY = 1 << 31              # far above 4 M cells x 12 bytes; a length beyond is corruption
 
 
-class PersistError(ValueError):
+class PersistError(NavdValueError):
     """A snapshot that cannot be used (and why, in one sentence)."""
 
 

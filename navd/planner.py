@@ -65,7 +65,8 @@ class PlanOk:
 
 
 @dataclass(frozen=True)
-class PlanError:
+class PlanFailed:
+    """A planning result (returned, not raised): why no path, and the nearest free point."""
     goal_id: str
     kind: str                  # a navd.wavefront.FailureKind value
     reason: str
@@ -73,7 +74,7 @@ class PlanError:
 
 
 class PathPlanner:
-    def __init__(self, prior: Grid, robot_radius: float = 0.275, safety: float = 0.07,
+    def __init__(self, prior: Grid, *, robot_radius: float = 0.275, safety: float = 0.07,
                  connectivity: int = 8, min_step: float = 0.2, hysteresis: float = 0.8,
                  unknown_is_free: bool = True, check_cheaper: bool = True,
                  relax: R.RelaxConfig = R.RelaxConfig(enabled=False), narrow_safety: float | None = None):
@@ -114,10 +115,10 @@ class PathPlanner:
 
     # -- planning ------------------------------------------------------------------------------
     def plan(self, goal_id: str, start_xy: tuple[float, float], goal_xy: tuple[float, float],
-             reason: str = "requested") -> PlanOk | PlanError:
+             reason: str = "requested") -> PlanOk | PlanFailed:
         self.narrow_mode = False
         res = self._plan_on(False, goal_id, start_xy, goal_xy, reason)
-        if isinstance(res, PlanError) and res.kind == FailureKind.NO_PATH.value and self.narrow_safety is not None:
+        if isinstance(res, PlanFailed) and res.kind == FailureKind.NO_PATH.value and self.narrow_safety is not None:
             self._ensure_narrow()
             self.narrow_mode = True
             res2 = self._plan_on(True, goal_id, start_xy, goal_xy, reason)
@@ -140,16 +141,16 @@ class PathPlanner:
         return self._narrow if self.narrow_mode and self._narrow is not None else self.cspace
 
     def _plan_on(self, narrow: bool, goal_id: str, start_xy: tuple[float, float], goal_xy: tuple[float, float],
-                 reason: str) -> PlanOk | PlanError:
+                 reason: str) -> PlanOk | PlanFailed:
         g = self.grid
         # a point no cell can hold (NaN, inf, 1e308) is simply off the map
         start = g.world_to_cell(*start_xy) if g.contains(*start_xy) else (-1, -1)
         goal = g.world_to_cell(*goal_xy) if g.contains(*goal_xy) else (-1, -1)
         if not g.in_bounds(*start):
-            return PlanError(goal_id, FailureKind.START_OFF_MAP.value,
+            return PlanFailed(goal_id, FailureKind.START_OFF_MAP.value,
                              f"start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) is off the map")
         if not g.in_bounds(*goal):
-            return PlanError(goal_id, FailureKind.GOAL_OFF_MAP.value,
+            return PlanFailed(goal_id, FailureKind.GOAL_OFF_MAP.value,
                              f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is off the map")
         blocked = self._active.blocked
         first = reason in ("goal", "requested")
@@ -157,7 +158,7 @@ class PathPlanner:
             nf = nearest_free(blocked, goal)
             if first or self._wall_related(goal) or nf is None:
                 what = "a wall or its thickening" if self._wall_related(goal) else "a mapped object or its thickening"
-                return PlanError(goal_id, FailureKind.GOAL_BLOCKED.value,
+                return PlanFailed(goal_id, FailureKind.GOAL_BLOCKED.value,
                                  f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) lies inside {what}", self._xy(nf))
             # Under way, a goal covered by learned objects is most likely a walker or a person
             # passing: plan to the nearest free cell; the last waypoint stays the goal itself, the
@@ -167,7 +168,7 @@ class PathPlanner:
         if blocked[start]:
             nf = nearest_free(blocked, start)
             if nf is None or (first and self._wall_related(start)):
-                return PlanError(goal_id, FailureKind.START_BLOCKED.value,
+                return PlanFailed(goal_id, FailureKind.START_BLOCKED.value,
                                  f"start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) lies inside a wall's thickening",
                                  self._xy(nf))
             prefix = [start]
@@ -185,7 +186,7 @@ class PathPlanner:
             if result.kind is FailureKind.NO_PATH:
                 reason = (f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is not reachable from "
                           f"({start_xy[0]:.2f}, {start_xy[1]:.2f}): no free corridor wide enough for the robot")
-            return PlanError(goal_id, result.kind.value, reason, self._xy(result.nearest_free))
+            return PlanFailed(goal_id, result.kind.value, reason, self._xy(result.nearest_free))
         cells = result.cells
         cost_cells = result.cost
         if prefix:
@@ -353,7 +354,7 @@ class PathPlanner:
         rest = self._cells[i + 1:]
         return bool(len(rest) and self._active.blocked[rest[:, 0], rest[:, 1]].any())
 
-    def check(self, pose_xy: tuple[float, float]) -> PlanOk | PlanError | None:
+    def check(self, pose_xy: tuple[float, float]) -> PlanOk | PlanFailed | None:
         """After map changes: a new path if the current one is blocked or clearly beaten, else None."""
         if self._cells is None or self.goal_xy is None:
             return None

@@ -84,7 +84,7 @@ class KnownWalls:
     """Prior walls (fixed) and learned objects (``update_objects``), each snapped by one cell."""
 
     def __init__(self, walls: np.ndarray, resolution: float, origin: tuple[float, float], keep_within: float,
-                 objects: bool = True, offsets: list[tuple[int, int]] | None = None):
+                 *, objects: bool = True, offsets: list[tuple[int, int]] | None = None):
         w = np.asarray(walls, dtype=bool)
         self.mask = np.ascontiguousarray(ndimage.binary_dilation(w, structure=np.ones((3, 3), bool)) if w.any() else w)
         self.resolution = float(resolution)

@@ -38,6 +38,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from navd.errors import NavdValueError
 
 __all__ = [
     "Arc",
@@ -55,7 +56,7 @@ __all__ = [
 _STRAIGHT = 1e-9
 
 
-class PathError(ValueError):
+class PathError(NavdValueError):
     """A path, resolution, origin or geometry argument is malformed."""
 
 

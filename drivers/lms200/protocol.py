@@ -56,12 +56,13 @@ import numpy as np
 from ..sansio import NEED_DATA, SansIOProtocol  # noqa: F401 - NEED_DATA is re-exported
 from . import telegrams as tg
 from .telegrams import Mode, Reply, Telegram, TelegramDecoder, TelegramError
+from navd.errors import NavdValueError
 
 
 PARK_BAUD = 9600  # the laser's power-up rate, where every host tool looks first
 
 
-class ProtocolError(ValueError):
+class ProtocolError(NavdValueError):
     """Bad parameters for the LMS protocol."""
 
 

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..sansio import ResyncDecoder
+from navd.errors import NavdValueError
 
 STX = 0x02
 ACK = 0x06
@@ -51,7 +52,7 @@ CRC_POLY = 0x8005
 PASSWORD = b"SICK_LMS"
 
 
-class TelegramError(ValueError):
+class TelegramError(NavdValueError):
     """A malformed LMS telegram or a bad argument to a telegram builder."""
 
 

@@ -48,6 +48,7 @@ from .protocol import (
     State,
     robot_params,
 )
+from navd.errors import NavdValueError
 
 log = logging.getLogger("navd.drivers.p2os")
 
@@ -55,7 +56,7 @@ AUTO = "auto"
 FALLBACK_MODEL = "p2dx"  # Player's default when the SYNC2 reply names no known robot
 
 
-class DriverError(ValueError):
+class DriverError(NavdValueError):
     """Bad arguments to a driver call."""
 
 

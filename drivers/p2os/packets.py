@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 import msgspec
 
 from ..sansio import ResyncDecoder
+from navd.errors import NavdValueError
 
 HEADER = b"\xfa\xfb"
 MAX_COUNT = 200  # the manual's limit on the byte-count field
@@ -45,7 +46,7 @@ MIN_COUNT = 3  # one data byte plus the checksum
 MAX_PAYLOAD = MAX_COUNT - 2
 
 
-class PacketError(ValueError):
+class PacketError(NavdValueError):
     """A P2OS packet or argument is malformed."""
 
 

@@ -54,9 +54,10 @@ import msgspec
 from ..sansio import NEED_DATA, SansIOProtocol  # noqa: F401 - NEED_DATA is re-exported
 from . import packets as pk
 from .packets import Cmd, FrameDecoder, PacketError
+from navd.errors import NavdValueError
 
 
-class ProtocolError(ValueError):
+class ProtocolError(NavdValueError):
     """Bad use of the protocol object or a bad parameter."""
 
 

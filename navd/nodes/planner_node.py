@@ -31,12 +31,12 @@ import numpy as np
 from navd import messages as m
 from navd import topics as T
 from navd.bus import BOUNDARY_ERRORS, Bus
-from navd.planner import PathPlanner, PlanError, PlanOk
+from navd.planner import PathPlanner, PlanFailed, PlanOk
 
 log = logging.getLogger("navd.planner")
 
 
-def path_message(stamp: float, result: PlanOk | PlanError) -> m.Path:
+def path_message(stamp: float, result: PlanOk | PlanFailed) -> m.Path:
     if isinstance(result, PlanOk):
         points = result.points
         if len(points) > m.MAX_POINTS:
@@ -148,7 +148,7 @@ class PlannerNode:
                                                  request_stamp=self.request_stamp, paths=self.paths,
                                                  pending=self.pending(), version=self.version))
 
-    def _publish_path(self, stamp: float, res: PlanOk | PlanError) -> None:
+    def _publish_path(self, stamp: float, res: PlanOk | PlanFailed) -> None:
         self._path_pub.put(path_message(stamp, res))
         self.paths += 1
 
@@ -190,7 +190,7 @@ class PlannerNode:
             geometry, res, ms, self.version = await self._in_worker(self._work_request, req)
         except BOUNDARY_ERRORS as exc:
             # the navigator waits for an answer: give it a typed failure, not silence
-            self._publish_path(req.stamp, PlanError(req.goal_id, "no_path",
+            self._publish_path(req.stamp, PlanFailed(req.goal_id, "no_path",
                                                     f"planner error: {type(exc).__name__}: {exc}"[:m.MAX_REASON]))
             raise
         self._announce(geometry)

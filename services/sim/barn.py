@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from navd.errors import NavdValueError
 
 CELL = 0.15
 CYL_R = 0.075
@@ -38,7 +39,7 @@ WORLDS = 300
 EXTENT = (-5.5, -0.5, 1.0, 14.5)    # x0, y0, x1, y1 (m)
 
 
-class BarnError(ValueError):
+class BarnError(NavdValueError):
     pass
 
 

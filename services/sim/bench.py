@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from services.sim import barn as B
+from navd.errors import NavdValueError
 
 REPO = Path(__file__).resolve().parents[2]
 BARN_DATA = REPO.parent / "shared" / "data" / "barn"
@@ -48,7 +49,7 @@ ROBOTS = {
 }
 
 
-class BenchError(ValueError):
+class BenchError(NavdValueError):
     pass
 
 

@@ -32,13 +32,14 @@ from navd.cspace import CSpace
 from navd.grid import Grid
 from services.sim.service import add_boxes
 from services.sim.worlds import T, Rect, border, draw
+from navd.errors import NavdValueError
 
 SIZE = 10.0          # m
 RESOLUTION = 0.05    # m / cell
 DOOR = (0.85, 1.2)   # door widths (m)
 
 
-class OfficeError(ValueError):
+class OfficeError(NavdValueError):
     pass
 
 

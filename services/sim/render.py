@@ -25,6 +25,7 @@ from typing import Sequence
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
+from navd.errors import NavdValueError
 
 __all__ = ["RenderError", "render_run", "COLOURS", "HEADER_PX", "MIN_WIDTH_PX"]
 
@@ -49,7 +50,7 @@ _BG_HEADER = (235, 235, 235)
 _TEXT = (0, 0, 0)
 
 
-class RenderError(ValueError):
+class RenderError(NavdValueError):
     """Bad input to the renderer (wrong shape, non-finite coordinates, ...)."""
 
 

@@ -31,6 +31,7 @@ from navd.bus import Bus, loopback_endpoint
 from navd.grid import Grid, MapError, load_any
 from services.sim.service import Recording, SimService, WorldSpec, add_boxes, build_world
 from services.sim.world import LaserSpec, OdomNoise, RobotSpec
+from navd.errors import NavdValueError
 
 log = logging.getLogger("navd.scenario")
 
@@ -41,7 +42,7 @@ OUTCOMES = ("reached", "unreachable", "timeout", "cancelled", "fault", "collisio
 ROBOT_KEYS = ("radius", "v_max", "w_max", "a_max", "alpha_max")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(NavdValueError):
     pass
 
 

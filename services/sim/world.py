@@ -50,11 +50,14 @@ seed and the sequence of calls.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
+from navd import validate as V
+from navd.errors import NavdValueError
 
 __all__ = [
     "WorldError",
@@ -74,7 +77,7 @@ _RELEASE = 1e-3  # m of clearance that ends a contact (> _CONTACT_TOL, hence hys
 _STREAM_WALKERS, _STREAM_PLACE, _STREAM_LASER, _STREAM_ODOM = 1, 2, 3, 4
 
 
-class WorldError(ValueError):
+class WorldError(NavdValueError):
     """Bad input to the world (bad array, unknown robot, non-finite number, ...)."""
 
 
@@ -82,28 +85,9 @@ class PlacementError(WorldError):
     """A body would be placed overlapping a wall or another body."""
 
 
-def _finite(name: str, value: float) -> float:
-    try:
-        f = float(value)
-    except (TypeError, ValueError):
-        raise WorldError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(f):
-        raise WorldError(f"{name} must be finite, got {value!r}")
-    return f
-
-
-def _positive(name: str, value: float) -> float:
-    f = _finite(name, value)
-    if f <= 0.0:
-        raise WorldError(f"{name} must be > 0, got {value!r}")
-    return f
-
-
-def _non_negative(name: str, value: float) -> float:
-    f = _finite(name, value)
-    if f < 0.0:
-        raise WorldError(f"{name} must be >= 0, got {value!r}")
-    return f
+_finite = functools.partial(V.finite, error=WorldError)
+_positive = functools.partial(V.positive, error=WorldError)
+_non_negative = functools.partial(V.non_negative, error=WorldError)
 
 
 @dataclass(frozen=True)
