@@ -22,8 +22,8 @@ from typing import Any
 
 import msgspec
 
-from drivers.lms200.driver import LMS200Config
-from drivers.p2os.driver import P2OSConfig
+from drivers.lms200.config import LMS200Config
+from drivers.p2os.config import P2OSConfig
 from navd.dwa import TrajectoryConfig, TrajectoryConfigError
 from navd.fuzzy import FuzzyConfig
 from navd.guard import GuardConfig
@@ -141,8 +141,8 @@ class MonitorSection(Section, frozen=True, kw_only=True):
 class DriversSection(Section, frozen=True, kw_only=True):
     enabled: bool = False              # false: scan and odom come from the simulator
     initial_pose: tuple[float, float, float] = (0.0, 0.0, 0.0)   # map-frame pose at power-on (m, m, rad)
-    p2os: P2OSConfig | None = None     # the Pioneer base (see drivers/p2os/driver.py)
-    lms200: LMS200Config | None = None # the SICK laser (see drivers/lms200/driver.py)
+    p2os: P2OSConfig | None = None     # the Pioneer base (see drivers/p2os/config.py)
+    lms200: LMS200Config | None = None # the SICK laser (see drivers/lms200/config.py)
 
 
 class StateSection(Section, frozen=True, kw_only=True):

@@ -47,52 +47,11 @@ from .protocol import (
     Stale,
 )
 
+from .config import LMS200Config  # noqa: F401 - re-exported: the config lives in a pure module
+
 log = logging.getLogger("navd.drivers.lms200")
 
 ScanCallback = Callable[[np.ndarray, float, float, float, float], None]
-
-
-class LMS200Config(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """SICK LMS200 laser. Times in seconds."""
-
-    port: str = "/dev/ttyUSB0"  # serial device (or a stable udev symlink)
-    baud: int = 38400  # rate to switch to: 9600, 19200, 38400 (RS-232) or 500000 (RS-422)
-    angle_range_deg: int = 180  # 180 or 100
-    resolution_deg: float = 0.5  # 1.0 or 0.5 (0.25 only with the 100-degree range)
-    units: Literal["mm", "cm"] = "mm"  # mm: 8 m range, 1 mm steps; cm: 80 m, 1 cm steps
-    stale_timeout_s: float = 0.6  # no scan for this long while streaming -> fault "stale"
-    probe_timeout_s: float = 0.6  # wait per baud rate during discovery
-    reply_timeout_s: float = 1.0  # wait for an ordinary reply
-    mode_timeout_s: float = 3.0  # the laser may take seconds to change mode or baud
-    config_timeout_s: float = 15.0  # writing the configuration EEPROM is slow
-    retries: int = 3  # attempts per configuration step before starting over
-    reconnect_s: float = 0.5  # wait between attempts to reopen the port
-    shutdown_timeout_s: float = 0.8  # on exit: stream stop + back to 9600 Bd, each confirmed
-    no_return: Literal["inf", "max"] = "inf"  # what an error code (no echo, dazzle) becomes
-    tick_s: float = 0.02
-
-    def __post_init__(self) -> None:
-        if not self.port:
-            raise ValueError("lms200.port must name a serial device")
-        if self.baud not in tg.BAUD_CODES:
-            raise ValueError(f"lms200.baud {self.baud} is not one of {sorted(tg.BAUD_CODES)}")
-        res = round(self.resolution_deg * 100)
-        if (self.angle_range_deg, res) not in tg.VARIANTS:
-            raise ValueError(
-                f"lms200 variant {self.angle_range_deg} deg at {self.resolution_deg} deg is not "
-                "supported; use 180 deg at 0.5 or 1.0, or 100 deg at 0.25, 0.5 or 1.0")
-        for name in ("stale_timeout_s", "probe_timeout_s", "reply_timeout_s", "mode_timeout_s",
-                     "config_timeout_s", "reconnect_s", "shutdown_timeout_s", "tick_s"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-                raise ValueError(f"lms200.{name} must be a positive number of seconds, "
-                                 f"got {value!r}")
-        if self.retries < 0:
-            raise ValueError(f"lms200.retries must be >= 0, got {self.retries}")
-
-    @property
-    def n_readings(self) -> int:
-        return tg.VARIANTS[(self.angle_range_deg, round(self.resolution_deg * 100))]
 
 
 @dataclass(frozen=True, slots=True)
