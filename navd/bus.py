@@ -20,7 +20,7 @@ import logging
 import math
 import time
 from collections.abc import AsyncIterator, Callable
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 import msgspec
 import zenoh
@@ -30,6 +30,8 @@ from navd import topics as T
 from navd.errors import NavdValueError
 
 log = logging.getLogger("navd.bus")
+
+M = TypeVar("M", bound=m.Msg)
 
 # A reliable topic's inbox holds this many samples at most: far more than any consumer falls behind
 # in normal work (one scan's traffic is a handful), little enough that a flood cannot exhaust memory.
@@ -91,7 +93,7 @@ def encode(msg: msgspec.Struct) -> bytes:
     return _encoder.encode(msg)
 
 
-def decode(topic: T.Topic, payload: bytes, encoding: str = MSGPACK) -> Any:
+def decode(topic: T.Topic[M], payload: bytes, encoding: str = MSGPACK) -> M:
     """Payload -> validated message of the topic's type, or DecodeError saying why."""
     as_json = topic.json and (encoding.startswith(JSON) or encoding.startswith("text/")
                               or payload[:1] in (b"{", b" ", b"\n"))
@@ -100,7 +102,7 @@ def decode(topic: T.Topic, payload: bytes, encoding: str = MSGPACK) -> Any:
             dec = _json_decoders.get(topic.type) or _json_decoders.setdefault(topic.type, msgspec.json.Decoder(topic.type))
         else:
             dec = _decoders.get(topic.type) or _decoders.setdefault(topic.type, msgspec.msgpack.Decoder(topic.type))
-        msg = dec.decode(payload)
+        msg: M = dec.decode(payload)
     except msgspec.ValidationError as exc:
         raise DecodeError("invalid", f"{topic.name}: {exc}") from None
     except msgspec.DecodeError as exc:
@@ -112,10 +114,10 @@ def decode(topic: T.Topic, payload: bytes, encoding: str = MSGPACK) -> Any:
     return msg
 
 
-class Subscription:
+class Subscription(Generic[M]):
     """Samples of one topic, decoded on the asyncio loop. Iterate with ``async for``."""
 
-    def __init__(self, bus: Bus, topic: T.Topic, robot: str, maxlen: int | None):
+    def __init__(self, bus: Bus, topic: T.Topic[M], robot: str, maxlen: int | None):
         self.bus, self.topic, self.robot = bus, topic, robot
         self._loop = bus.loop
         self._inbox: collections.deque = collections.deque(maxlen=maxlen)
@@ -125,7 +127,7 @@ class Subscription:
         self.rejected = 0
         self.overflowed = 0
         self._overflow_seen = 0
-        self._last: Any | None = None
+        self._last: M | None = None
         self._sub = bus.session.declare_subscriber(topic.key(robot), self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:  # zenoh thread
@@ -140,7 +142,7 @@ class Subscription:
             except RuntimeError:  # loop already closed: the process is ending
                 pass
 
-    def _decode(self, payload: bytes, encoding: str) -> Any | None:
+    def _decode(self, payload: bytes, encoding: str) -> M | None:
         if self.overflowed != self._overflow_seen:
             n, self._overflow_seen = self.overflowed - self._overflow_seen, self.overflowed
             self.bus.errors[(self.topic.name, "overflow")] += n - 1     # report_error counts one more
@@ -155,7 +157,7 @@ class Subscription:
         self.received += 1
         return msg
 
-    async def __aiter__(self) -> AsyncIterator[Any]:
+    async def __aiter__(self) -> AsyncIterator[M]:
         while not self._closed:
             if not self._inbox:
                 await self._event.wait()
@@ -166,16 +168,16 @@ class Subscription:
                 if msg is not None:
                     yield msg
 
-    async def next(self, timeout: float | None = None) -> Any:
+    async def next(self, timeout: float | None = None) -> M | None:
         """The next message (waits). Raises TimeoutError."""
         async with asyncio.timeout(timeout):
             async for msg in self:
                 return msg
         return None      # closed
 
-    def drain(self) -> list[Any]:
+    def drain(self) -> list[M]:
         """Everything queued now, decoded, without waiting."""
-        out = []
+        out: list[M] = []
         while self._inbox:
             msg = self._decode(*self._inbox.popleft())
             if msg is not None:
@@ -183,14 +185,14 @@ class Subscription:
         self._event.clear()
         return out
 
-    def latest(self) -> Any | None:
+    def latest(self) -> M | None:
         """The newest message seen so far (drains the inbox), or None."""
         msgs = self.drain()
         if msgs:
             self._last = msgs[-1]
         return self._last
 
-    async def until(self, ready: Callable[[], bool], timeout: float) -> Any | None:
+    async def until(self, ready: Callable[[], bool], timeout: float) -> M | None:
         """Keep the newest message until `ready()` holds, waiting at most `timeout` s; the newest."""
         self.latest()
         if ready():
@@ -207,7 +209,7 @@ class Subscription:
             pass
         return self._last
 
-    async def latest_at(self, stamp: float, timeout: float) -> Any | None:
+    async def latest_at(self, stamp: float, timeout: float) -> M | None:
         """The newest message, waiting at most `timeout` s for one stamped `stamp` or later (then
         the newest anyway). Zenoh does not keep the order of samples across keys, so a lockstep
         node pairs a scan with the pose of the same instant by stamp, not by arrival."""
@@ -234,15 +236,15 @@ class Subscription:
                 pass
 
 
-class Publisher:
-    def __init__(self, bus: Bus, topic: T.Topic, robot: str):
+class Publisher(Generic[M]):
+    def __init__(self, bus: Bus, topic: T.Topic[M], robot: str):
         self.topic = topic
         cc = zenoh.CongestionControl.BLOCK if topic.reliable else zenoh.CongestionControl.DROP
         self._pub = bus.session.declare_publisher(topic.key(robot), encoding=zenoh.Encoding(MSGPACK),
                                                   congestion_control=cc)
         self.sent = 0
 
-    def put(self, msg: msgspec.Struct) -> None:
+    def put(self, msg: M) -> None:
         if not isinstance(msg, self.topic.type):
             raise TypeError(f"topic {self.topic.name} carries {self.topic.type.__name__}, not {type(msg).__name__}")
         self._pub.put(_encoder.encode(msg))
@@ -265,8 +267,8 @@ class Bus:
         self.session = session
         self.robot = robot
         self.loop = asyncio.get_running_loop()
-        self._subs: list[Subscription] = []
-        self._pubs: dict[tuple[str, str], Publisher] = {}
+        self._subs: list[Subscription[Any]] = []
+        self._pubs: dict[tuple[str, str], Publisher[Any]] = {}
         self._others: list[Any] = []
         self._tasks: set[asyncio.Task] = set()
         self.errors: collections.Counter = collections.Counter()
@@ -282,24 +284,24 @@ class Bus:
         session = await asyncio.to_thread(zenoh.open, conf)
         return cls(session, robot)
 
-    def publisher(self, topic: T.Topic, robot: str | None = None) -> Publisher:
+    def publisher(self, topic: T.Topic[M], robot: str | None = None) -> Publisher[M]:
         key = (topic.name, robot or self.robot)
-        pub = self._pubs.get(key)
+        pub: Publisher[M] | None = self._pubs.get(key)
         if pub is None:
             pub = self._pubs[key] = Publisher(self, topic, robot or self.robot)
         return pub
 
-    def publish(self, topic: T.Topic, msg: msgspec.Struct) -> None:
+    def publish(self, topic: T.Topic[M], msg: M) -> None:
         self.publisher(topic).put(msg)
 
-    def subscribe(self, topic: T.Topic, robot: str | None = None, latest_only: bool | None = None) -> Subscription:
+    def subscribe(self, topic: T.Topic[M], robot: str | None = None, latest_only: bool | None = None) -> Subscription[M]:
         if latest_only is None:
             latest_only = not topic.reliable
         sub = Subscription(self, topic, robot or self.robot, maxlen=1 if latest_only else RELIABLE_INBOX)
         self._subs.append(sub)
         return sub
 
-    def queryable(self, topic: T.Topic, answer: Callable[[dict], msgspec.Struct | None]) -> None:
+    def queryable(self, topic: T.Topic[M], answer: Callable[[dict[str, str]], Any]) -> None:
         """Answer zenoh queries on a topic's key with the current value (or an error reply);
         `answer` may return an awaitable of the value."""
         key = topic.key(self.robot)
@@ -336,7 +338,7 @@ class Bus:
 
         self._others.append(self.session.declare_queryable(key, lambda q: loop.call_soon_threadsafe(handle, q)))
 
-    async def query(self, topic: T.Topic, timeout: float = 2.0, robot: str | None = None) -> Any | None:
+    async def query(self, topic: T.Topic[M], timeout: float = 2.0, robot: str | None = None) -> M | None:
         """Ask the topic's queryable for its current value; None when nobody answers."""
         loop = self.loop
         done = loop.create_future()

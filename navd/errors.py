@@ -8,7 +8,7 @@ that fails its checksum, a goal inside a wall, a message that does not decode) d
 also stays a ``ValueError``, as they always were, so existing ``except ValueError`` handlers (the
 bus's boundary, the config loader, the CLI) keep catching them unchanged.
 
-Results are not exceptions: a plan that finds no path is a value (``planner.PlanFailed``,
+Results are not exceptions: a plan that finds no path is a value (``planner.PlanFailure``,
 ``wavefront.PlanFailure``), returned, not raised.
 """
 

@@ -10,7 +10,8 @@ takes which.
 Every field is bounded here, in its type, and the decoder enforces the bound (msgspec ``Meta``):
 numbers that must be finite have finite limits (NaN fails every comparison, so it is refused too),
 coordinates lie within ``WORLD_BOUND`` metres of the origin, arrays and strings have a maximum
-length, and enum-like strings are ``Literal``. A message that decodes is therefore safe to hand
+length, and every closed set of names is a ``StrEnum`` (encoded as its string value, so the wire
+is the same as a plain string; a value outside the set fails to decode, naming the field). A message that decodes is therefore safe to hand
 to a core: nothing downstream has to guard against 1e308 or a million-element list. Constructing
 a Struct in code does not check bounds (msgspec checks on decode); ``validate()`` does, for
 callers such as navctl that build a message from user input. Cross-field rules live in
@@ -20,12 +21,18 @@ Stamps are seconds on the sender's clock (the simulator's clock in lockstep, the
 monotonic clock on hardware). The schema only keeps them finite: whether a stamp is plausible
 (a restarted sender, a clock far ahead) is judged by :mod:`navd.clock` against the daemon's own
 receive clock.
+
+Non-finite values are allowed per field, by its type, never by name: ``Distance`` (and ``Range``)
+is >= 0 with +inf allowed ("nothing near", "no path", "no return": ``Path.cost``,
+``Avoidance.nearest`` and ``v_limit``, ``GroundTruth.clearance``); every other bounded number is
+finite (its limits are finite, and NaN fails every comparison).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Literal
+from enum import StrEnum
+from typing import Annotated
 
 import msgspec
 from msgspec import Meta
@@ -63,9 +70,77 @@ Label = Annotated[str, Meta(max_length=MAX_LABEL)]
 Point = tuple[Coord, Coord]
 Cell = tuple[Cells, Cells]
 
-PathStatus = Literal["ok", "start_off_map", "goal_off_map", "start_blocked", "goal_blocked", "no_path"]
-NavState = Literal["initialise", "prepare_map", "plan_path", "follow_path", "avoid_obstacles", "recovery", "stop"]
-OutcomeName = Literal["reached", "unreachable", "timeout", "cancelled", "fault", "stuck", "aborted"]
+
+# -- closed sets (StrEnum: each member is its string, on the wire and in comparisons) --------------
+
+
+class PathStatus(StrEnum):
+    """Path.status: ok, or the kind of planning failure (navd.wavefront.FailureKind's values)."""
+    OK = "ok"
+    START_OFF_MAP = "start_off_map"
+    GOAL_OFF_MAP = "goal_off_map"
+    START_BLOCKED = "start_blocked"
+    GOAL_BLOCKED = "goal_blocked"
+    NO_PATH = "no_path"
+
+
+class PlanReason(StrEnum):
+    """PlanRequest.reason: why the navigator asks for a plan (the planner branches on it)."""
+    REQUESTED = "requested"   # no reason given (a generic sender)
+    GOAL = "goal"             # a new goal: its first plan
+    RESUME = "resume"         # plan again after a fault or an estop cleared
+    AVOIDED = "avoided"       # avoidance ended away from the path
+    CLEAR = "clear"           # recovery: forget the learned objects near the robot, then plan
+    RECOVERY = "recovery"     # recovery: plan again from where the robot now is
+    BLOCKED = "blocked"       # the path is blocked (the planner's own replans use it too)
+    CHEAPER = "cheaper"       # objects vanished: a clearly cheaper path may exist
+
+
+class NavStateName(StrEnum):
+    """State.state: the navigator's phase (navd.navigator.Phase's values)."""
+    INITIALISE = "initialise"
+    PREPARE_MAP = "prepare_map"
+    PLAN_PATH = "plan_path"
+    FOLLOW_PATH = "follow_path"
+    AVOID_OBSTACLES = "avoid_obstacles"
+    RECOVERY = "recovery"
+    STOP = "stop"
+
+
+class OutcomeName(StrEnum):
+    """State.outcome: how a goal ended (navd.navigator.OutcomeKind's values)."""
+    REACHED = "reached"
+    UNREACHABLE = "unreachable"
+    TIMEOUT = "timeout"
+    CANCELLED = "cancelled"
+    FAULT = "fault"
+    STUCK = "stuck"
+    ABORTED = "aborted"
+
+
+class ControllerKind(StrEnum):
+    """Avoidance.controller: whose answer it is."""
+    FUZZY = "fuzzy"           # the paper's avoider: an avoidance request
+    DWA = "dwa"               # the trajectory-scoring controller: the command to drive
+
+
+class AvoidReason(StrEnum):
+    """Avoidance.reason (the trajectory controller's verdict; empty for the fuzzy avoider)."""
+    NONE = ""
+    OK = "ok"
+    BLOCKED = "blocked"
+    STALLED = "stalled"
+    CONTACT = "contact"
+
+
+class ErrorKind(StrEnum):
+    """The fixed kinds of Error.kind (and of the stats counts). The field stays an open label: a
+    value a core refused is reported under its exception's class name (e.g. "ValueError")."""
+    DECODE = "decode"         # not msgpack / JSON of the topic's type
+    INVALID = "invalid"       # decoded, but out of bounds or refused by a node
+    OVERFLOW = "overflow"     # a reliable inbox was full: the oldest samples went
+    LOST = "lost"             # the localiser lost the robot's pose
+    ODOMETRY_JUMP = "odometry_jump"   # the base's odometry jumped (not published)
 
 
 class Msg(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -154,7 +229,7 @@ class PlanRequest(Msg, frozen=True, kw_only=True):
     start_theta: Angle
     goal_x: Coord
     goal_y: Coord
-    reason: Reason = "requested"
+    reason: PlanReason = PlanReason.REQUESTED
 
 
 class Path(Msg, frozen=True, kw_only=True):
@@ -165,7 +240,7 @@ class Path(Msg, frozen=True, kw_only=True):
     """
     stamp: Stamp
     goal_id: Id
-    status: PathStatus = "ok"
+    status: PathStatus = PathStatus.OK
     reason: Reason = ""
     waypoints: Annotated[list[Point], Meta(max_length=MAX_POINTS)] = []    # map frame, last one is the goal
     points: Annotated[list[Point], Meta(max_length=MAX_POINTS)] = []       # the cell path (pictures, monitoring)
@@ -259,15 +334,15 @@ class Avoidance(Msg, frozen=True, kw_only=True):
     nearest: Distance
     v_limit: Distance = math.inf     # the collision guard's cap on forward speed for this scan (m/s)
     rules: Annotated[list[Rule], Meta(max_length=64)] = []
-    controller: Annotated[str, Meta(max_length=MAX_LABEL)] = "fuzzy"   # whose answer: "fuzzy" (avoid only) or "dwa" (drive along the path)
+    controller: ControllerKind = ControllerKind.FUZZY   # whose answer: "fuzzy" (avoid only) or "dwa" (drive along the path)
     ok: bool = True               # dwa: an admissible trajectory makes progress (False: blocked or stalled)
-    reason: Label = ""            # dwa: ok, blocked, stalled or contact
+    reason: AvoidReason = AvoidReason.NONE   # dwa: ok, blocked, stalled or contact
 
 
 class State(Msg, frozen=True, kw_only=True):
     """The navigator's state, at >= 2 Hz and on every transition. Numbers may be inf or absent."""
     stamp: Stamp
-    state: NavState
+    state: NavStateName
     goal_id: Id | None = None
     outcome: OutcomeName | None = None
     reason: Reason | None = None
@@ -304,7 +379,7 @@ class Error(Msg, frozen=True, kw_only=True):
     """Bad input the daemon refused, so the sender can learn why (published on the errors topic)."""
     stamp: Stamp
     source: Id            # the topic or node that saw it
-    kind: Label           # decode | invalid | goal_rejected | ...
+    kind: Label           # an ErrorKind, or the class name of the exception a core raised
     detail: Reason
     goal_id: Id | None = None
 

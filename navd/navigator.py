@@ -88,8 +88,8 @@ from navd import validate as V
 from navd.errors import NavdValueError
 
 __all__ = [
-    "State", "OutcomeKind", "Outcome", "NavigatorConfig", "Goal", "NavState", "AvoidInput",
-    "MapReady", "GoalReceived", "Cancel", "Estop", "PlanReady", "PlanFailed", "Tick", "Fault",
+    "Phase", "OutcomeKind", "Outcome", "NavigatorConfig", "ActiveGoal", "NavState", "AvoidInput",
+    "MapReady", "GoalReceived", "CancelReceived", "EstopReceived", "PlanReady", "PlanFailed", "Tick", "Fault",
     "FaultCleared", "Event", "Command", "RequestPlan", "Finished", "Effect", "NavigatorError",
     "InvalidEvent", "ZERO", "initial_state", "step", "follow", "eta", "summary", "target",
     "is_active", "path_length",
@@ -108,7 +108,7 @@ class InvalidEvent(NavigatorError):
         self.effects = effects
 
 
-class State(enum.Enum):
+class Phase(enum.Enum):
     INITIALISE = "initialise"
     PREPARE_MAP = "prepare_map"
     PLAN_PATH = "plan_path"
@@ -246,13 +246,13 @@ class GoalReceived:
 
 
 @dataclass(frozen=True)
-class Cancel:
+class CancelReceived:
     stamp: float
     goal_id: str | None = None
 
 
 @dataclass(frozen=True)
-class Estop:
+class EstopReceived:
     stamp: float
     engaged: bool
 
@@ -292,7 +292,7 @@ class FaultCleared:
     stamp: float
 
 
-Event = Union[MapReady, GoalReceived, Cancel, Estop, PlanReady, PlanFailed, Tick, Fault, FaultCleared]
+Event = Union[MapReady, GoalReceived, CancelReceived, EstopReceived, PlanReady, PlanFailed, Tick, Fault, FaultCleared]
 
 
 # -- effects ------------------------------------------------------------------------------------
@@ -326,7 +326,7 @@ ZERO = Command(0.0, 0.0)
 
 
 @dataclass(frozen=True)
-class Goal:
+class ActiveGoal:
     goal_id: str
     x: float
     y: float
@@ -340,8 +340,8 @@ Waypoints = tuple[tuple[float, float], ...]
 
 @dataclass(frozen=True)
 class NavState:
-    state: State = State.INITIALISE
-    goal: Goal | None = None
+    state: Phase = Phase.INITIALISE
+    goal: ActiveGoal | None = None
     map_ready: bool = False
     waypoints: Waypoints = ()         # the path being followed, ending on the exact goal
     tails: tuple[float, ...] = ()     # path length from waypoints[j] to the end
@@ -390,9 +390,9 @@ def _evolve(s: NavState, **changes: Any) -> NavState:
     return new
 
 
-_ACTIVE = frozenset({State.PREPARE_MAP, State.PLAN_PATH, State.FOLLOW_PATH, State.AVOID_OBSTACLES,
-                     State.RECOVERY})
-_DRIVING = frozenset({State.PLAN_PATH, State.FOLLOW_PATH, State.AVOID_OBSTACLES, State.RECOVERY})
+_ACTIVE = frozenset({Phase.PREPARE_MAP, Phase.PLAN_PATH, Phase.FOLLOW_PATH, Phase.AVOID_OBSTACLES,
+                     Phase.RECOVERY})
+_DRIVING = frozenset({Phase.PLAN_PATH, Phase.FOLLOW_PATH, Phase.AVOID_OBSTACLES, Phase.RECOVERY})
 _TRAIL_STEP = 0.05      # m between trail points
 _TRAIL_LEN = 60         # points kept (3 m of driven path)
 
@@ -596,7 +596,7 @@ def _finish(s: NavState, now: float, kind: OutcomeKind,
             reason: str | None) -> tuple[NavState, tuple[Effect, ...]]:
     assert s.goal is not None
     outcome = Outcome(kind, reason)
-    s2 = _evolve(s, state=State.STOP, outcome=outcome, finished_at=now, plan_reason=None,
+    s2 = _evolve(s, state=Phase.STOP, outcome=outcome, finished_at=now, plan_reason=None,
                  plan_requested_at=None, plan_attempts=0, settle_count=0, aligning=False,
                  recovery=None, recovery_ref=None, recovery_since=None, enter_count=0,
                  distance_remaining=0.0 if kind is OutcomeKind.REACHED else s.distance_remaining)
@@ -628,7 +628,7 @@ def _rehold(old: NavState, new: NavState, now: float) -> NavState:
                       deadline=None if new.deadline is None else new.deadline + pause,
                       deadline_cap=None if new.deadline_cap is None else new.deadline_cap + pause)
         if is_active(new) and new.state in _DRIVING:
-            new = _evolve(new, state=State.PREPARE_MAP, plan_reason="resume", plan_requested_at=None,
+            new = _evolve(new, state=Phase.PREPARE_MAP, plan_reason="resume", plan_requested_at=None,
                           plan_attempts=0, settle_count=0, aligning=False, progress_ref=None,
                           recovery=None, recovery_ref=None, recovery_since=None, enter_count=0)
     return new
@@ -639,7 +639,7 @@ def _budget(length: float, cfg: NavigatorConfig) -> float:
 
 
 def _on_map_ready(s: NavState, ev: MapReady, now: float, cfg: NavigatorConfig):
-    state = State.STOP if s.state is State.INITIALISE else s.state
+    state = Phase.STOP if s.state is Phase.INITIALISE else s.state
     return _evolve(s, map_ready=True, state=state, last_stamp=now), ()
 
 
@@ -653,7 +653,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
         tol = _num("GoalReceived.tolerance", ev.tolerance)
         if tol <= 0:
             raise InvalidEvent(f"GoalReceived.tolerance must be > 0 m, got {tol}")
-    goal = Goal(gid, x, y, theta, tol, now)
+    goal = ActiveGoal(gid, x, y, theta, tol, now)
     effects: tuple[Effect, ...] = ()
     if is_active(s):
         g = s.goal
@@ -661,7 +661,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
         if (g.goal_id, g.x, g.y, g.theta, g.tolerance) == (gid, x, y, theta, tol):
             return None     # the same goal sent again: keep going
         s, effects = _finish(s, now, OutcomeKind.CANCELLED, "preempted")
-    s2 = _evolve(s, state=State.PREPARE_MAP, goal=goal, waypoints=(), tails=(), wp_index=0,
+    s2 = _evolve(s, state=Phase.PREPARE_MAP, goal=goal, waypoints=(), tails=(), wp_index=0,
                  path_cost=None, started=now, deadline=None, deadline_cap=None, replans=0,
                  avoidance_episodes=0, outcome=None, finished_at=None, settle_count=0, aligning=False,
                  distance_remaining=None, plan_reason="goal", plan_requested_at=None,
@@ -670,9 +670,9 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
     return s2, effects
 
 
-def _on_cancel(s: NavState, ev: Cancel, now: float, cfg: NavigatorConfig):
+def _on_cancel(s: NavState, ev: CancelReceived, now: float, cfg: NavigatorConfig):
     if ev.goal_id is not None and not isinstance(ev.goal_id, str):
-        raise InvalidEvent(f"Cancel.goal_id must be a string or None, got {ev.goal_id!r}")
+        raise InvalidEvent(f"CancelReceived.goal_id must be a string or None, got {ev.goal_id!r}")
     if not is_active(s):
         return None
     assert s.goal is not None
@@ -681,9 +681,9 @@ def _on_cancel(s: NavState, ev: Cancel, now: float, cfg: NavigatorConfig):
     return _finish(_evolve(s, last_stamp=now), now, OutcomeKind.CANCELLED, "cancelled")
 
 
-def _on_estop(s: NavState, ev: Estop, now: float, cfg: NavigatorConfig):
+def _on_estop(s: NavState, ev: EstopReceived, now: float, cfg: NavigatorConfig):
     if not isinstance(ev.engaged, (bool, np.bool_)):
-        raise InvalidEvent(f"Estop.engaged must be a bool, got {ev.engaged!r}")
+        raise InvalidEvent(f"EstopReceived.engaged must be a bool, got {ev.engaged!r}")
     engaged = bool(ev.engaged)
     s2 = _rehold(s, _evolve(s, estopped=engaged, last_stamp=now), now)
     return s2, ((ZERO,) if engaged else ())
@@ -711,7 +711,7 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
     g = s.goal
     if not is_active(s) or g is None or gid != g.goal_id or ev.stamp < g.stamp or _held(s):
         return None     # another goal's, a previous incarnation's, or void until the hold ends
-    if s.state is State.PREPARE_MAP and not s.map_ready:
+    if s.state is Phase.PREPARE_MAP and not s.map_ready:
         return None
     lx, ly = wps[-1]
     if math.hypot(lx - g.x, ly - g.y) <= max(g.tolerance, cfg.waypoint_tolerance):
@@ -735,14 +735,14 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
     else:
         cap = s.deadline_cap
         deadline = min(cap, max(s.deadline, now + budget))
-    state = State.AVOID_OBSTACLES if s.state is State.AVOID_OBSTACLES else State.FOLLOW_PATH
+    state = Phase.AVOID_OBSTACLES if s.state is Phase.AVOID_OBSTACLES else Phase.FOLLOW_PATH
     # A plan the navigator asked for after a recovery (or the first one) restarts the progress
     # window; one the planner sends on its own (blocked, cheaper) does not, or a planner that keeps
     # re-routing a robot which never moves would hide it from the progress check.
     restart = first or s.plan_reason in ("clear", "recovery", "resume", "goal")
     s2 = _evolve(s, state=state, waypoints=wps, tails=_tails(wps), wp_index=0, path_cost=cost,
                  deadline=deadline, deadline_cap=cap, replans=replans, aligning=False,
-                 settle_count=s.settle_count if state is State.AVOID_OBSTACLES else 0,
+                 settle_count=s.settle_count if state is Phase.AVOID_OBSTACLES else 0,
                  distance_remaining=path_length(wps, s.last_pose), plan_reason=None,
                  plan_requested_at=None, plan_attempts=0, recovery=None, recovery_ref=None,
                  recovery_since=None, enter_count=0,
@@ -765,7 +765,7 @@ def _on_plan_failed(s: NavState, ev: PlanFailed, now: float, cfg: NavigatorConfi
 def _request(s: NavState, pose: tuple[float, float, float], now: float,
              reason: str, attempts: int) -> tuple[NavState, tuple[Effect, ...]]:
     assert s.goal is not None
-    s2 = _evolve(s, state=State.PLAN_PATH, plan_reason=reason, plan_requested_at=now,
+    s2 = _evolve(s, state=Phase.PLAN_PATH, plan_reason=reason, plan_requested_at=now,
                  plan_attempts=attempts, settle_count=0)
     return s2, (ZERO, RequestPlan(s.goal.goal_id, pose, (s.goal.x, s.goal.y), reason))
 
@@ -784,7 +784,7 @@ def _at_goal(s: NavState, pose: tuple[float, float, float], now: float,
         return _finish(s, now, OutcomeKind.REACHED, None)
     # Turning on the spot needs no avoidance for a disc robot, so the avoider is not consulted.
     rate = max(cfg.min_align_rate, min(cfg.max_turn_rate, cfg.align_gain * abs(err)))
-    s2 = _evolve(s, state=State.FOLLOW_PATH, aligning=True, settle_count=0, distance_remaining=0.0,
+    s2 = _evolve(s, state=Phase.FOLLOW_PATH, aligning=True, settle_count=0, distance_remaining=0.0,
                  wp_index=len(s.waypoints) - 1)
     return s2, (Command(0.0, math.copysign(rate, err)),)
 
@@ -797,14 +797,14 @@ def _avoid_command(avoid: AvoidInput, cfg: NavigatorConfig) -> Command:
 def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
              pose: tuple[float, float, float]):
     avoid = ev.avoid
-    if _held(s) or s.state in (State.INITIALISE, State.STOP):
+    if _held(s) or s.state in (Phase.INITIALISE, Phase.STOP):
         return s, (ZERO,)
     assert s.goal is not None
-    if s.state is State.PREPARE_MAP:
+    if s.state is Phase.PREPARE_MAP:
         if not s.map_ready:
             return s, (ZERO,)
         return _request(s, pose, now, s.plan_reason or "goal", 1)
-    if s.state is State.PLAN_PATH:
+    if s.state is Phase.PLAN_PATH:
         if s.plan_requested_at is not None and now - s.plan_requested_at > cfg.plan_timeout_s:
             if s.plan_attempts <= cfg.plan_retries:
                 return _request(s, pose, now, s.plan_reason or "goal", s.plan_attempts + 1)
@@ -813,7 +813,7 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
                            f"({s.plan_attempts} requests)")
         return s, (ZERO,)
 
-    if s.state is State.RECOVERY:
+    if s.state is Phase.RECOVERY:
         return _recover(s, pose, now, cfg)
     done = _at_goal(s, pose, now, cfg)
     if done is not None:
@@ -828,16 +828,16 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
     if avoid is not None and getattr(avoid, "controller", "fuzzy") != "fuzzy":
         # A trajectory controller (navd.dwa) follows the path and avoids in one: its answer is the
         # command. Without one yet (it has not seen this path), the pure-pursuit follower drives.
-        if s.state is State.AVOID_OBSTACLES:
-            s = _evolve(s, state=State.FOLLOW_PATH, settle_count=0)
+        if s.state is Phase.AVOID_OBSTACLES:
+            s = _evolve(s, state=Phase.FOLLOW_PATH, settle_count=0)
         if active:
             return s, (_avoid_command(avoid, cfg),)
         return s, (Command(v_f, w_f),)
 
-    if s.state is State.FOLLOW_PATH:
+    if s.state is Phase.FOLLOW_PATH:
         disagree = active and (abs(avoid.w - w_f) > cfg.avoid_enter_dw or avoid.v < v_f - cfg.avoid_enter_dv)
         if disagree and s.enter_count + 1 >= cfg.avoid_enter_scans:
-            s = _evolve(s, state=State.AVOID_OBSTACLES, settle_count=0, enter_count=0,
+            s = _evolve(s, state=Phase.AVOID_OBSTACLES, settle_count=0, enter_count=0,
                         avoidance_episodes=s.avoidance_episodes + 1)
             return s, (_avoid_command(avoid, cfg),)
         s = _evolve(s, enter_count=s.enter_count + 1 if disagree else 0)
@@ -880,7 +880,7 @@ def _leave_avoidance(s: NavState, pose: tuple[float, float, float], now: float, 
     if far and not recent:
         s2, eff = _request(_evolve(s, last_nav_replan=now), pose, now, "avoided", 1)
         return s2, eff
-    return _evolve(s, state=State.FOLLOW_PATH, settle_count=0, enter_count=0), (Command(v_f, w_f),)
+    return _evolve(s, state=Phase.FOLLOW_PATH, settle_count=0, enter_count=0), (Command(v_f, w_f),)
 
 
 # -- progress and recovery ----------------------------------------------------------------------
@@ -919,7 +919,7 @@ def _start_recovery(s: NavState, pose: tuple[float, float, float], now: float,
         return _request(s, pose, now, "recovery", 1)     # nothing driven to back along
     # rotate: (x, y, last theta, angle turned); backoff: (x, y, theta, trail index being backed to)
     start = float(len(s.trail) - 1) if kind == "backoff" else 0.0
-    s = _evolve(s, state=State.RECOVERY, recovery=kind, recovery_since=now,
+    s = _evolve(s, state=Phase.RECOVERY, recovery=kind, recovery_since=now,
                 recovery_ref=(pose[0], pose[1], pose[2], start))
     return _recover(s, pose, now, cfg)
 
@@ -988,8 +988,8 @@ def _recover(s: NavState, pose: tuple[float, float, float], now: float,
 _HANDLERS = {
     MapReady: _on_map_ready,
     GoalReceived: _on_goal,
-    Cancel: _on_cancel,
-    Estop: _on_estop,
+    CancelReceived: _on_cancel,
+    EstopReceived: _on_estop,
     PlanReady: _on_plan_ready,
     PlanFailed: _on_plan_failed,
     Fault: _on_fault,
@@ -1059,14 +1059,14 @@ def _step_tick(s: NavState, ev: Tick, cfg: NavigatorConfig) -> tuple[NavState, t
 
 def target(s: NavState) -> tuple[float, float] | None:
     """The waypoint being driven to (for the avoider's ZE rule and for monitoring)."""
-    if s.state not in (State.FOLLOW_PATH, State.AVOID_OBSTACLES, State.RECOVERY) or not s.waypoints:
+    if s.state not in (Phase.FOLLOW_PATH, Phase.AVOID_OBSTACLES, Phase.RECOVERY) or not s.waypoints:
         return None
     return s.waypoints[min(s.wp_index, len(s.waypoints) - 1)]
 
 
 def eta(s: NavState, cfg: NavigatorConfig) -> float | None:
     """Estimated seconds still to go (distance remaining at cruise speed), None when not driving."""
-    if not is_active(s) or s.state is State.PREPARE_MAP or s.distance_remaining is None:
+    if not is_active(s) or s.state is Phase.PREPARE_MAP or s.distance_remaining is None:
         return None
     return s.distance_remaining / cfg.cruise_speed
 

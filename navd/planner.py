@@ -49,7 +49,8 @@ from navd import relax as R
 from navd import steps
 from navd.cspace import Change, CSpace
 from navd.grid import Grid, disc_window
-from navd.wavefront import FailureKind, IncrementalPlanner, PlanFailure, nearest_free
+from navd import wavefront
+from navd.wavefront import FailureKind, IncrementalPlanner, nearest_free
 
 SQRT2 = float(np.sqrt(2.0))
 
@@ -65,8 +66,9 @@ class PlanOk:
 
 
 @dataclass(frozen=True)
-class PlanFailed:
-    """A planning result (returned, not raised): why no path, and the nearest free point."""
+class PlanFailure:
+    """A planning result (returned, not raised): why no path, and the nearest free point; the
+    metric counterpart of the grid-level wavefront.PlanFailure, as PlanOk is of wavefront.Plan."""
     goal_id: str
     kind: str                  # a navd.wavefront.FailureKind value
     reason: str
@@ -115,10 +117,10 @@ class PathPlanner:
 
     # -- planning ------------------------------------------------------------------------------
     def plan(self, goal_id: str, start_xy: tuple[float, float], goal_xy: tuple[float, float],
-             reason: str = "requested") -> PlanOk | PlanFailed:
+             reason: str = "requested") -> PlanOk | PlanFailure:
         self.narrow_mode = False
         res = self._plan_on(False, goal_id, start_xy, goal_xy, reason)
-        if isinstance(res, PlanFailed) and res.kind == FailureKind.NO_PATH.value and self.narrow_safety is not None:
+        if isinstance(res, PlanFailure) and res.kind == FailureKind.NO_PATH.value and self.narrow_safety is not None:
             self._ensure_narrow()
             self.narrow_mode = True
             res2 = self._plan_on(True, goal_id, start_xy, goal_xy, reason)
@@ -141,16 +143,16 @@ class PathPlanner:
         return self._narrow if self.narrow_mode and self._narrow is not None else self.cspace
 
     def _plan_on(self, narrow: bool, goal_id: str, start_xy: tuple[float, float], goal_xy: tuple[float, float],
-                 reason: str) -> PlanOk | PlanFailed:
+                 reason: str) -> PlanOk | PlanFailure:
         g = self.grid
         # a point no cell can hold (NaN, inf, 1e308) is simply off the map
         start = g.world_to_cell(*start_xy) if g.contains(*start_xy) else (-1, -1)
         goal = g.world_to_cell(*goal_xy) if g.contains(*goal_xy) else (-1, -1)
         if not g.in_bounds(*start):
-            return PlanFailed(goal_id, FailureKind.START_OFF_MAP.value,
+            return PlanFailure(goal_id, FailureKind.START_OFF_MAP.value,
                              f"start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) is off the map")
         if not g.in_bounds(*goal):
-            return PlanFailed(goal_id, FailureKind.GOAL_OFF_MAP.value,
+            return PlanFailure(goal_id, FailureKind.GOAL_OFF_MAP.value,
                              f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is off the map")
         blocked = self._active.blocked
         first = reason in ("goal", "requested")
@@ -158,7 +160,7 @@ class PathPlanner:
             nf = nearest_free(blocked, goal)
             if first or self._wall_related(goal) or nf is None:
                 what = "a wall or its thickening" if self._wall_related(goal) else "a mapped object or its thickening"
-                return PlanFailed(goal_id, FailureKind.GOAL_BLOCKED.value,
+                return PlanFailure(goal_id, FailureKind.GOAL_BLOCKED.value,
                                  f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) lies inside {what}", self._xy(nf))
             # Under way, a goal covered by learned objects is most likely a walker or a person
             # passing: plan to the nearest free cell; the last waypoint stays the goal itself, the
@@ -168,7 +170,7 @@ class PathPlanner:
         if blocked[start]:
             nf = nearest_free(blocked, start)
             if nf is None or (first and self._wall_related(start)):
-                return PlanFailed(goal_id, FailureKind.START_BLOCKED.value,
+                return PlanFailure(goal_id, FailureKind.START_BLOCKED.value,
                                  f"start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) lies inside a wall's thickening",
                                  self._xy(nf))
             prefix = [start]
@@ -181,12 +183,12 @@ class PathPlanner:
             if self._inc is None or self._inc.goal != goal:
                 self._inc = IncrementalPlanner(blocked, goal, self.connectivity)
             result = self._inc.path(start)
-        if isinstance(result, PlanFailure):
+        if isinstance(result, wavefront.PlanFailure):
             reason = result.reason
             if result.kind is FailureKind.NO_PATH:
                 reason = (f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is not reachable from "
                           f"({start_xy[0]:.2f}, {start_xy[1]:.2f}): no free corridor wide enough for the robot")
-            return PlanFailed(goal_id, result.kind.value, reason, self._xy(result.nearest_free))
+            return PlanFailure(goal_id, result.kind.value, reason, self._xy(result.nearest_free))
         cells = result.cells
         cost_cells = result.cost
         if prefix:
@@ -354,7 +356,7 @@ class PathPlanner:
         rest = self._cells[i + 1:]
         return bool(len(rest) and self._active.blocked[rest[:, 0], rest[:, 1]].any())
 
-    def check(self, pose_xy: tuple[float, float]) -> PlanOk | PlanFailed | None:
+    def check(self, pose_xy: tuple[float, float]) -> PlanOk | PlanFailure | None:
         """After map changes: a new path if the current one is blocked or clearly beaten, else None."""
         if self._cells is None or self.goal_xy is None:
             return None

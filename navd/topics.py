@@ -6,21 +6,29 @@ Every key is ``navd/<robot>/<name>``. A topic is either a *stream* (sensors, mon
 that falls behind keeps only the newest sample, publishers use CongestionControl.DROP) or
 *reliable* (commands, goals, plan traffic: never dropped, publishers use CongestionControl.BLOCK,
 consumers queue). ``json`` marks the topics a person may send from a generic tool.
+
+A topic is typed by its message: ``SCAN: Topic[m.Scan]``, so ``bus.publish(T.SCAN, msg)`` and
+``bus.subscribe(T.SCAN)`` are checked (mypy) against the message type, and the bus refuses a
+message of another type at run time.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any, Generic, TypeVar
 
 from navd import messages as m
 
 PREFIX = "navd"
 
 
+M = TypeVar("M", bound=m.Msg)
+
+
 @dataclass(frozen=True)
-class Topic:
+class Topic(Generic[M]):
     name: str
-    type: type
+    type: type[M]
     reliable: bool
     json: bool = False
     doc: str = ""
@@ -53,7 +61,7 @@ TICK_DONE = Topic("tick_done", m.TickDone, reliable=True,
 TRUTH = Topic("truth", m.GroundTruth, reliable=False, doc="simulator ground truth")
 STATS = Topic("stats", m.Stats, reliable=False, doc="queryable: rejected input per source and kind, clock re-bases")
 
-ALL: tuple[Topic, ...] = (SCAN, ODOM, POSE, CMD_VEL, GOAL, CANCEL, ESTOP, PLAN_REQUEST, PATH, MAP_UPDATE, MAP_GEOMETRY, MAP,
+ALL: tuple[Topic[Any], ...] = (SCAN, ODOM, POSE, CMD_VEL, GOAL, CANCEL, ESTOP, PLAN_REQUEST, PATH, MAP_UPDATE, MAP_GEOMETRY, MAP,
                           AVOIDANCE, TARGET, STATE, DEVICE, ERRORS, PLANNER_PROGRESS, TICK_DONE, TRUTH, STATS)
 BY_NAME = {t.name: t for t in ALL}
 

@@ -167,13 +167,13 @@ class NavigatorNode:
     async def _cancels(self, sub):
         async for c in sub:
             with self.bus.boundary(T.CANCEL.name, self.name):
-                self._apply(nav.Cancel(stamp=self._stamp(), goal_id=c.id or None))
+                self._apply(nav.CancelReceived(stamp=self._stamp(), goal_id=c.id or None))
 
     async def _estops(self, sub):
         async for e in sub:
             with self.bus.boundary(T.ESTOP.name, self.name):
                 log.warning("estop %s", "ENGAGED" if e.engage else "released")
-                self._apply(nav.Estop(stamp=self._stamp(), engaged=e.engage))
+                self._apply(nav.EstopReceived(stamp=self._stamp(), engaged=e.engage))
 
     async def _paths(self, sub):
         async for p in sub:
@@ -328,8 +328,8 @@ class NavigatorNode:
         log.warning("goal %s was active (%s) when the daemon stopped: aborted (%s); not resumed",
                     rec.goal_id, rec.state or "?", P.ABORT_REASON)
         tol = rec.tolerance if rec.tolerance is not None and rec.tolerance > 0 else self.cfg.goal_tolerance
-        goal = nav.Goal(rec.goal_id, rec.x, rec.y, rec.theta, tol, 0.0)
-        self.s = dataclasses.replace(self.s, state=nav.State.STOP, goal=goal,
+        goal = nav.ActiveGoal(rec.goal_id, rec.x, rec.y, rec.theta, tol, 0.0)
+        self.s = dataclasses.replace(self.s, state=nav.Phase.STOP, goal=goal,
                                      outcome=nav.Outcome(nav.OutcomeKind.ABORTED, P.ABORT_REASON))
         self._publish_state()
 

@@ -31,22 +31,22 @@ import numpy as np
 from navd import messages as m
 from navd import topics as T
 from navd.bus import BOUNDARY_ERRORS, Bus
-from navd.planner import PathPlanner, PlanFailed, PlanOk
+from navd.planner import PathPlanner, PlanFailure, PlanOk
 
 log = logging.getLogger("navd.planner")
 
 
-def path_message(stamp: float, result: PlanOk | PlanFailed) -> m.Path:
+def path_message(stamp: float, result: PlanOk | PlanFailure) -> m.Path:
     if isinstance(result, PlanOk):
         points = result.points
         if len(points) > m.MAX_POINTS:
             # the cell path is for pictures: thin it (keeping the end) so the message stays in bounds
             step = -(-len(points) // (m.MAX_POINTS - 1))
             points = np.concatenate([points[:-1:step], points[-1:]])
-        return m.Path(stamp=stamp, goal_id=result.goal_id, status="ok", reason=result.reason[:m.MAX_REASON],
+        return m.Path(stamp=stamp, goal_id=result.goal_id, status=m.PathStatus.OK, reason=result.reason[:m.MAX_REASON],
                       waypoints=[tuple(p) for p in result.waypoints.tolist()],
                       points=[tuple(p) for p in points.tolist()], cost=float(result.cost))
-    return m.Path(stamp=stamp, goal_id=result.goal_id, status=result.kind, reason=result.reason,
+    return m.Path(stamp=stamp, goal_id=result.goal_id, status=m.PathStatus(result.kind), reason=result.reason,
                   nearest_free=result.nearest_free)
 
 
@@ -148,7 +148,7 @@ class PlannerNode:
                                                  request_stamp=self.request_stamp, paths=self.paths,
                                                  pending=self.pending(), version=self.version))
 
-    def _publish_path(self, stamp: float, res: PlanOk | PlanFailed) -> None:
+    def _publish_path(self, stamp: float, res: PlanOk | PlanFailure) -> None:
         self._path_pub.put(path_message(stamp, res))
         self.paths += 1
 
@@ -190,7 +190,7 @@ class PlannerNode:
             geometry, res, ms, self.version = await self._in_worker(self._work_request, req)
         except BOUNDARY_ERRORS as exc:
             # the navigator waits for an answer: give it a typed failure, not silence
-            self._publish_path(req.stamp, PlanFailed(req.goal_id, "no_path",
+            self._publish_path(req.stamp, PlanFailure(req.goal_id, "no_path",
                                                     f"planner error: {type(exc).__name__}: {exc}"[:m.MAX_REASON]))
             raise
         self._announce(geometry)

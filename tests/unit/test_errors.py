@@ -36,8 +36,8 @@ def test_every_error_has_the_one_root_and_stays_a_value_error():
 
 
 def test_plan_failure_is_a_result_not_an_exception():
-    from navd.planner import PlanFailed
-    assert not issubclass(PlanFailed, BaseException)
+    from navd.planner import PlanFailure
+    assert not issubclass(PlanFailure, BaseException)
 
 
 @pytest.mark.parametrize("check, bad, why", [

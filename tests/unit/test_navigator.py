@@ -10,10 +10,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from navd.navigator import (ZERO, Cancel, Command, Estop, Fault, FaultCleared, Finished,
+from navd.navigator import (ZERO, CancelReceived, Command, EstopReceived, Fault, FaultCleared, Finished,
                             GoalReceived, InvalidEvent, MapReady, NavigatorConfig, NavigatorError,
                             Outcome, OutcomeKind, PlanFailed, PlanReady, RequestPlan,
-                            State, Tick, eta, follow, initial_state, is_active, path_length, step,
+                            Phase, Tick, eta, follow, initial_state, is_active, path_length, step,
                             summary, target)
 
 CFG = NavigatorConfig()
@@ -67,7 +67,7 @@ def following(cfg=CFG, wps=L_PATH, pose=(0.0, 0.0, 0.0), t=1.0, theta=None, tol=
     assert req.start == pose and req.reason == "goal"
     c = path_length(wps, pose) if cost is None else cost
     s, _ = run(s, [PlanReady(t, "g1", np.array(wps), c, "requested")], cfg)
-    assert s.state is State.FOLLOW_PATH
+    assert s.state is Phase.FOLLOW_PATH
     return s
 
 
@@ -76,25 +76,25 @@ def following(cfg=CFG, wps=L_PATH, pose=(0.0, 0.0, 0.0), t=1.0, theta=None, tol=
 
 def test_initial_and_idle_ticks_command_zero():
     s = initial_state()
-    assert s.state is State.INITIALISE and not is_active(s)
+    assert s.state is Phase.INITIALISE and not is_active(s)
     s, eff = step(s, Tick(0.0, (0, 0, 0), QUIET), CFG)
-    assert eff == (ZERO,) and s.state is State.INITIALISE
+    assert eff == (ZERO,) and s.state is Phase.INITIALISE
     s, eff = step(s, MapReady(0.1), CFG)
-    assert eff == () and s.state is State.STOP and s.map_ready and s.outcome is None
+    assert eff == () and s.state is Phase.STOP and s.map_ready and s.outcome is None
     s, eff = step(s, Tick(0.2, (0, 0, 0), None), CFG)
     assert eff == (ZERO,)
 
 
 def test_goal_before_map_is_queued_then_planned_from_tick_pose():
     s, eff = run(initial_state(), [GoalReceived(0.0, "g1", 3.0, 1.0)])
-    assert s.state is State.PREPARE_MAP and is_active(s) and eff == []
+    assert s.state is Phase.PREPARE_MAP and is_active(s) and eff == []
     s, eff = run(s, [Tick(0.1, (0, 0, 0), QUIET)])
-    assert eff == [ZERO] and s.state is State.PREPARE_MAP        # still no map: nothing asked
+    assert eff == [ZERO] and s.state is Phase.PREPARE_MAP        # still no map: nothing asked
     s, eff = run(s, [MapReady(0.2)])
-    assert s.state is State.PREPARE_MAP and eff == []
+    assert s.state is Phase.PREPARE_MAP and eff == []
     s, eff = run(s, [Tick(0.3, (0.5, 0.25, 0.1), QUIET)])
     assert eff == [ZERO, RequestPlan("g1", (0.5, 0.25, 0.1), (3.0, 1.0), "goal")]
-    assert s.state is State.PLAN_PATH and s.plan_requested_at == 0.3
+    assert s.state is Phase.PLAN_PATH and s.plan_requested_at == 0.3
 
 
 def test_plan_ready_starts_following_and_sets_deadline():
@@ -125,7 +125,7 @@ def test_plans_for_other_or_stale_goal_ids_are_ignored():
         s2, eff = step(s, ev, CFG)
         assert s2 is s and eff == ()
     s3, eff = step(s, PlanReady(5.2, "g2", np.array([[3.0, 0.0]]), 3.0), CFG)
-    assert s3.state is State.FOLLOW_PATH and eff == ()
+    assert s3.state is Phase.FOLLOW_PATH and eff == ()
 
 
 def test_plan_failed_is_unreachable_with_reason():
@@ -133,7 +133,7 @@ def test_plan_failed_is_unreachable_with_reason():
     s, eff = step(s, PlanFailed(1.2, "g", "goal_blocked", "goal inside an obstacle"), CFG)
     assert eff == (ZERO, Finished("g", Outcome(OutcomeKind.UNREACHABLE,
                                                "goal_blocked: goal inside an obstacle")))
-    assert s.state is State.STOP and not is_active(s)
+    assert s.state is Phase.STOP and not is_active(s)
     s, eff = step(s, Tick(1.3, (0, 0, 0)), CFG)
     assert eff == (ZERO,)
     # a failure of an unprompted replan while driving ends the goal the same way
@@ -153,7 +153,7 @@ def test_planner_silence_is_retried_then_a_fault():
     s, eff = run(s, [Tick(2.2, (0, 0, 0))], cfg)
     fin = only(eff, Finished)
     assert fin.outcome.kind is OutcomeKind.FAULT and "planner" in fin.outcome.reason
-    assert s.state is State.STOP
+    assert s.state is Phase.STOP
 
 
 # -- following and reaching -------------------------------------------------------------------
@@ -163,10 +163,10 @@ def test_reached_without_theta():
     s = following()
     s, eff = run(s, [Tick(2.0, (1.0, 0.0, 0.0), QUIET)])
     c = only(eff, Command)
-    assert c.v > 0 and s.state is State.FOLLOW_PATH
+    assert c.v > 0 and s.state is Phase.FOLLOW_PATH
     s, eff = run(s, [Tick(3.0, (4.0, 3.9, math.pi / 2), QUIET)])
     assert eff == [ZERO, Finished("g1", Outcome(OutcomeKind.REACHED))]
-    assert s.state is State.STOP and s.distance_remaining == 0.0
+    assert s.state is Phase.STOP and s.distance_remaining == 0.0
     assert summary(s, CFG)["outcome"] == "reached"
 
 
@@ -175,7 +175,7 @@ def test_reached_with_theta_turns_in_place_then_finishes():
     s, eff = run(s, [Tick(3.0, (4.0, 3.95, math.pi / 2), QUIET)])
     c = only(eff, Command)
     assert c.v == 0.0 and 0 < c.w <= CFG.max_turn_rate and s.aligning
-    assert s.state is State.FOLLOW_PATH
+    assert s.state is Phase.FOLLOW_PATH
     # keeps aligning even if odometry drifts the position out of tolerance
     s, eff = run(s, [Tick(3.1, (4.0, 3.7, 2.5), QUIET)])
     assert only(eff, Command).v == 0.0 and s.aligning
@@ -199,8 +199,8 @@ def test_one_command_per_tick_in_every_state():
     evs = [Tick(0.0, (0, 0, 0)), GoalReceived(0.1, "g", 4, 4), Tick(0.2, (0, 0, 0)), MapReady(0.3),
            Tick(0.4, (0, 0, 0)), Tick(0.5, (0, 0, 0)), PlanReady(0.5, "g", np.array(L_PATH), 8.0),
            Tick(0.6, (0, 0, 0), QUIET), Tick(0.7, (0.05, 0, 0), Avoid(0.1, 0.8, True)),
-           Tick(0.8, (0.05, 0, 0), Avoid(0.1, 0.8, True)), Estop(0.85, True),
-           Tick(0.9, (0.05, 0, 0)), Estop(0.95, False), Tick(1.0, (0.05, 0, 0)),
+           Tick(0.8, (0.05, 0, 0), Avoid(0.1, 0.8, True)), EstopReceived(0.85, True),
+           Tick(0.9, (0.05, 0, 0)), EstopReceived(0.95, False), Tick(1.0, (0.05, 0, 0)),
            Fault(1.05, "stale laser"), Tick(1.1, (0.05, 0, 0)), FaultCleared(1.15),
            Tick(1.2, (0.05, 0, 0)), PlanReady(1.2, "g", np.array(L_PATH), 8.0),
            Tick(1.25, (0.05, 0, 0), QUIET), Tick(12.0, (0.05, 0, 0), QUIET),      # no progress: "clear"
@@ -215,7 +215,7 @@ def test_one_command_per_tick_in_every_state():
         n = len(commands(eff))
         assert n == 1 if isinstance(ev, Tick) else n <= 1, (ev, eff)
     seen.add(s.state)
-    assert seen == set(State)
+    assert seen == set(Phase)
 
 
 # -- avoidance --------------------------------------------------------------------------------
@@ -228,33 +228,33 @@ def test_avoidance_enter_settle_replan_cycle_and_counts():
     pose = (1.0, 0.0, 0.0)
     # active but agreeing with the follower: keep following
     s, eff = run(s, [Tick(2.0, pose, Avoid(0.3, 0.05, True))], cfg)
-    assert s.state is State.FOLLOW_PATH and s.avoidance_episodes == 0
+    assert s.state is Phase.FOLLOW_PATH and s.avoidance_episodes == 0
     # disagreeing: the avoider takes over, its v capped to cruise and w to max_turn_rate
     s, eff = run(s, [Tick(2.1, pose, Avoid(0.5, 1.7, True))], cfg)
-    assert s.state is State.AVOID_OBSTACLES and s.avoidance_episodes == 1
+    assert s.state is Phase.AVOID_OBSTACLES and s.avoidance_episodes == 1
     assert eff == [Command(0.3, 1.0)]
     s, eff = run(s, [Tick(2.2, pose, Avoid(0.1, -0.6, True))], cfg)
     assert eff == [Command(0.1, -0.6)] and s.settle_count == 0
     # two calm scans, then a turn resets the count
     s, eff = run(s, [Tick(2.3, pose, Avoid(0.2, 0.1, True)), Tick(2.4, pose, Avoid(0.2, -0.1, True))], cfg)
-    assert s.settle_count == 2 and s.state is State.AVOID_OBSTACLES
+    assert s.settle_count == 2 and s.state is Phase.AVOID_OBSTACLES
     s, eff = run(s, [Tick(2.5, pose, Avoid(0.2, 0.5, True))], cfg)
     assert s.settle_count == 0
     s, eff = run(s, [Tick(2.6, pose, Avoid(0.2, 0.0, True)), Tick(2.7, pose, Avoid(0.2, 0.0, True))], cfg)
-    assert s.state is State.AVOID_OBSTACLES and all(c.v == 0.2 for c in commands(eff))
+    assert s.state is Phase.AVOID_OBSTACLES and all(c.v == 0.2 for c in commands(eff))
     # third calm scan: back through PrepareMap to PlanPath with a request from here
     s, eff = run(s, [Tick(2.8, (1.1, 0.2, 0.3), Avoid(0.2, 0.0, True))], cfg)
     assert eff == [ZERO, RequestPlan("g1", (1.1, 0.2, 0.3), (4.0, 4.0), "avoided")]
-    assert s.state is State.PLAN_PATH
+    assert s.state is Phase.PLAN_PATH
     s, eff = run(s, [Tick(2.9, (1.1, 0.2, 0.3), QUIET)], cfg)
     assert eff == [ZERO]                                         # waiting for the plan: stand still
     s, _ = run(s, [PlanReady(2.95, "g1", np.array(L_PATH), 8.5, "requested")], cfg)
-    assert s.state is State.FOLLOW_PATH and s.replans == 1 and s.avoidance_episodes == 1
+    assert s.state is Phase.FOLLOW_PATH and s.replans == 1 and s.avoidance_episodes == 1
     # a second episode, ended by the avoider going quiet
     s, eff = run(s, [Tick(3.0, pose, Avoid(0.0, 0.0, True))], cfg)   # much slower than the follower
-    assert s.state is State.AVOID_OBSTACLES and s.avoidance_episodes == 2 and eff == [Command(0.0, 0.0)]
+    assert s.state is Phase.AVOID_OBSTACLES and s.avoidance_episodes == 2 and eff == [Command(0.0, 0.0)]
     s, eff = run(s, [Tick(3.1, pose, QUIET)], cfg)
-    assert only(eff, RequestPlan).reason == "avoided" and s.state is State.PLAN_PATH
+    assert only(eff, RequestPlan).reason == "avoided" and s.state is Phase.PLAN_PATH
 
 
 def test_cautious_avoider_slows_follower_along_the_same_arc():
@@ -262,14 +262,14 @@ def test_cautious_avoider_slows_follower_along_the_same_arc():
     s_free, eff_free = step(s, Tick(2.0, (1.0, 0.1, 0.2), QUIET), CFG)
     s_slow, eff_slow = step(s, Tick(2.0, (1.0, 0.1, 0.2), Avoid(0.25, eff_free[0].w, True)), CFG)
     free, slow = eff_free[0], eff_slow[0]
-    assert s_slow.state is State.FOLLOW_PATH and slow.v == pytest.approx(0.25)
+    assert s_slow.state is Phase.FOLLOW_PATH and slow.v == pytest.approx(0.25)
     assert slow.w / slow.v == pytest.approx(free.w / free.v)
 
 
 def test_goal_reached_during_avoidance():
     s = following(PAPER, wps=[(1.0, 0.0)])
     s, _ = run(s, [Tick(2.0, (0.7, 0.05, 0.0), Avoid(0.2, 0.9, True))], PAPER)
-    assert s.state is State.AVOID_OBSTACLES
+    assert s.state is Phase.AVOID_OBSTACLES
     s, eff = run(s, [Tick(2.1, (0.95, 0.02, 0.3), Avoid(0.2, 0.9, True))], PAPER)
     assert only(eff, Finished).outcome.kind is OutcomeKind.REACHED
 
@@ -280,7 +280,7 @@ def test_unprompted_plan_replaces_path_and_counts_replan():
     assert s.wp_index == 1
     detour = np.array([[2.5, 1.0], [3.0, 3.0], [4.0, 4.0]])
     s, eff = run(s, [PlanReady(2.05, "g1", detour, 4.5, "blocked")])
-    assert eff == [] and s.state is State.FOLLOW_PATH and s.replans == 1
+    assert eff == [] and s.state is Phase.FOLLOW_PATH and s.replans == 1
     assert s.waypoints == ((2.5, 1.0), (3.0, 3.0), (4.0, 4.0)) and s.wp_index == 0
     s, _ = run(s, [Tick(2.1, (2.1, 0.0, 0.0), QUIET)])
     assert target(s) == (2.5, 1.0)
@@ -288,7 +288,7 @@ def test_unprompted_plan_replaces_path_and_counts_replan():
     s, _ = run(s, [Tick(2.2, (2.1, 0.0, 0.0), Avoid(0.1, -0.9, True)),
                    Tick(2.22, (2.1, 0.0, 0.0), Avoid(0.1, -0.9, True)),
                    PlanReady(2.25, "g1", detour, 4.5, "blocked")])
-    assert s.state is State.AVOID_OBSTACLES and s.replans == 2
+    assert s.state is Phase.AVOID_OBSTACLES and s.replans == 2
 
 
 def test_too_many_replans_is_unreachable():
@@ -299,7 +299,7 @@ def test_too_many_replans_is_unreachable():
         assert eff == [] and s.replans == i + 1
     s, eff = run(s, [PlanReady(5.0, "g1", np.array(L_PATH), 8.0, "blocked")], cfg)
     assert eff == [ZERO, Finished("g1", Outcome(OutcomeKind.UNREACHABLE, "too many replans (3 > 2)"))]
-    assert s.state is State.STOP
+    assert s.state is Phase.STOP
 
 
 # -- timeout ----------------------------------------------------------------------------------
@@ -310,10 +310,10 @@ def test_timeout_when_deadline_passes():
     deadline = 10.0 + 3.0 * 8.0 / 0.3 + 20.0                     # polyline 8 m beats cost 3 m
     assert s.deadline == pytest.approx(deadline)
     s, eff = run(s, [Tick(deadline - 0.01, (1.0, 0.0, 0.0), QUIET)])
-    assert s.state is State.FOLLOW_PATH and not [e for e in eff if isinstance(e, Finished)]
+    assert s.state is Phase.FOLLOW_PATH and not [e for e in eff if isinstance(e, Finished)]
     s, eff = run(s, [Tick(deadline + 0.01, (1.0, 0.0, 0.0), QUIET)])
     assert eff[0] == ZERO and only(eff, Finished).outcome.kind is OutcomeKind.TIMEOUT
-    assert s.state is State.STOP
+    assert s.state is Phase.STOP
     # expiry is checked on any event, not only on ticks
     s = following(cost=3.0, t=10.0)
     s, eff = run(s, [PlanReady(deadline + 1, "g1", np.array(L_PATH), 8.0)])
@@ -349,50 +349,50 @@ def test_time_waiting_for_the_map_does_not_count():
 @pytest.mark.parametrize("gid", [None, "", "g1"])
 def test_cancel(gid):
     s = following()
-    s, eff = run(s, [Cancel(2.0, gid)])
+    s, eff = run(s, [CancelReceived(2.0, gid)])
     assert eff == [ZERO, Finished("g1", Outcome(OutcomeKind.CANCELLED, "cancelled"))]
-    assert s.state is State.STOP
-    s2, eff = step(s, Cancel(2.1, None), CFG)                     # nothing left to cancel
+    assert s.state is Phase.STOP
+    s2, eff = step(s, CancelReceived(2.1, None), CFG)                     # nothing left to cancel
     assert s2 is s and eff == ()
 
 
 def test_cancel_of_another_goal_is_ignored():
     s = following()
-    s2, eff = step(s, Cancel(2.0, "other"), CFG)
+    s2, eff = step(s, CancelReceived(2.0, "other"), CFG)
     assert s2 is s and eff == ()
 
 
 def test_cancel_queued_goal_before_map():
-    s, eff = run(initial_state(), [GoalReceived(0.0, "g", 1, 1), Cancel(0.1, "g")])
+    s, eff = run(initial_state(), [GoalReceived(0.0, "g", 1, 1), CancelReceived(0.1, "g")])
     assert eff == [ZERO, Finished("g", Outcome(OutcomeKind.CANCELLED, "cancelled"))]
-    assert s.state is State.STOP and not s.map_ready
+    assert s.state is Phase.STOP and not s.map_ready
 
 
 def test_estop_engage_hold_and_release_replans_without_counting():
     s = following(cost=8.0, t=0.0)
     assert s.deadline == pytest.approx(100.0)
-    s, eff = run(s, [Estop(10.0, True)])
-    assert eff == [ZERO] and s.estopped and s.state is State.FOLLOW_PATH
+    s, eff = run(s, [EstopReceived(10.0, True)])
+    assert eff == [ZERO] and s.estopped and s.state is Phase.FOLLOW_PATH
     s, eff = run(s, [Tick(10.1, (1.0, 0.0, 0.0), QUIET), Tick(10.2, (1.0, 0.0, 0.0), Avoid(0.1, 1, True))])
     assert eff == [ZERO, ZERO] and s.avoidance_episodes == 0
     s2, eff = step(s, PlanReady(10.3, "g1", np.array(L_PATH), 8.0, "blocked"), CFG)
     assert s2 is s and eff == ()                                  # void while held
     # held past the deadline: no timeout, the pause is added on release
-    s, eff = run(s, [Tick(150.0, (1.0, 0.0, 0.0), QUIET), Estop(150.0, False)])
-    assert eff == [ZERO] and s.state is State.PREPARE_MAP and not s.estopped
+    s, eff = run(s, [Tick(150.0, (1.0, 0.0, 0.0), QUIET), EstopReceived(150.0, False)])
+    assert eff == [ZERO] and s.state is Phase.PREPARE_MAP and not s.estopped
     assert s.deadline == pytest.approx(240.0) and s.deadline_cap == pytest.approx(340.0)
     s, eff = run(s, [Tick(150.1, (1.0, 0.0, 0.0), QUIET)])
     assert eff == [ZERO, RequestPlan("g1", (1.0, 0.0, 0.0), (4.0, 4.0), "resume")]
     s, _ = run(s, [PlanReady(150.2, "g1", np.array(L_PATH[1:]), 7.0)])
-    assert s.state is State.FOLLOW_PATH and s.replans == 0
+    assert s.state is Phase.FOLLOW_PATH and s.replans == 0
 
 
 def test_estop_while_idle_and_goal_during_estop():
-    s, eff = run(initial_state(), [MapReady(0), Estop(1.0, True), Estop(1.1, True)])
-    assert eff == [ZERO, ZERO] and s.state is State.STOP
+    s, eff = run(initial_state(), [MapReady(0), EstopReceived(1.0, True), EstopReceived(1.1, True)])
+    assert eff == [ZERO, ZERO] and s.state is Phase.STOP
     s, eff = run(s, [GoalReceived(2.0, "g", 3, 3), Tick(2.1, (0, 0, 0))])
-    assert eff == [ZERO] and s.state is State.PREPARE_MAP          # no plan asked while held
-    s, eff = run(s, [Estop(3.0, False), Tick(3.1, (0, 0, 0))])
+    assert eff == [ZERO] and s.state is Phase.PREPARE_MAP          # no plan asked while held
+    s, eff = run(s, [EstopReceived(3.0, False), Tick(3.1, (0, 0, 0))])
     assert only(eff, RequestPlan).reason == "goal"
 
 
@@ -400,27 +400,27 @@ def test_fault_after_grace_ends_goal():
     cfg = NavigatorConfig(fault_grace_s=5.0)
     s = following(cfg)
     s, eff = run(s, [Fault(10.0, "stale laser")], cfg)
-    assert eff == [ZERO] and s.fault == "stale laser" and s.state is State.FOLLOW_PATH
+    assert eff == [ZERO] and s.fault == "stale laser" and s.state is Phase.FOLLOW_PATH
     s, eff = run(s, [Tick(12.0, (1, 0, 0), QUIET), Fault(14.0, "stale laser, lost base")], cfg)
     assert eff == [ZERO, ZERO] and s.fault_since == 10.0
     assert summary(s, cfg)["reason"] == "stale laser, lost base"
     # no scans any more: a repeated Fault is what lets the grace expire
     s, eff = run(s, [Fault(15.5, "stale laser, lost base")], cfg)
     assert eff == [ZERO, Finished("g1", Outcome(OutcomeKind.FAULT, "stale laser, lost base"))]
-    assert s.state is State.STOP and s.fault is not None
+    assert s.state is Phase.STOP and s.fault is not None
     s, eff = run(s, [Tick(16.0, (1, 0, 0), QUIET), FaultCleared(17.0), Tick(17.1, (1, 0, 0))], cfg)
-    assert eff == [ZERO, ZERO] and s.fault is None and s.state is State.STOP
+    assert eff == [ZERO, ZERO] and s.fault is None and s.state is Phase.STOP
 
 
 def test_fault_recovered_within_grace_replans_and_continues():
     cfg = NavigatorConfig(fault_grace_s=5.0)
     s = following(cfg)
     s, eff = run(s, [Fault(10.0, "lost base"), Tick(11.0, (1, 0, 0), QUIET), FaultCleared(14.0)], cfg)
-    assert eff == [ZERO, ZERO] and s.state is State.PREPARE_MAP and s.fault is None
+    assert eff == [ZERO, ZERO] and s.state is Phase.PREPARE_MAP and s.fault is None
     s, eff = run(s, [Tick(14.1, (1, 0, 0), QUIET)], cfg)
     assert only(eff, RequestPlan).reason == "resume"
     s, eff = run(s, [PlanReady(14.2, "g1", np.array(L_PATH), 8.0), Tick(14.3, (1, 0, 0), QUIET)], cfg)
-    assert s.state is State.FOLLOW_PATH and only(eff, Command).v > 0
+    assert s.state is Phase.FOLLOW_PATH and only(eff, Command).v > 0
     s2, eff = step(s, FaultCleared(15.0), cfg)                    # nothing to clear
     assert s2 is s and eff == ()
 
@@ -436,8 +436,8 @@ def test_fault_grace_counts_from_goal_when_fault_came_first():
 
 def test_estop_and_fault_both_must_clear():
     s = following()
-    s, _ = run(s, [Estop(2.0, True), Fault(2.1, "lost base"), Estop(2.2, False)])
-    assert s.state is State.FOLLOW_PATH and s.fault == "lost base"
+    s, _ = run(s, [EstopReceived(2.0, True), Fault(2.1, "lost base"), EstopReceived(2.2, False)])
+    assert s.state is Phase.FOLLOW_PATH and s.fault == "lost base"
     s, eff = run(s, [Tick(2.3, (1, 0, 0), QUIET)])
     assert eff == [ZERO]
     s, eff = run(s, [FaultCleared(2.4), Tick(2.5, (1, 0, 0), QUIET)])
@@ -448,7 +448,7 @@ def test_new_goal_preempts_and_old_plans_are_ignored():
     s = following()
     s, eff = run(s, [GoalReceived(3.0, "g2", -1.0, 2.0)])
     assert eff == [ZERO, Finished("g1", Outcome(OutcomeKind.CANCELLED, "preempted"))]
-    assert s.state is State.PREPARE_MAP and s.goal.goal_id == "g2" and s.waypoints == ()
+    assert s.state is Phase.PREPARE_MAP and s.goal.goal_id == "g2" and s.waypoints == ()
     assert s.replans == 0 and s.avoidance_episodes == 0 and s.deadline is None
     s, eff = run(s, [Tick(3.1, (1, 0, 0), QUIET)])
     assert only(eff, RequestPlan).goal == (-1.0, 2.0)
@@ -464,8 +464,8 @@ def test_new_goal_preempts_and_old_plans_are_ignored():
 
 def test_new_goal_after_outcome_resets():
     s = following()
-    s, _ = run(s, [Cancel(2.0, None), GoalReceived(3.0, "g3", 1, 1)])
-    assert s.state is State.PREPARE_MAP and s.outcome is None and s.started == 3.0
+    s, _ = run(s, [CancelReceived(2.0, None), GoalReceived(3.0, "g3", 1, 1)])
+    assert s.state is Phase.PREPARE_MAP and s.outcome is None and s.started == 3.0
 
 
 # -- bad input --------------------------------------------------------------------------------
@@ -500,9 +500,9 @@ def test_bad_avoid_raises(avoid):
     (PlanReady(1.0, "g1", np.zeros((1, 2)), math.nan), "cost"),
     (PlanReady(1.0, "g1", np.zeros((1, 2)), -1.0), "cost"),
     (PlanFailed(1.0, "g1", "", "x"), "kind"),
-    (Estop(1.0, "on"), "engaged"),
+    (EstopReceived(1.0, "on"), "engaged"),
     (Fault(1.0, ""), "reason"),
-    (Cancel(1.0, 7), "goal_id"),
+    (CancelReceived(1.0, 7), "goal_id"),
     ("a string", "unknown event"),
     (MapReady(None), "stamp"),
 ])
@@ -541,7 +541,7 @@ def test_real_avoider_result_is_accepted():
     fuzzy = pytest.importorskip("navd.fuzzy")
     res = fuzzy.AvoidResult(v=0.1, w=0.9, active=True, nearest=0.3, rules=())
     s, eff = step(following(PAPER), Tick(2.0, (1.0, 0.0, 0.0), res), PAPER)
-    assert s.state is State.AVOID_OBSTACLES and eff == (Command(0.1, 0.9),)
+    assert s.state is Phase.AVOID_OBSTACLES and eff == (Command(0.1, 0.9),)
 
 
 # -- the follower -----------------------------------------------------------------------------
@@ -645,7 +645,7 @@ def test_closed_loop_l_shaped_path(start, theta):
             break
         c = commands(eff)[0]
         cmds.append(c)
-        if s.state is State.FOLLOW_PATH:
+        if s.state is Phase.FOLLOW_PATH:
             indices.append(s.wp_index)
         pose = unicycle(pose, c, dt)
         trail.append(pose)
@@ -710,9 +710,9 @@ def make_event(spec, t):
     if kind == "goal":
         return GoalReceived(t, spec[1], spec[2], spec[3], spec[4])
     if kind == "cancel":
-        return Cancel(t, spec[1])
+        return CancelReceived(t, spec[1])
     if kind == "estop":
-        return Estop(t, spec[1])
+        return EstopReceived(t, spec[1])
     if kind == "plan":
         return PlanReady(t, spec[1], np.array(spec[2]), spec[3], "requested")
     if kind == "fail":
@@ -738,7 +738,7 @@ def test_invariants_over_random_event_sequences(seq):
         if cmds and eff.index(cmds[0]) != 0:
             pytest.fail(f"command not first: {eff}")
         if s.estopped or s.fault is not None \
-                or s.state not in (State.FOLLOW_PATH, State.AVOID_OBSTACLES):
+                or s.state not in (Phase.FOLLOW_PATH, Phase.AVOID_OBSTACLES):
             assert all(c == ZERO for c in cmds)
         for e in eff:
             if isinstance(e, Finished):
@@ -746,7 +746,7 @@ def test_invariants_over_random_event_sequences(seq):
                 assert open_goal is not None and e.goal_id == open_goal
                 open_goal = None
             if isinstance(e, RequestPlan):
-                assert s.state is State.PLAN_PATH and not (s.estopped or s.fault)
+                assert s.state is Phase.PLAN_PATH and not (s.estopped or s.fault)
         if is_active(s):
             open_goal = s.goal.goal_id
         else:
@@ -754,7 +754,7 @@ def test_invariants_over_random_event_sequences(seq):
         assert s.replans <= cfg.max_replans + 1
         info = summary(s, cfg)
         assert info["state"] == s.state.value
-        if before.state is State.STOP and s.state is State.STOP:
+        if before.state is Phase.STOP and s.state is Phase.STOP:
             assert s.outcome == before.outcome
 
 
@@ -775,7 +775,7 @@ def test_summary_and_eta_fit_the_state_message():
     assert set(info) == names
     messages.State(stamp=4.0, **info)
     assert eta(initial_state(), CFG) is None
-    done, _ = run(s, [Cancel(6.0, None), Tick(9.0, (1, 0, 0))])
+    done, _ = run(s, [CancelReceived(6.0, None), Tick(9.0, (1, 0, 0))])
     info = summary(done, CFG)
     assert info["outcome"] == "cancelled" and info["reason"] == "cancelled"
     assert info["elapsed"] == pytest.approx(5.5) and info["eta"] is None
@@ -808,13 +808,13 @@ def test_no_progress_escalates_through_recoveries_then_stuck():
         s, _ = step(s, Tick(t, (0.04 * i, 0.0, 0.0), QUIET), cfg)
     # stalled: after progress_time_s the first recovery, "clear", asks for a plan that drops objects
     s, eff, t = _tick_until_change(s, cfg, t, pose)
-    assert t - 1.1 >= 5.0 and s.state is State.PLAN_PATH
+    assert t - 1.1 >= 5.0 and s.state is Phase.PLAN_PATH
     assert only(eff, RequestPlan).reason == "clear" and s.recovery_level == 1
     s, _ = run(s, [PlanReady(t, "g1", np.array(L_PATH), 8.0, "clear")], cfg)
-    assert s.state is State.FOLLOW_PATH
+    assert s.state is Phase.FOLLOW_PATH
     # still no progress: "rotate" turns on the spot (v = 0) until a full turn is done
     s, eff, t = _tick_until_change(s, cfg, t, pose)
-    assert s.state is State.RECOVERY and s.recovery == "rotate"
+    assert s.state is Phase.RECOVERY and s.recovery == "rotate"
     c = only(eff, Command)
     assert c.v == 0.0 and abs(c.w) == cfg.max_turn_rate
     assert summary(s, cfg)["state"] == "recovery" and "rotate" in summary(s, cfg)["reason"]
@@ -823,13 +823,13 @@ def test_no_progress_escalates_through_recoveries_then_stuck():
         t += 0.1
         th += 0.1
         s, eff = step(s, Tick(t, (pose[0], pose[1], math.remainder(th, 2 * math.pi)), QUIET), cfg)
-        if s.state is not State.RECOVERY:
+        if s.state is not Phase.RECOVERY:
             break
     assert th >= cfg.recovery_rotate - 0.11 and only(eff, RequestPlan).reason == "recovery"
     s, _ = run(s, [PlanReady(t, "g1", np.array(L_PATH), 8.0, "recovery")], cfg)
     # "backoff": reverses toward the driven trail behind the robot
     s, eff, t = _tick_until_change(s, cfg, t, pose)
-    assert s.state is State.RECOVERY and s.recovery == "backoff"
+    assert s.state is Phase.RECOVERY and s.recovery == "backoff"
     assert only(eff, Command).v < 0
     s, eff = step(s, Tick(t + 0.1, (0.0, 0.0, 0.0), QUIET), cfg)     # 0.3 m back: done
     assert only(eff, RequestPlan).reason == "recovery"
@@ -845,7 +845,7 @@ def test_no_progress_escalates_through_recoveries_then_stuck():
     s, eff, t = _tick_until_change(s, cfg, t, (0.0, 0.0, 0.0))
     fin = only(eff, Finished)
     assert fin.outcome.kind is OutcomeKind.STUCK and "no progress" in fin.outcome.reason
-    assert "clear, rotate, backoff, wait" in fin.outcome.reason and s.state is State.STOP
+    assert "clear, rotate, backoff, wait" in fin.outcome.reason and s.state is Phase.STOP
 
 
 def test_progress_resets_the_recovery_ladder():
@@ -870,7 +870,7 @@ def test_planner_replans_do_not_hide_a_stall():
         if i % 5 == 0:
             s, _ = step(s, PlanReady(t, "g1", np.array(L_PATH), 8.0, "blocked"), cfg)
         s, eff = step(s, Tick(t, (0.0, 0.0, 0.0), QUIET), cfg)
-        if s.state is State.PLAN_PATH:
+        if s.state is Phase.PLAN_PATH:
             break
     assert only(eff, RequestPlan).reason == "clear" and t <= 1.0 + 3.0 + 0.25
 
@@ -880,20 +880,20 @@ def test_avoidance_needs_consecutive_disagreement():
     s = following(cfg)
     pose = (1.0, 0.0, 0.0)
     s, eff = run(s, [Tick(2.0, pose, Avoid(0.1, 0.9, True))], cfg)
-    assert s.state is State.FOLLOW_PATH and only(eff, Command).v <= 0.1 + 1e-9   # cautious meanwhile
+    assert s.state is Phase.FOLLOW_PATH and only(eff, Command).v <= 0.1 + 1e-9   # cautious meanwhile
     s, _ = run(s, [Tick(2.1, pose, QUIET), Tick(2.2, pose, Avoid(0.1, 0.9, True))], cfg)
-    assert s.state is State.FOLLOW_PATH and s.avoidance_episodes == 0     # the streak was broken
+    assert s.state is Phase.FOLLOW_PATH and s.avoidance_episodes == 0     # the streak was broken
     s, _ = run(s, [Tick(2.3, pose, Avoid(0.1, 0.9, True))], cfg)
-    assert s.state is State.AVOID_OBSTACLES and s.avoidance_episodes == 1
+    assert s.state is Phase.AVOID_OBSTACLES and s.avoidance_episodes == 1
 
 
 def test_leaving_avoidance_near_the_path_rejoins_it_without_a_replan():
     cfg = NavigatorConfig(avoid_enter_scans=1, rejoin_distance=0.4, min_replan_interval_s=2.0)
     s = following(cfg)
     s, _ = run(s, [Tick(2.0, (1.0, 0.1, 0.0), Avoid(0.1, 0.9, True))], cfg)
-    assert s.state is State.AVOID_OBSTACLES
+    assert s.state is Phase.AVOID_OBSTACLES
     s, eff = run(s, [Tick(2.1, (1.0, 0.2, 0.0), QUIET)], cfg)      # 0.2 m off the path
-    assert s.state is State.FOLLOW_PATH and not [e for e in eff if isinstance(e, RequestPlan)]
+    assert s.state is Phase.FOLLOW_PATH and not [e for e in eff if isinstance(e, RequestPlan)]
     assert only(eff, Command).v > 0 and s.replans == 0
     # far off: a new path, but not more often than min_replan_interval_s
     s, _ = run(s, [Tick(2.2, (1.0, 0.8, 0.0), Avoid(0.1, 0.9, True))], cfg)
@@ -902,7 +902,7 @@ def test_leaving_avoidance_near_the_path_rejoins_it_without_a_replan():
     s, _ = run(s, [PlanReady(2.35, "g1", np.array(L_PATH), 8.0, "avoided"),
                    Tick(2.4, (1.0, 0.8, 0.0), Avoid(0.1, 0.9, True))], cfg)
     s, eff = run(s, [Tick(2.5, (1.0, 0.8, 0.0), QUIET)], cfg)
-    assert s.state is State.FOLLOW_PATH and not [e for e in eff if isinstance(e, RequestPlan)]
+    assert s.state is Phase.FOLLOW_PATH and not [e for e in eff if isinstance(e, RequestPlan)]
 
 
 def test_recovery_config_is_checked():
@@ -929,7 +929,7 @@ def test_trajectory_controller_command_is_driven_and_never_enters_avoidance():
     s = following()
     pose = (1.0, 0.0, 0.0)
     s, eff = run(s, [Tick(2.0, pose, Drive(0.12, -0.4, True))])
-    assert eff == [Command(0.12, -0.4)] and s.state is State.FOLLOW_PATH
+    assert eff == [Command(0.12, -0.4)] and s.state is Phase.FOLLOW_PATH
     s, eff = run(s, [Tick(2.1, pose, Drive(0.9, 5.0, True))])          # capped to cruise / max turn
     assert eff == [Command(CFG.cruise_speed, CFG.max_turn_rate)] and s.avoidance_episodes == 0
     # no path at the controller yet (inactive): pure pursuit drives, as with a quiet avoider

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from navd.grid import FREE, OCCUPIED, Grid, empty
-from navd.planner import PathPlanner, PlanFailed, PlanOk
+from navd.planner import PathPlanner, PlanFailure, PlanOk
 from navd.relax import Clearance, RelaxConfig, relax, waypoints
 
 
@@ -44,7 +44,7 @@ def test_typed_failures_in_metres():
     assert p.plan("g", (-1.0, 2.0), (8.0, 2.0)).kind == "start_off_map"
     assert p.plan("g", (2.0, 2.0), (18.0, 2.0)).kind == "goal_off_map"
     e = p.plan("g", (2.0, 2.0), (5.0, 2.0))
-    assert isinstance(e, PlanFailed) and e.kind == "goal_blocked" and "wall" in e.reason
+    assert isinstance(e, PlanFailure) and e.kind == "goal_blocked" and "wall" in e.reason
     assert e.nearest_free is not None and abs(e.nearest_free[0] - 5.0) > 0.3
     e = p.plan("g", (5.05, 2.0), (8.0, 2.0))
     assert e.kind == "start_blocked" and e.nearest_free is not None
@@ -111,7 +111,7 @@ def test_replan_to_a_goal_covered_by_an_object_approaches_it():
     assert isinstance(p.plan("g", (2.0, 2.0), (8.0, 2.0)), PlanOk)
     p.apply_objects(np.array([[20, 80]]), np.zeros((0, 2), int))        # something stands on the goal
     first = p.plan("g2", (2.0, 2.0), (8.0, 2.0), reason="goal")
-    assert isinstance(first, PlanFailed) and first.kind == "goal_blocked" and "object" in first.reason
+    assert isinstance(first, PlanFailure) and first.kind == "goal_blocked" and "object" in first.reason
     again = p.plan("g", (2.0, 2.0), (8.0, 2.0), reason="blocked")
     assert isinstance(again, PlanOk)
     assert np.allclose(again.waypoints[-1], (8.0, 2.0))                  # still aims at the goal itself
@@ -136,7 +136,7 @@ def test_narrow_retry_takes_a_gap_the_safety_margin_closes(relaxed):
     g = gap_room(0.62)
     plain = PathPlanner(g, relax=RelaxConfig(enabled=relaxed))
     r = plain.plan("g", (1.0, 2.0), (3.0, 2.0), reason="goal")
-    assert isinstance(r, PlanFailed) and r.kind == "no_path"
+    assert isinstance(r, PlanFailure) and r.kind == "no_path"
     p = PathPlanner(g, relax=RelaxConfig(enabled=relaxed), narrow_safety=0.01)
     r = p.plan("g", (1.0, 2.0), (3.0, 2.0), reason="goal")
     assert isinstance(r, PlanOk) and r.narrow and p.narrow_mode
@@ -148,13 +148,13 @@ def test_narrow_retry_takes_a_gap_the_safety_margin_closes(relaxed):
     p.apply_objects(np.array([[gy, gx]]), np.zeros((0, 2), np.int64))
     assert p.path_blocked((1.0, 2.0))
     r = p.check((1.0, 2.0))
-    assert isinstance(r, PlanFailed) and r.kind == "no_path" and not p.narrow_mode
+    assert isinstance(r, PlanFailure) and r.kind == "no_path" and not p.narrow_mode
 
 
 def test_narrow_retry_still_refuses_a_gap_the_body_cannot_pass():
     p = PathPlanner(gap_room(0.50), narrow_safety=0.01)
     r = p.plan("g", (1.0, 2.0), (3.0, 2.0), reason="goal")
-    assert isinstance(r, PlanFailed) and r.kind == "no_path"
+    assert isinstance(r, PlanFailure) and r.kind == "no_path"
 
 
 def test_full_margin_path_preferred_when_there_is_one():
@@ -169,7 +169,7 @@ def test_clear_objects_near_drops_learned_objects_and_reopens_the_path():
     # objects fill the door: no path
     door = [(iy, 50) for iy in range(40, 50)]
     p.apply_objects(np.array(door), np.zeros((0, 2), np.int64))
-    assert isinstance(p.plan("g", (2.0, 2.0), (8.0, 2.0), reason="blocked"), PlanFailed)
+    assert isinstance(p.plan("g", (2.0, 2.0), (8.0, 2.0), reason="blocked"), PlanFailure)
     assert p.clear_objects_near((9.0, 9.0), 0.5) == 0               # none there
     assert p.clear_objects_near((5.05, 4.5), 1.0) == len(door)     # all of them
     assert not p.cspace.objects.any()
