@@ -45,7 +45,7 @@ def main() -> None:
     busy = np.minimum(0.35 / np.maximum(np.sin(-angles), 1e-6), 4.0)
     busy[200:230] = 0.45
     busy += rng.normal(0.0, 0.005, busy.shape)
-    n_in = int(np.sum(busy <= av.cfg.window))
+    n_in = int(np.sum(busy <= av.window))
 
     t_busy = median_us(lambda: av(busy, angles, (1.0, 0.3)))
     t_clear = median_us(lambda: av(clear, angles, (1.0, 0.3)))

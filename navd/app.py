@@ -41,6 +41,7 @@ from navd.nodes.navigator_node import NavigatorNode
 from navd.nodes.persist_node import StateKeeper
 from navd.nodes.planner_node import PlannerNode
 from navd.planner import PathPlanner
+from navd.robot import RobotGeometry
 from navd.scanfilter import KnownWalls
 
 log = logging.getLogger("navd")
@@ -98,16 +99,18 @@ class Daemon:
         self.navigator: NavigatorNode | None = None
         self.drivers: list = []
         self.keeper: StateKeeper | None = None
+        self.geometry: RobotGeometry | None = None
 
     def build(self, bus: Bus) -> None:
         cfg = self.cfg
         prior = load_prior(cfg)
         log.info("prior map %s: %dx%d cells at %.3f m", prior.source or "empty", prior.width, prior.height,
                  prior.resolution)
-        rb = cfg.robot
+        # The robot's geometry and limits, built once: every consumer gets this one value.
+        rb = self.geometry = cfg.geometry()
         log.info("robot: radius %.3f m, safety %.3f m, v_max %.2f m/s, w_max %.2f rad/s, a_max %.2f m/s^2; "
                  "cruise %.2f m/s", rb.radius, rb.safety, rb.v_max, rb.w_max, rb.a_max, cfg.navigator.cruise_speed)
-        core = PathPlanner(prior, robot_radius=cfg.robot.radius, safety=cfg.robot.safety,
+        core = PathPlanner(prior, geometry=rb,
                            connectivity=cfg.planner.connectivity, min_step=cfg.planner.min_step,
                            hysteresis=cfg.planner.hysteresis, unknown_is_free=cfg.map.unknown_is_free,
                            check_cheaper=cfg.planner.check_cheaper, relax=cfg.relax,
@@ -123,9 +126,10 @@ class Daemon:
         self.drivers = build_drivers(cfg, bus)
         loc_nodes = []
         if cfg.localiser.enabled:
-            loc_nodes = [LocaliserNode(bus, Localiser(prior.occupied(), prior.resolution, prior.origin, cfg.localiser),
+            loc_nodes = [LocaliserNode(bus, Localiser(prior.occupied(), prior.resolution, prior.origin, cfg.localiser,
+                                                      geometry=rb),
                                        lockstep=lockstep)]
-        mapper_node = MapperNode(bus, om, pose, cfg.robot.laser_offset,
+        mapper_node = MapperNode(bus, om, pose, rb,
                                  clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep)
         planner_node = PlannerNode(bus, core, cfg.monitor.map_rate_hz, static_mask=om.static_mask, pose_topic=pose,
                                    grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells,
@@ -137,22 +141,22 @@ class Daemon:
         known = None
         if cfg.scan_filter.ignore_known_walls or cfg.controller.kind == "dwa":
             # Built after a restore, on the geometry the planner has now, knowing the restored objects.
-            keep = cfg.scan_filter.keep_within or (cfg.robot.radius + cfg.robot.safety / 2)
+            keep = cfg.scan_filter.keep_within or (rb.radius + rb.safety / 2)
             known = KnownWalls(core.cspace.walls, core.grid.resolution, core.grid.origin, keep_within=keep,
                                objects=cfg.scan_filter.ignore_known_objects, offsets=core.offsets)
             known.update_objects(np.argwhere(core.cspace.objects), np.zeros((0, 2), np.int64), core.version)
         self.nodes = [*self.drivers, *loc_nodes, mapper_node, planner_node,
-                      AvoiderNode(bus, fuzzy.Avoider(cfg.avoider), known, cfg.guard, cfg.robot.radius, pose,
-                                  cfg.robot.laser_offset, controller=make_controller(cfg), lockstep=lockstep),
+                      AvoiderNode(bus, fuzzy.Avoider(cfg.avoider, rb), known, cfg.guard, rb.radius, pose,
+                                  rb.laser_offset, controller=make_controller(cfg, rb), lockstep=lockstep),
                       self.navigator]
 
 
-def make_controller(cfg: C.Config) -> dwa.TrajectoryController | None:
+def make_controller(cfg: C.Config, geometry: RobotGeometry | None = None) -> dwa.TrajectoryController | None:
     """The trajectory-scoring local controller when [controller] kind = "dwa" (else the fuzzy
     avoider alone). Its limits default from [robot] and the navigator's cruise speed (navd.config)."""
     if cfg.controller.kind != "dwa":
         return None
-    return dwa.TrajectoryController(cfg.controller.trajectory_config(cfg.robot.radius, cfg.robot.safety))
+    return dwa.TrajectoryController(cfg.controller.trajectory_config(geometry or cfg.geometry()))
 
 
 def build_drivers(cfg: C.Config, bus: Bus) -> list:

@@ -31,6 +31,7 @@ from navd.relax import RelaxConfig
 from navd.localiser import LocaliserConfig
 from navd.mapper import MapperConfig
 from navd.navigator import NavigatorConfig
+from navd.robot import RobotGeometry
 from navd.errors import NavdValueError
 
 
@@ -83,6 +84,10 @@ class RobotSection(Section, frozen=True, kw_only=True):
     a_max: float = 0.3                 # m/s^2, speeding up and braking
     alpha_max: float = math.radians(100.0)  # rad/s^2
 
+    def geometry(self) -> RobotGeometry:
+        """The one RobotGeometry every consumer is given (navd.robot)."""
+        return RobotGeometry(**{k: getattr(self, k) for k in self.__struct_fields__})
+
 
 class PlannerSection(Section, frozen=True, kw_only=True):
     connectivity: int = 8              # 8 = Chamfer (octile), 4 = the paper's Manhattan comparison
@@ -127,9 +132,9 @@ class ControllerSection(Section, frozen=True, kw_only=True):
     w_speed: float = _TC.w_speed        # speed
     contact_margin: float = _TC.contact_margin  # m kept from every point, [0, 0.1]
 
-    def trajectory_config(self, radius: float, safety: float) -> TrajectoryConfig:
+    def trajectory_config(self, geometry: RobotGeometry) -> TrajectoryConfig:
         kw = {k: getattr(self, k) for k in self.__struct_fields__ if k != "kind"}
-        return TrajectoryConfig(radius=radius, safety=safety, **kw)
+        return TrajectoryConfig(radius=geometry.radius, safety=geometry.safety, **kw)
 
 
 class MonitorSection(Section, frozen=True, kw_only=True):
@@ -174,6 +179,10 @@ class Config(Section, frozen=True, kw_only=True):
     log: LogSection = LogSection()
     drivers: DriversSection = DriversSection()
     base_dir: str = "."                # folder of the config file (set by load)
+
+    def geometry(self) -> RobotGeometry:
+        """The robot's geometry and limits from [robot]: build it once and hand it to every consumer."""
+        return self.robot.geometry()
 
     def path(self, name: str) -> Path:
         p = Path(name)
@@ -327,7 +336,7 @@ def _check_values(cfg: Config, file: str) -> None:
     if cfg.controller.kind not in ("fuzzy", "dwa"):
         raise bad("controller.kind", "fuzzy or dwa", cfg.controller.kind)
     try:
-        cfg.controller.trajectory_config(cfg.robot.radius, cfg.robot.safety)
+        cfg.controller.trajectory_config(cfg.geometry())
     except TrajectoryConfigError as exc:
         key = exc.field if exc.field in cfg.controller.__struct_fields__ else f"robot.{exc.field}"
         raise ConfigError(f"{file}: key '{key if key.startswith('robot.') else 'controller.' + key}': "
@@ -367,6 +376,8 @@ def from_dict(data: dict, file: str = "<config>", base_dir: str = ".") -> Config
         raise ConfigError(f"{file}: unknown key 'base_dir'")
     if isinstance(data.get("avoider"), dict) and "robot_radius" in data["avoider"]:
         raise ConfigError(f"{file}: key 'avoider.robot_radius': the robot's size is set once, as robot.radius")
+    if isinstance(data.get("localiser"), dict) and "laser_offset" in data["localiser"]:
+        raise ConfigError(f"{file}: key 'localiser.laser_offset': the laser's mounting is set once, as robot.laser_offset")
     _check_keys(data, Config, "", file)
     try:
         cfg = msgspec.convert({**data, "base_dir": base_dir}, Config)
@@ -376,14 +387,6 @@ def from_dict(data: dict, file: str = "<config>", base_dir: str = ".") -> Config
         raise ConfigError(f"{file}: key '{key}': {msg.split(' - at ')[0]}") from None
     except ValueError as exc:  # a core's own __post_init__ refused a value
         raise ConfigError(f"{file}: {exc}") from None
-    # Robot geometry is stated once, in [robot]; the avoider's window and the localiser follow it.
-    if cfg.avoider.robot_radius != cfg.robot.radius:
-        cfg = msgspec.structs.replace(cfg, avoider=dataclasses.replace(cfg.avoider, robot_radius=cfg.robot.radius))
-    if isinstance(data.get("localiser"), dict) and "laser_offset" in data["localiser"]:
-        raise ConfigError(f"{file}: key 'localiser.laser_offset': the laser's mounting is set once, as robot.laser_offset")
-    if cfg.localiser.laser_offset != cfg.robot.laser_offset:
-        cfg = msgspec.structs.replace(cfg, localiser=dataclasses.replace(cfg.localiser,
-                                                                         laser_offset=cfg.robot.laser_offset))
     cfg = _apply_limits(cfg, data, file)
     _check_values(cfg, file)
     return cfg
@@ -471,9 +474,6 @@ def to_dict(cfg: Config) -> dict:
     """The config as plain data (for writing a derived TOML, e.g. by the scenario runner)."""
     d = msgspec.to_builtins(cfg)
     d.pop("base_dir", None)
-    # derived from [robot], and refused when given: leave them out so the result loads again
-    d["avoider"].pop("robot_radius", None)
-    d["localiser"].pop("laser_offset", None)
     return d
 
 

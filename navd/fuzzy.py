@@ -65,6 +65,7 @@ from typing import Literal
 
 import numpy as np
 from navd.errors import NavdValueError
+from navd.robot import PIONEER, RobotGeometry
 
 __all__ = [
     "ANGLE_SETS",
@@ -137,9 +138,9 @@ class FuzzyConfig:
 
     Distance sets are in fractions of the window, angle sets in radians, speed sets in fractions
     of v_max and turn sets in fractions of w_max, so changing R, v_max or w_max rescales them.
+    R itself is the robot's (navd.robot.RobotGeometry.radius), given to the Avoider.
     """
 
-    robot_radius: float = 0.275
     window_factor: float = 2.0
     v_max: float = 0.3
     w_max: float = 1.0
@@ -163,7 +164,7 @@ class FuzzyConfig:
     ahead_side: Literal["left", "right"] = "left"  # ZE-column choice for a waypoint dead ahead
 
     def __post_init__(self) -> None:
-        for name in ("robot_radius", "window_factor", "v_max", "w_max"):
+        for name in ("window_factor", "v_max", "w_max"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise FuzzyConfigError(f"FuzzyConfig.{name} must be a finite number > 0, got {value!r}")
@@ -176,11 +177,6 @@ class FuzzyConfig:
         for f in fields(self):
             if f.name.startswith(("dist_", "angle_", "speed_", "turn_")):
                 _check_trap(f.name, getattr(self, f.name))
-
-    @property
-    def window(self) -> float:
-        """Avoidance window (m): readings at or closer than this count."""
-        return self.window_factor * self.robot_radius
 
 
 def _check_trap(name: str, p: object) -> None:
@@ -270,18 +266,23 @@ class Avoider:
     * trapezoid-rule weights for the two centre-of-area integrals.
     """
 
-    def __init__(self, cfg: FuzzyConfig = FuzzyConfig()) -> None:
+    def __init__(self, cfg: FuzzyConfig = FuzzyConfig(), geometry: RobotGeometry = PIONEER) -> None:
         if not isinstance(cfg, FuzzyConfig):
             raise FuzzyConfigError(f"Avoider needs a FuzzyConfig, got {type(cfg).__name__}")
+        if not isinstance(geometry, RobotGeometry):
+            raise FuzzyConfigError(f"Avoider needs a RobotGeometry, got {type(geometry).__name__}")
         self.cfg = cfg
-        self._window = cfg.window
+        self.geometry = geometry
+        #: Avoidance window (m): readings at or closer than this count (window_factor * R).
+        self.window = cfg.window_factor * geometry.radius
+        self._window = self.window
         nd, na = len(DISTANCE_SETS), len(ANGLE_SETS)
         ni = nd + na
 
         s_l, o_l, s_r, o_r = (
             np.concatenate(pair)
             for pair in zip(
-                _edges(_sets(cfg, "dist", DISTANCE_SETS) * cfg.window),
+                _edges(_sets(cfg, "dist", DISTANCE_SETS) * self.window),
                 _edges(_sets(cfg, "angle", ANGLE_SETS)),
             )
         )

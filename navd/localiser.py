@@ -85,6 +85,7 @@ from numba import njit
 from scipy.ndimage import distance_transform_edt
 from navd import validate as V
 from navd.errors import NavdValueError
+from navd.robot import PIONEER, RobotGeometry
 
 __all__ = [
     "LocaliserError",
@@ -171,7 +172,6 @@ class LocaliserConfig:
     init_std_xy: float = 0.1  # m: spread of a reset
     init_std_theta: float = 0.05  # rad
     power: float = 0.3  # exponent on a scan's likelihood (see the module notes); 1 = independent beams
-    laser_offset: float = 0.0  # m: laser ahead of the robot's centre (the pose the filter tracks)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -190,7 +190,6 @@ class LocaliserConfig:
         r = _finite("resample_neff", self.resample_neff)
         if not 0.0 <= r <= 1.0:
             raise LocaliserError(f"resample_neff must be a fraction in [0, 1], got {self.resample_neff!r}")
-        _finite("laser_offset", self.laser_offset)
 
 
 @dataclass(frozen=True)
@@ -393,9 +392,13 @@ class Localiser:
     """MCL on a fixed wall grid (``walls[iy, ix]`` true/nonzero = wall, iy = 0 the bottom row)."""
 
     def __init__(self, walls: np.ndarray, resolution: float, origin: tuple[float, float],
-                 cfg: LocaliserConfig = LocaliserConfig()) -> None:
+                 cfg: LocaliserConfig = LocaliserConfig(), *, geometry: RobotGeometry = PIONEER) -> None:
         if not isinstance(cfg, LocaliserConfig):
             raise LocaliserError(f"cfg must be a LocaliserConfig, got {cfg!r}")
+        if not isinstance(geometry, RobotGeometry):
+            raise LocaliserError(f"geometry must be a RobotGeometry, got {geometry!r}")
+        # m: the laser ahead of the robot's centre (the filter tracks the centre's pose)
+        self.laser_offset = geometry.laser_offset
         occ = np.asarray(walls)
         if occ.ndim != 2 or occ.shape[0] < 1 or occ.shape[1] < 1:
             raise LocaliserError(f"walls must be a non-empty 2-D array [iy, ix], got shape {occ.shape}")
@@ -525,7 +528,7 @@ class Localiser:
         """Unpowered sum of log p over the given beams (all usable ones, no subsampling) for each
         pose in (M, 3); for inspection and tests."""
         r, a = self._check_scan(ranges, angles, range_max)
-        beams = _select_beams(r, a, float(range_max), r.size, 0.0, self.cfg.laser_offset, self._back)
+        beams = _select_beams(r, a, float(range_max), r.size, 0.0, self.laser_offset, self._back)
         table, through, outside, _ = self._table(float(range_max))
         p = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, 3))
         return _scan_loglik(p, beams, table, through, self._fres,
@@ -587,7 +590,7 @@ class Localiser:
         if due:
             # the comb slides by a golden-ratio fraction of its spacing every update (see above)
             u = (self.updates * 0.6180339887498949) % 1.0
-            beams = _select_beams(r, a, rmax, self.cfg.beams, u, self.cfg.laser_offset, self._back)
+            beams = _select_beams(r, a, rmax, self.cfg.beams, u, self.laser_offset, self._back)
             k = beams.shape[0]
             if k:
                 table, through, outside, lost_level = self._table(rmax)

@@ -49,6 +49,7 @@ from navd import relax as R
 from navd import steps
 from navd.cspace import Change, CSpace
 from navd.grid import Grid, disc_window
+from navd.robot import PIONEER, RobotGeometry
 from navd import wavefront
 from navd.wavefront import FailureKind, IncrementalPlanner, nearest_free
 
@@ -76,11 +77,15 @@ class PlanFailure:
 
 
 class PathPlanner:
-    def __init__(self, prior: Grid, *, robot_radius: float = 0.275, safety: float = 0.07,
+    def __init__(self, prior: Grid, *, geometry: RobotGeometry = PIONEER,
                  connectivity: int = 8, min_step: float = 0.2, hysteresis: float = 0.8,
                  unknown_is_free: bool = True, check_cheaper: bool = True,
                  relax: R.RelaxConfig = R.RelaxConfig(enabled=False), narrow_safety: float | None = None):
         self.relax = relax
+        if not isinstance(geometry, RobotGeometry):
+            raise TypeError(f"geometry must be a RobotGeometry, got {type(geometry).__name__}")
+        self.geometry = geometry
+        robot_radius, safety = geometry.radius, geometry.safety
         # None or >= safety: no narrow retry
         self.narrow_safety = narrow_safety if narrow_safety is not None and narrow_safety < safety else None
         self._narrow: CSpace | None = None        # built on the first failure, then kept in step

@@ -16,6 +16,7 @@ from navd import topics as T
 from navd.bus import Bus
 from navd.clock import SourceClock
 from navd.mapper import ObjectMapper
+from navd.robot import PIONEER, RobotGeometry
 from navd.nodes.common import AngleCache, LockstepBarrier
 from navd.scanfilter import hits_outside, laser_pose
 
@@ -25,14 +26,15 @@ log = logging.getLogger("navd.mapper")
 class MapperNode:
     name = "mapper"
 
-    def __init__(self, bus: Bus, mapper: ObjectMapper, pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0,
+    def __init__(self, bus: Bus, mapper: ObjectMapper, pose_topic: T.Topic[m.Odom] = T.ODOM,
+                 geometry: RobotGeometry = PIONEER, *,
                  clear_radius: float = 1.0, lockstep: bool = False, lockstep_wait_s: float = 1.0):
         self.clear_radius = clear_radius
         self.pose_topic = pose_topic
         # In lockstep every scan gets a map update, empty or not, so the planner can acknowledge
         # each scan and the navigator knows when the map the scan caused is in.
         self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
-        self.laser_offset = laser_offset
+        self.laser_offset = geometry.laser_offset     # hits are cast from the laser, not the centre
         self.bus = bus
         self.mapper = mapper
         self.version = 0

@@ -32,6 +32,7 @@ import numpy as np
 
 from services.sim import barn as B
 from navd.errors import NavdValueError
+from navd.robot import PIONEER
 
 REPO = Path(__file__).resolve().parents[2]
 BARN_DATA = REPO.parent / "shared" / "data" / "barn"
@@ -157,7 +158,7 @@ def build(task: Task):
     bw = B.load(task.barn_data, task.index)
     x0, y0, x1, y1 = B.EXTENT
     world = _save_world(empty(x1 - x0, y1 - y0, 0.05, origin=(x0, y0)), worlds / "barn_field.yaml")
-    radius = float(preset["robot"].get("radius", 0.275))
+    radius = float(preset["robot"].get("radius", PIONEER.radius))
     sc = Scenario(name=task.name, world=world, people=bw.discs(), start=B.START, goal=B.GOAL, empty_map=True,
                   seed=task.world_seed, speed=speed, time_limit=task.time_limit or B.TIME_LIMIT,
                   success_radius=B.SUCCESS_RADIUS, robot=dict(preset["robot"]), daemon=task.daemon(),

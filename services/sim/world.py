@@ -53,10 +53,12 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numba import njit
 from navd import validate as V
+from navd.robot import RobotGeometry
 from navd.errors import NavdValueError
 
 __all__ = [
@@ -90,21 +92,13 @@ _positive = functools.partial(V.positive, error=WorldError)
 _non_negative = functools.partial(V.non_negative, error=WorldError)
 
 
-@dataclass(frozen=True)
-class RobotSpec:
-    """Body and motion limits; defaults are the Pioneer 2-DX's (ARIA p2dx parameters)."""
+@dataclass(frozen=True, kw_only=True)
+class RobotSpec(RobotGeometry):
+    """The simulated body: the robot's geometry (navd.robot.RobotGeometry: radius, laser mounting,
+    motion limits; defaults are the Pioneer 2-DX's, ARIA p2dx parameters), refused as a WorldError.
+    Any RobotGeometry will do for add_robot: the daemon's and the body's are the same value."""
 
-    radius: float = 0.275
-    v_max: float = 0.75  # m/s
-    w_max: float = math.radians(100.0)  # rad/s
-    a_max: float = 0.3  # m/s^2 (same for speeding up and braking)
-    alpha_max: float = math.radians(100.0)  # rad/s^2
-    laser_offset: float = 0.0  # m ahead of the centre
-
-    def __post_init__(self) -> None:
-        for k in ("radius", "v_max", "w_max", "a_max", "alpha_max"):
-            _positive(f"RobotSpec.{k}", getattr(self, k))
-        _finite("RobotSpec.laser_offset", self.laser_offset)
+    error: ClassVar[type[ValueError]] = WorldError
 
 
 @dataclass(frozen=True)
@@ -372,7 +366,7 @@ class _Robot:
         "ox", "oy", "otheta", "ov", "ow", "collisions", "contact", "angles", "laser_rng", "odom_rng",
     )
 
-    def __init__(self, name: str, pose: Pose, spec: RobotSpec, laser: LaserSpec, noise: OdomNoise,
+    def __init__(self, name: str, pose: Pose, spec: RobotGeometry, laser: LaserSpec, noise: OdomNoise,
                  laser_rng: np.random.Generator, odom_rng: np.random.Generator) -> None:
         self.name, self.spec, self.laser, self.noise = name, spec, laser, noise
         self.x, self.y, self.theta = pose.x, pose.y, _wrap(pose.theta)
@@ -483,13 +477,13 @@ class World:
 
     # ------------------------------------------------------------------ building
 
-    def add_robot(self, name: str, pose: Pose, spec: RobotSpec = RobotSpec(), laser: LaserSpec = LaserSpec(),
+    def add_robot(self, name: str, pose: Pose, spec: RobotGeometry = RobotSpec(), laser: LaserSpec = LaserSpec(),
                   odom_noise: OdomNoise = OdomNoise()) -> None:
         if not isinstance(name, str) or not name:
             raise WorldError(f"robot name must be a non-empty string, got {name!r}")
         if name in self._robots:
             raise WorldError(f"robot {name!r} already exists")
-        for obj, cls in ((pose, Pose), (spec, RobotSpec), (laser, LaserSpec), (odom_noise, OdomNoise)):
+        for obj, cls in ((pose, Pose), (spec, RobotGeometry), (laser, LaserSpec), (odom_noise, OdomNoise)):
             if not isinstance(obj, cls):
                 raise WorldError(f"expected a {cls.__name__}, got {obj!r}")
         x, y, th = (_finite("pose.x", pose.x), _finite("pose.y", pose.y), _finite("pose.theta", pose.theta))

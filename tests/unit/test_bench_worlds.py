@@ -32,7 +32,8 @@ def test_scenario_robot_table_sets_the_body_and_the_daemon(tmp_path):
     assert world._robot("r1").spec.radius == 0.33
     grid = S.load_world(sc)
     cfg = C.from_dict(S.daemon_config(sc, grid, "tcp/127.0.0.1:7447", tmp_path))
-    assert cfg.robot.radius == 0.33 and cfg.avoider.robot_radius == 0.33
+    assert cfg.robot.radius == 0.33
+    assert dataclasses.asdict(cfg.geometry()) == dataclasses.asdict(body)   # the daemon's geometry is the body's
     assert cfg.robot.v_max == 1.0 and cfg.guard.brake_decel == 0.8
     assert cfg.navigator.cruise_speed == 0.5 and cfg.robot.safety == 0.07
 

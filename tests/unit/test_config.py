@@ -3,6 +3,7 @@ from __future__ import annotations
 import pytest
 
 from navd import config as C
+from navd.fuzzy import Avoider
 from tests.conftest import ROOT
 
 
@@ -18,7 +19,7 @@ def test_defaults_are_the_papers():
     cfg = C.from_dict({})
     assert cfg.robot.radius == 0.275 and cfg.robot.safety == 0.07
     assert cfg.mapper.threshold == 10 and cfg.mapper.ageing == pytest.approx(0.1)
-    assert cfg.avoider.window == pytest.approx(0.55)
+    assert Avoider(cfg.avoider, cfg.geometry()).window == pytest.approx(0.55)
     assert cfg.bus.listen == ["tcp/127.0.0.1:7447"] and not cfg.bus.multicast_scouting
 
 
@@ -51,7 +52,8 @@ def test_not_toml_and_missing(tmp_path):
 
 def test_robot_radius_sets_the_avoider_window_and_toml_roundtrip(tmp_path):
     cfg = C.from_dict({"robot": {"radius": 0.3}})
-    assert cfg.avoider.robot_radius == 0.3
+    assert cfg.geometry().radius == 0.3
+    assert Avoider(cfg.avoider, cfg.geometry()).window == pytest.approx(0.6)   # 2R
     f = tmp_path / "rt.toml"
     f.write_text(C.to_toml(C.to_dict(cfg)))
     assert C.load(f).robot.radius == 0.3

@@ -348,15 +348,16 @@ def test_chosen_trajectory_is_clear_whenever_ok(seed, v0, w0, gx, gy, n_obj):
 
 def test_controller_section_defaults_and_derived_geometry():
     from navd import config as C
+    from navd.robot import RobotGeometry
     # the controller's limits may not exceed the base's ([robot] is their one source)
     cfg = C.from_dict({"robot": {"radius": 0.33, "safety": 0.03, "v_max": 2.0, "a_max": 2.0},
                        "navigator": {"cruise_speed": 1.5},
                        "controller": {"kind": "dwa", "v_max": 2.0, "a_max": 2.0}})
     assert cfg.controller.kind == "dwa"
-    tc = cfg.controller.trajectory_config(cfg.robot.radius, cfg.robot.safety)
+    tc = cfg.controller.trajectory_config(cfg.geometry())
     assert (tc.radius, tc.safety, tc.v_max, tc.a_max) == (0.33, 0.03, 2.0, 2.0)
     assert C.from_dict({}).controller.kind == "dwa"          # the default, from the benchmark
-    default = C.from_dict({}).controller.trajectory_config(0.275, 0.07)
+    default = C.from_dict({}).controller.trajectory_config(RobotGeometry())
     # left out, the limits follow [robot] (alpha_max: the Pioneer's exact 100 deg/s^2)
     assert default == dataclasses.replace(TrajectoryConfig(), alpha_max=C.from_dict({}).robot.alpha_max)
 

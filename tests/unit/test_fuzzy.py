@@ -21,11 +21,13 @@ from navd.fuzzy import (
     FuzzyConfig,
     trapezoid,
 )
+from navd.robot import RobotGeometry
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT.parent / "shared" / "data"
 
 CFG = FuzzyConfig()
+R = RobotGeometry().radius     # the robot's radius: the avoider's window is 2R
 AV = Avoider(CFG)
 TOL_V = 1e-3 * CFG.v_max  # sampled output universe vs. skfuzzy's finer one
 TOL_W = 1e-3 * CFG.w_max
@@ -94,7 +96,7 @@ CELLS = [
 
 @pytest.mark.parametrize("dist,angle,side", CELLS)
 def test_each_cell_fires_as_written(dist, angle, side):
-    r = _peak(_set("dist", dist)) * CFG.window
+    r = _peak(_set("dist", dist)) * AV.window
     theta = _peak(_set("angle", angle))
     res = AV(np.array([r]), np.array([theta]), (1.0, 0.7 * side))
     assert res.active
@@ -114,7 +116,7 @@ def test_output_labels_in_order():
     by_set = {}
     for d in DISTANCE_SETS:
         for a in ANGLE_SETS:
-            res = AV(np.array([_peak(_set("dist", d)) * CFG.window]), np.array([_peak(_set("angle", a))]), (1, 1))
+            res = AV(np.array([_peak(_set("dist", d)) * AV.window]), np.array([_peak(_set("angle", a))]), (1, 1))
             by_set.setdefault(("v", res.rules[0].speed), set()).add(round(res.v, 9))
             by_set.setdefault(("w", res.rules[0].turn), set()).add(round(res.w, 9))
     assert all(len(v) == 1 for v in by_set.values())
@@ -141,7 +143,7 @@ def _cluster(centre_deg: float, half_width_deg: float, dist: float, step_deg: fl
     [(c, d) for c in (-45, -30) for d in (0.8, 1.2, 1.6, 1.9)] + [(-70, 0.8), (-70, 1.2)],
 )
 def test_obstacle_on_right_turns_left_and_vice_versa(centre, dist_r):
-    r, a = _cluster(centre, 5, dist_r * CFG.robot_radius)
+    r, a = _cluster(centre, 5, dist_r * R)
     # Waypoint on the obstacle's side: the turn must come from the side rules, not the goal.
     right = AV(r, a, (1.0, -0.5))
     assert right.active and right.w > 0.05
@@ -152,7 +154,7 @@ def test_obstacle_on_right_turns_left_and_vice_versa(centre, dist_r):
 @pytest.mark.parametrize("dist_r", [1.6, 1.9])
 def test_obstacle_beside_and_clear_does_not_turn(dist_r):
     # Table 2, NM/PM columns: only a touching obstacle beside the robot turns it away.
-    r, a = _cluster(-75, 10, dist_r * CFG.robot_radius)
+    r, a = _cluster(-75, 10, dist_r * R)
     res = AV(r, a, (1.0, -0.5))
     assert res.active and abs(res.w) < 1e-9 and res.v > 0.5 * CFG.v_max
 
@@ -161,14 +163,14 @@ def test_obstacle_beside_and_clear_does_not_turn(dist_r):
 @pytest.mark.parametrize("dist_r", [0.8, 1.2, 1.6, 1.9])
 def test_obstacle_slightly_right_with_goal_left_turns_left(centre, dist_r):
     # Partly "ahead" (ZE angle): the side rules and the waypoint's choice then agree.
-    r, a = _cluster(centre, 5, dist_r * CFG.robot_radius)
+    r, a = _cluster(centre, 5, dist_r * R)
     assert AV(r, a, (1.0, 0.5)).w > 0.05
     assert AV(r[::-1], -a[::-1], (1.0, -0.5)).w < -0.05
 
 
 def test_close_obstacle_ahead_slows_to_near_zero():
     for d in (0.3, 0.6, 0.9, 1.1):
-        r, a = _cluster(0, 15, d * CFG.robot_radius)
+        r, a = _cluster(0, 15, d * R)
         res = AV(r, a, (2.0, 0.0))
         assert res.active
         assert 0 < res.v < 0.1 * CFG.v_max, d
@@ -179,7 +181,7 @@ def test_head_on_wall_limitation_as_documented():
     # The module doc says: a flat wall square ahead at contact distance gives v ~ v_max/2 and
     # w ~ 0 (free-side readings fire speed PM; the NS/PS columns cancel). Keep doc and code in step.
     a = np.radians(np.linspace(-90, 90, 361))
-    r = CFG.robot_radius / np.maximum(np.cos(a), 1e-9)
+    r = R / np.maximum(np.cos(a), 1e-9)
     res = AV(r, a, (1.0, 0.3))
     assert 0.35 * CFG.v_max < res.v < 0.65 * CFG.v_max
     assert abs(res.w) < 0.05 * CFG.w_max
@@ -187,14 +189,14 @@ def test_head_on_wall_limitation_as_documented():
 
 def test_far_side_reading_keeps_speed():
     # An obstacle beside the robot at the window edge is no reason to slow down.
-    r, a = _cluster(80, 5, 0.99 * CFG.window)
+    r, a = _cluster(80, 5, 0.99 * AV.window)
     res = AV(r, a, (1.0, 0.0))
     assert res.active and res.v > 0.8 * CFG.v_max and abs(res.w) < 0.05
 
 
 @pytest.mark.parametrize("dist_r", [0.5, 1.25, 1.75, 1.95])
 def test_dead_ahead_turns_toward_waypoint_side(dist_r):
-    r, a = np.array([dist_r * CFG.robot_radius]), np.array([0.0])
+    r, a = np.array([dist_r * R]), np.array([0.0])
     assert AV(r, a, (1.0, 0.3)).w > 0
     assert AV(r, a, (1.0, -0.3)).w < 0
     assert AV(r, a, (-1.0, 2.0)).w > 0  # side is the sign of y, wherever x is
@@ -208,7 +210,7 @@ def test_dead_ahead_turns_toward_waypoint_side(dist_r):
 def test_nothing_in_window_means_no_demand():
     a = np.radians(np.linspace(-90, 90, 361))
     scans = [
-        np.full(361, CFG.window * 1.001),
+        np.full(361, AV.window * 1.001),
         np.full(361, np.nan),
         np.full(361, np.inf),
         np.zeros(361),
@@ -225,10 +227,10 @@ def test_nothing_in_window_means_no_demand():
 
 
 def test_window_edge_is_inclusive_and_follows_config():
-    r, a = np.array([CFG.window]), np.array([math.radians(75)])
+    r, a = np.array([AV.window]), np.array([math.radians(75)])
     assert AV(r, a, (1, 0)).active
     assert not AV(r * (1 + 1e-9), a, (1, 0)).active
-    big = Avoider(FuzzyConfig(robot_radius=0.4, window_factor=1.5))
+    big = Avoider(FuzzyConfig(window_factor=1.5), RobotGeometry(radius=0.4))
     assert big(np.array([0.59]), np.array([0.0]), (1, 0)).active
     assert not big(np.array([0.61]), np.array([0.0]), (1, 0)).active
 
@@ -261,7 +263,6 @@ def test_nearest_and_rule_order():
 @pytest.mark.parametrize(
     "kwargs",
     [
-        {"robot_radius": 0.0},
         {"v_max": -1.0},
         {"w_max": float("nan")},
         {"window_factor": float("inf")},
@@ -276,6 +277,12 @@ def test_nearest_and_rule_order():
 def test_bad_config_is_a_value_error(kwargs):
     with pytest.raises(ValueError):
         Avoider(FuzzyConfig(**kwargs))
+
+
+def test_a_robot_without_a_radius_is_refused():
+    # R is the robot's geometry now (navd.robot), checked where it is built
+    with pytest.raises(ValueError, match="radius"):
+        Avoider(CFG, RobotGeometry(radius=0.0))
 
 
 def test_output_set_outside_universe_is_rejected():
@@ -313,11 +320,11 @@ def _oracle(ranges, angles, waypoint, cfg=CFG):
     """Max-min + centroid built from scikit-fuzzy primitives, one rule at a time."""
     r, a = np.asarray(ranges, float), np.asarray(angles, float)
     with np.errstate(invalid="ignore"):
-        keep = np.isfinite(r) & np.isfinite(a) & (r > 0) & (r <= cfg.window) & (np.abs(a) <= math.pi / 2)
+        keep = np.isfinite(r) & np.isfinite(a) & (r > 0) & (r <= cfg.window_factor * R) & (np.abs(a) <= math.pi / 2)
     r, a = r[keep], a[keep]
     if r.size == 0:
         return None
-    mu_d = {s: fuzz.trapmf(r, np.array(_set("dist", s)) * cfg.window) for s in DISTANCE_SETS}
+    mu_d = {s: fuzz.trapmf(r, np.array(_set("dist", s)) * cfg.window_factor * R) for s in DISTANCE_SETS}
     mu_a = {s: fuzz.trapmf(a, np.array(_set("angle", s))) for s in ANGLE_SETS}
     side = 1 if waypoint[1] > 0 else -1 if waypoint[1] < 0 else (1 if cfg.ahead_side == "left" else -1)
     u_v = np.linspace(0, cfg.v_max, 4001)
@@ -362,7 +369,7 @@ def test_matches_skfuzzy_on_random_scans(seed):
     r = rng.uniform(0.02, 1.0, n)
     r[rng.random(n) < 0.05] = np.nan
     wp = (float(rng.uniform(-3, 3)), float(rng.choice([-1, 1]) * rng.uniform(0.01, 3)))
-    assert _check_against_oracle(r, a, wp) == bool(np.any((r <= CFG.window) & (r > 0)))
+    assert _check_against_oracle(r, a, wp) == bool(np.any((r <= AV.window) & (r > 0)))
 
 
 def _carmen_scans(name: str, limit: int):
@@ -389,7 +396,7 @@ def test_real_sick_scans_match_skfuzzy_and_stay_in_bounds():
         wp = (2.0, 0.5 if i % 2 else -0.5)
         res = AV(r, a, wp)
         assert 0 <= res.v <= CFG.v_max and -CFG.w_max <= res.w <= CFG.w_max
-        assert res.active == bool(np.any(r <= CFG.window))
+        assert res.active == bool(np.any(r <= AV.window))
         if res.active:
             active += 1
             if active <= 40:  # the oracle is slow; a sample suffices

@@ -15,6 +15,7 @@ from hypothesis import strategies as st
 from navd import localiser
 from navd.grid import load_map_yaml
 from navd.localiser import Estimate, Localiser, LocaliserConfig, LocaliserError, compose, inverse
+from navd.robot import RobotGeometry
 from services.sim.world import LaserSpec, OdomNoise, Pose, RobotSpec, World
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -198,7 +199,7 @@ def test_thin_walls_do_not_alias(office):
 
 def test_likelihood_peaks_at_the_true_pose_with_a_laser_offset(office):
     off = 0.2
-    loc = Localiser(office.occupied(), office.resolution, office.origin, LocaliserConfig(laser_offset=off))
+    loc = Localiser(office.occupied(), office.resolution, office.origin, geometry=RobotGeometry(laser_offset=off))
     w = World(office.occupied(), office.resolution, office.origin, seed=2)
     w.add_robot("r", Pose(7.6, 5.1, 2.3), spec=RobotSpec(laser_offset=off))
     ranges, angles = w.scan("r"), w.laser_angles("r")
@@ -456,7 +457,6 @@ def test_no_usable_return_skips_the_measurement():
     dict(sigma_hit=float("nan")), dict(z_hit=-0.1), dict(z_rand=0.0), dict(alpha1=-0.1),
     dict(alpha4=float("inf")), dict(update_min_d=-1.0), dict(update_min_a="x"), dict(resample_neff=1.5),
     dict(init_std_xy=-0.1), dict(power=0.0), dict(seed=-1), dict(seed=1.0), dict(enabled="yes"),
-    dict(laser_offset=float("nan")),
 ])
 def test_bad_config_is_refused(kw):
     with pytest.raises(LocaliserError):

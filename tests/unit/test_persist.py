@@ -19,6 +19,7 @@ from navd.nodes.navigator_node import NavigatorNode
 from navd.nodes.persist_node import StateKeeper
 from navd.nodes.planner_node import PlannerNode
 from navd.planner import PathPlanner
+from navd.robot import RobotGeometry
 
 CFG = MapperConfig(threshold=3.0, ageing=0.5, static_threshold=5.0)
 
@@ -176,7 +177,7 @@ def _prior() -> Grid:
 
 
 def _daemon(prior: Grid, tmp_path, cfg: MapperConfig = CFG):
-    core = PathPlanner(prior, robot_radius=0.15, safety=0.05)
+    core = PathPlanner(prior, geometry=RobotGeometry(radius=0.15, safety=0.05))
     om = ObjectMapper(prior.shape, prior.resolution, prior.origin, core.cspace.walls.copy(), cfg)
     mn, pn = MapperNode(None, om), PlannerNode(None, core)
     navn = NavigatorNode(None, nav.NavigatorConfig())
