@@ -85,6 +85,12 @@ from typing import Any, Protocol, Union, runtime_checkable
 
 import numpy as np
 from navd import validate as V
+from navd.follower import Waypoints, path_length
+from navd.follower import clamp as _clamp
+from navd.follower import seg_dist as _seg_dist
+from navd.follower import step as _follow
+from navd.follower import tails as _tails
+from navd.follower import wrap as _wrap
 from navd.errors import NavdValueError
 
 __all__ = [
@@ -335,9 +341,6 @@ class ActiveGoal:
     stamp: float
 
 
-Waypoints = tuple[tuple[float, float], ...]
-
-
 @dataclass(frozen=True)
 class NavState:
     state: Phase = Phase.INITIALISE
@@ -466,108 +469,7 @@ def _check_avoid(avoid: Any, effects: tuple[Effect, ...]) -> None:
         raise InvalidEvent(f"avoid.active must be a bool, got {avoid.active!r}", effects)
 
 
-# -- geometry -----------------------------------------------------------------------------------
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def _clamp(x: float, lo: float, hi: float) -> float:
-    return lo if x < lo else hi if x > hi else x
-
-
-def _seg_dist(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
-    dx, dy = bx - ax, by - ay
-    ll = dx * dx + dy * dy
-    t = 0.0 if ll == 0.0 else _clamp(((px - ax) * dx + (py - ay) * dy) / ll, 0.0, 1.0)
-    return math.hypot(px - ax - t * dx, py - ay - t * dy)
-
-
-def path_length(waypoints: Sequence[Sequence[float]], start: Sequence[float] | None = None) -> float:
-    """Length of the polyline (start ->) waypoints[0] -> ... -> waypoints[-1]."""
-    total = 0.0
-    prev = (float(start[0]), float(start[1])) if start is not None else None
-    for wx, wy in waypoints:
-        if prev is not None:
-            total += math.hypot(wx - prev[0], wy - prev[1])
-        prev = (wx, wy)
-    return total
-
-
-def _passed(px: float, py: float, wps: Waypoints, i: int, cfg: NavigatorConfig) -> bool:
-    ax, ay = wps[i]
-    d_wp = math.hypot(px - ax, py - ay)
-    if d_wp <= cfg.waypoint_tolerance:
-        return True
-    if d_wp > cfg.lookahead:
-        return False
-    bx, by = wps[i + 1]
-    if (px - ax) * (bx - ax) + (py - ay) * (by - ay) <= 0.0:
-        return False        # not yet beyond the waypoint along the next leg
-    d_out = _seg_dist(px, py, ax, ay, bx, by)
-    d_in = _seg_dist(px, py, *wps[i - 1], ax, ay) if i > 0 else d_wp
-    return d_out < d_in
-
-
-def _tails(wps: Waypoints) -> tuple[float, ...]:
-    """tails[j]: path length from wps[j] to the last waypoint."""
-    out = [0.0] * len(wps)
-    for j in range(len(wps) - 2, -1, -1):
-        out[j] = out[j + 1] + math.hypot(wps[j + 1][0] - wps[j][0], wps[j + 1][1] - wps[j][1])
-    return tuple(out)
-
-
-def _follow(pose: tuple[float, float, float], wps: Waypoints, idx: int, cfg: NavigatorConfig,
-            tails: tuple[float, ...]) -> tuple[float, float, int, float]:
-    """(v, w, new index, distance remaining along the path); inputs already validated."""
-    px, py, th = pose
-    k = len(wps)
-    idx = min(max(idx, 0), k - 1)
-    while idx < k - 1 and _passed(px, py, wps, idx, cfg):
-        idx += 1
-
-    tx, ty = wps[idx]
-    remaining = math.hypot(tx - px, ty - py) + tails[idx]
-
-    # The look-ahead walk starts from the robot's foot on the leg it drives (or the robot itself
-    # for the first waypoint, which has no leg in), so a lateral error is steered back out.
-    if idx > 0:
-        ax, ay = wps[idx - 1]
-        dx, dy = tx - ax, ty - ay
-        ll = dx * dx + dy * dy
-        t = 0.0 if ll == 0.0 else _clamp(((px - ax) * dx + (py - ay) * dy) / ll, 0.0, 1.0)
-        cx, cy = ax + t * dx, ay + t * dy
-    else:
-        cx, cy = px, py
-    left = cfg.lookahead
-    j = idx
-    while True:
-        nx, ny = wps[j]
-        seg = math.hypot(nx - cx, ny - cy)
-        if seg >= left:
-            gx, gy = cx + (nx - cx) * left / seg, cy + (ny - cy) * left / seg
-            break
-        left -= seg
-        cx, cy = nx, ny
-        j += 1
-        if j == k:
-            gx, gy = nx, ny
-            break
-
-    d = math.hypot(gx - px, gy - py)
-    if d < 1e-6:
-        return 0.0, 0.0, idx, remaining
-    alpha = _wrap(math.atan2(gy - py, gx - px) - th)
-    if abs(alpha) > cfg.rotate_in_place_angle:
-        return 0.0, math.copysign(cfg.max_turn_rate, alpha), idx, remaining
-    v = cfg.cruise_speed * min(1.0, remaining / cfg.approach_distance)
-    v = max(v, cfg.min_speed)
-    kappa = 2.0 * math.sin(alpha) / d
-    if abs(kappa) * v > cfg.max_turn_rate:
-        v = cfg.max_turn_rate / abs(kappa)
-    w = _clamp(v * kappa, -cfg.max_turn_rate, cfg.max_turn_rate)
-    return v, w, idx, remaining
+# -- path following: navd.follower ---------------------------------------------------------------
 
 
 def follow(pose: Sequence[float], waypoints: Any, wp_index: int,

@@ -17,9 +17,8 @@ beside doorways, and at every mapped wall of an empty-map exploration). Everythi
 
 Endpoints are snapped to walls within one cell, as hits land on either side of a wall's edge.
 
-`recentre` re-expresses a scan taken by a laser mounted `offset` metres ahead of the robot's
-centre as ranges and angles about the centre, which is what the avoider's 2R window and the guard's
-swept disc are measured from.
+The laser's own geometry (its pose, re-centring a scan on the robot, hits off the grid) lives in
+:mod:`navd.laser`; ``laser_pose``, ``hits_outside`` and ``recentre`` are re-exported here.
 """
 from __future__ import annotations
 
@@ -28,6 +27,8 @@ import math
 import numpy as np
 from numba import njit
 from scipy import ndimage
+
+from navd.laser import hits_outside, laser_pose, recentre  # noqa: F401 - re-exported
 
 
 @njit(cache=True, nogil=True)
@@ -43,41 +44,6 @@ def _expected(mask, cover, res, ox, oy, px, py, pth, r, a, keep, out):
         iy = int(math.floor((py + ri * math.sin(t) - oy) / res))
         if 0 <= ix < w and 0 <= iy < h:
             out[i] = mask[iy, ix] or cover[iy, ix] > 0
-
-
-def laser_pose(pose: tuple[float, float, float], offset: float) -> tuple[float, float, float]:
-    """The laser's pose in the map frame, for a laser `offset` m ahead of the robot's centre."""
-    return (pose[0] + offset * math.cos(pose[2]), pose[1] + offset * math.sin(pose[2]), pose[2])
-
-
-def hits_outside(pose: tuple[float, float, float], ranges: np.ndarray, angles: np.ndarray, range_max: float,
-                 origin: tuple[float, float], resolution: float,
-                 shape: tuple[int, int]) -> tuple[float, float, float, float] | None:
-    """Bounding box (xmin, ymin, xmax, ymax) of the laser hits that fall off the grid, or None."""
-    r = np.asarray(ranges, dtype=np.float64)
-    a = np.asarray(angles, dtype=np.float64) + pose[2]
-    ok = np.isfinite(r) & (r > 0) & (r < range_max)
-    if not ok.any():
-        return None
-    x = pose[0] + r[ok] * np.cos(a[ok])
-    y = pose[1] + r[ok] * np.sin(a[ok])
-    x0, y0 = origin
-    x1, y1 = x0 + shape[1] * resolution, y0 + shape[0] * resolution
-    out = (x < x0) | (x >= x1) | (y < y0) | (y >= y1)
-    if not out.any():
-        return None
-    return (float(x[out].min()), float(y[out].min()), float(x[out].max()), float(y[out].max()))
-
-
-def recentre(ranges: np.ndarray, angles: np.ndarray, offset: float) -> tuple[np.ndarray, np.ndarray]:
-    """Ranges and angles about the robot's centre for a laser `offset` m ahead of it."""
-    r = np.asarray(ranges, dtype=np.float64)
-    a = np.asarray(angles, dtype=np.float64)
-    if offset == 0.0:
-        return r, a
-    x = r * np.cos(a) + offset
-    y = r * np.sin(a)
-    return np.where(np.isfinite(r), np.hypot(x, y), r), np.where(np.isfinite(r), np.arctan2(y, x), a)
 
 
 class KnownWalls:

@@ -18,7 +18,7 @@ from navd.clock import SourceClock
 from navd.mapper import ObjectMapper
 from navd.robot import PIONEER, RobotGeometry
 from navd.nodes.common import AngleCache, LockstepBarrier
-from navd.scanfilter import hits_outside, laser_pose
+from navd.laser import hits_outside, laser_pose
 
 log = logging.getLogger("navd.mapper")
 

@@ -1,0 +1,54 @@
+"""Laser geometry: where the laser is, and a scan about the robot's centre.
+
+Theory of operation
+-------------------
+The laser sits ``offset`` metres ahead of the robot's centre on its axis
+(``RobotGeometry.laser_offset``; 0.16 m on the paper's Pioneer at 0.2 m/s). A scan is ranges at
+angles counter-clockwise from straight ahead, in the laser's frame. :func:`laser_pose` is where
+rays start in the map frame (the mapper casts from there); :func:`recentre` re-expresses a scan
+as ranges and angles about the robot's centre, which is what the avoider's 2R window, the guard's
+swept disc and the trajectory controller measure from (a no-return stays a no-return);
+:func:`hits_outside` bounds the hits that land beyond the grid, so the planner can grow the map.
+Pure: numpy only, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def laser_pose(pose: tuple[float, float, float], offset: float) -> tuple[float, float, float]:
+    """The laser's pose in the map frame, for a laser `offset` m ahead of the robot's centre."""
+    return (pose[0] + offset * math.cos(pose[2]), pose[1] + offset * math.sin(pose[2]), pose[2])
+
+
+def hits_outside(pose: tuple[float, float, float], ranges: np.ndarray, angles: np.ndarray, range_max: float,
+                 origin: tuple[float, float], resolution: float,
+                 shape: tuple[int, int]) -> tuple[float, float, float, float] | None:
+    """Bounding box (xmin, ymin, xmax, ymax) of the laser hits that fall off the grid, or None."""
+    r = np.asarray(ranges, dtype=np.float64)
+    a = np.asarray(angles, dtype=np.float64) + pose[2]
+    ok = np.isfinite(r) & (r > 0) & (r < range_max)
+    if not ok.any():
+        return None
+    x = pose[0] + r[ok] * np.cos(a[ok])
+    y = pose[1] + r[ok] * np.sin(a[ok])
+    x0, y0 = origin
+    x1, y1 = x0 + shape[1] * resolution, y0 + shape[0] * resolution
+    out = (x < x0) | (x >= x1) | (y < y0) | (y >= y1)
+    if not out.any():
+        return None
+    return (float(x[out].min()), float(y[out].min()), float(x[out].max()), float(y[out].max()))
+
+
+def recentre(ranges: np.ndarray, angles: np.ndarray, offset: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ranges and angles about the robot's centre for a laser `offset` m ahead of it."""
+    r = np.asarray(ranges, dtype=np.float64)
+    a = np.asarray(angles, dtype=np.float64)
+    if offset == 0.0:
+        return r, a
+    x = r * np.cos(a) + offset
+    y = r * np.sin(a)
+    return np.where(np.isfinite(r), np.hypot(x, y), r), np.where(np.isfinite(r), np.arctan2(y, x), a)
