@@ -84,17 +84,25 @@ from dataclasses import dataclass, fields
 from typing import Any, Protocol, Union, runtime_checkable
 
 import numpy as np
+from navd import validate as V
+from navd.follower import Waypoints, path_length
+from navd.follower import clamp as _clamp
+from navd.follower import seg_dist as _seg_dist
+from navd.follower import step as _follow
+from navd.follower import tails as _tails
+from navd.follower import wrap as _wrap
+from navd.errors import NavdValueError
 
 __all__ = [
-    "State", "OutcomeKind", "Outcome", "NavigatorConfig", "Goal", "NavState", "AvoidInput",
-    "MapReady", "GoalReceived", "Cancel", "Estop", "PlanReady", "PlanFailed", "Tick", "Fault",
+    "Phase", "OutcomeKind", "Outcome", "NavigatorConfig", "ActiveGoal", "NavState", "AvoidInput",
+    "MapReady", "GoalReceived", "CancelReceived", "EstopReceived", "PlanReady", "PlanFailed", "Tick", "Fault",
     "FaultCleared", "Event", "Command", "RequestPlan", "Finished", "Effect", "NavigatorError",
     "InvalidEvent", "ZERO", "initial_state", "step", "follow", "eta", "summary", "target",
     "is_active", "path_length",
 ]
 
 
-class NavigatorError(ValueError):
+class NavigatorError(NavdValueError):
     """Bad configuration or arguments given to the navigator."""
 
 
@@ -106,7 +114,7 @@ class InvalidEvent(NavigatorError):
         self.effects = effects
 
 
-class State(enum.Enum):
+class Phase(enum.Enum):
     INITIALISE = "initialise"
     PREPARE_MAP = "prepare_map"
     PLAN_PATH = "plan_path"
@@ -133,13 +141,11 @@ class Outcome:
 
 
 def _positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise NavigatorError(f"NavigatorConfig.{name} must be a positive finite number, got {value!r}")
+    V.positive(f"NavigatorConfig.{name}", value, NavigatorError)
 
 
 def _non_negative(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-        raise NavigatorError(f"NavigatorConfig.{name} must be a finite number >= 0, got {value!r}")
+    V.non_negative(f"NavigatorConfig.{name}", value, NavigatorError)
 
 
 RECOVERIES = ("clear", "rotate", "backoff", "wait")
@@ -251,13 +257,13 @@ class GoalReceived:
 
 
 @dataclass(frozen=True)
-class Cancel:
+class CancelReceived:
     stamp: float
     goal_id: str | None = None
 
 
 @dataclass(frozen=True)
-class Estop:
+class EstopReceived:
     stamp: float
     engaged: bool
 
@@ -297,7 +303,7 @@ class FaultCleared:
     stamp: float
 
 
-Event = Union[MapReady, GoalReceived, Cancel, Estop, PlanReady, PlanFailed, Tick, Fault, FaultCleared]
+Event = Union[MapReady, GoalReceived, CancelReceived, EstopReceived, PlanReady, PlanFailed, Tick, Fault, FaultCleared]
 
 
 # -- effects ------------------------------------------------------------------------------------
@@ -331,7 +337,7 @@ ZERO = Command(0.0, 0.0)
 
 
 @dataclass(frozen=True)
-class Goal:
+class ActiveGoal:
     goal_id: str
     x: float
     y: float
@@ -340,13 +346,10 @@ class Goal:
     stamp: float
 
 
-Waypoints = tuple[tuple[float, float], ...]
-
-
 @dataclass(frozen=True)
 class NavState:
-    state: State = State.INITIALISE
-    goal: Goal | None = None
+    state: Phase = Phase.INITIALISE
+    goal: ActiveGoal | None = None
     map_ready: bool = False
     waypoints: Waypoints = ()         # the path being followed, ending on the exact goal
     tails: tuple[float, ...] = ()     # path length from waypoints[j] to the end
@@ -396,9 +399,9 @@ def _evolve(s: NavState, **changes: Any) -> NavState:
     return new
 
 
-_ACTIVE = frozenset({State.PREPARE_MAP, State.PLAN_PATH, State.FOLLOW_PATH, State.AVOID_OBSTACLES,
-                     State.RECOVERY})
-_DRIVING = frozenset({State.PLAN_PATH, State.FOLLOW_PATH, State.AVOID_OBSTACLES, State.RECOVERY})
+_ACTIVE = frozenset({Phase.PREPARE_MAP, Phase.PLAN_PATH, Phase.FOLLOW_PATH, Phase.AVOID_OBSTACLES,
+                     Phase.RECOVERY})
+_DRIVING = frozenset({Phase.PLAN_PATH, Phase.FOLLOW_PATH, Phase.AVOID_OBSTACLES, Phase.RECOVERY})
 _TRAIL_STEP = 0.05      # m between trail points
 _TRAIL_LEN = 60         # points kept (3 m of driven path)
 
@@ -473,108 +476,7 @@ def _check_avoid(avoid: Any, effects: tuple[Effect, ...]) -> None:
         raise InvalidEvent(f"avoid.active must be a bool, got {avoid.active!r}", effects)
 
 
-# -- geometry -----------------------------------------------------------------------------------
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def _clamp(x: float, lo: float, hi: float) -> float:
-    return lo if x < lo else hi if x > hi else x
-
-
-def _seg_dist(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
-    dx, dy = bx - ax, by - ay
-    ll = dx * dx + dy * dy
-    t = 0.0 if ll == 0.0 else _clamp(((px - ax) * dx + (py - ay) * dy) / ll, 0.0, 1.0)
-    return math.hypot(px - ax - t * dx, py - ay - t * dy)
-
-
-def path_length(waypoints: Sequence[Sequence[float]], start: Sequence[float] | None = None) -> float:
-    """Length of the polyline (start ->) waypoints[0] -> ... -> waypoints[-1]."""
-    total = 0.0
-    prev = (float(start[0]), float(start[1])) if start is not None else None
-    for wx, wy in waypoints:
-        if prev is not None:
-            total += math.hypot(wx - prev[0], wy - prev[1])
-        prev = (wx, wy)
-    return total
-
-
-def _passed(px: float, py: float, wps: Waypoints, i: int, cfg: NavigatorConfig) -> bool:
-    ax, ay = wps[i]
-    d_wp = math.hypot(px - ax, py - ay)
-    if d_wp <= cfg.waypoint_tolerance:
-        return True
-    if d_wp > cfg.lookahead:
-        return False
-    bx, by = wps[i + 1]
-    if (px - ax) * (bx - ax) + (py - ay) * (by - ay) <= 0.0:
-        return False        # not yet beyond the waypoint along the next leg
-    d_out = _seg_dist(px, py, ax, ay, bx, by)
-    d_in = _seg_dist(px, py, *wps[i - 1], ax, ay) if i > 0 else d_wp
-    return d_out < d_in
-
-
-def _tails(wps: Waypoints) -> tuple[float, ...]:
-    """tails[j]: path length from wps[j] to the last waypoint."""
-    out = [0.0] * len(wps)
-    for j in range(len(wps) - 2, -1, -1):
-        out[j] = out[j + 1] + math.hypot(wps[j + 1][0] - wps[j][0], wps[j + 1][1] - wps[j][1])
-    return tuple(out)
-
-
-def _follow(pose: tuple[float, float, float], wps: Waypoints, idx: int, cfg: NavigatorConfig,
-            tails: tuple[float, ...]) -> tuple[float, float, int, float]:
-    """(v, w, new index, distance remaining along the path); inputs already validated."""
-    px, py, th = pose
-    k = len(wps)
-    idx = min(max(idx, 0), k - 1)
-    while idx < k - 1 and _passed(px, py, wps, idx, cfg):
-        idx += 1
-
-    tx, ty = wps[idx]
-    remaining = math.hypot(tx - px, ty - py) + tails[idx]
-
-    # The look-ahead walk starts from the robot's foot on the leg it drives (or the robot itself
-    # for the first waypoint, which has no leg in), so a lateral error is steered back out.
-    if idx > 0:
-        ax, ay = wps[idx - 1]
-        dx, dy = tx - ax, ty - ay
-        ll = dx * dx + dy * dy
-        t = 0.0 if ll == 0.0 else _clamp(((px - ax) * dx + (py - ay) * dy) / ll, 0.0, 1.0)
-        cx, cy = ax + t * dx, ay + t * dy
-    else:
-        cx, cy = px, py
-    left = cfg.lookahead
-    j = idx
-    while True:
-        nx, ny = wps[j]
-        seg = math.hypot(nx - cx, ny - cy)
-        if seg >= left:
-            gx, gy = cx + (nx - cx) * left / seg, cy + (ny - cy) * left / seg
-            break
-        left -= seg
-        cx, cy = nx, ny
-        j += 1
-        if j == k:
-            gx, gy = nx, ny
-            break
-
-    d = math.hypot(gx - px, gy - py)
-    if d < 1e-6:
-        return 0.0, 0.0, idx, remaining
-    alpha = _wrap(math.atan2(gy - py, gx - px) - th)
-    if abs(alpha) > cfg.rotate_in_place_angle:
-        return 0.0, math.copysign(cfg.max_turn_rate, alpha), idx, remaining
-    v = cfg.cruise_speed * min(1.0, remaining / cfg.approach_distance)
-    v = max(v, cfg.min_speed)
-    kappa = 2.0 * math.sin(alpha) / d
-    if abs(kappa) * v > cfg.max_turn_rate:
-        v = cfg.max_turn_rate / abs(kappa)
-    w = _clamp(v * kappa, -cfg.max_turn_rate, cfg.max_turn_rate)
-    return v, w, idx, remaining
+# -- path following: navd.follower ---------------------------------------------------------------
 
 
 def follow(pose: Sequence[float], waypoints: Any, wp_index: int,
@@ -603,7 +505,7 @@ def _finish(s: NavState, now: float, kind: OutcomeKind,
             reason: str | None) -> tuple[NavState, tuple[Effect, ...]]:
     assert s.goal is not None
     outcome = Outcome(kind, reason)
-    s2 = _evolve(s, state=State.STOP, outcome=outcome, finished_at=now, plan_reason=None,
+    s2 = _evolve(s, state=Phase.STOP, outcome=outcome, finished_at=now, plan_reason=None,
                  plan_requested_at=None, plan_attempts=0, settle_count=0, aligning=False,
                  recovery=None, recovery_ref=None, recovery_since=None, enter_count=0, swerving=False,
                  distance_remaining=0.0 if kind is OutcomeKind.REACHED else s.distance_remaining)
@@ -635,7 +537,7 @@ def _rehold(old: NavState, new: NavState, now: float) -> NavState:
                       deadline=None if new.deadline is None else new.deadline + pause,
                       deadline_cap=None if new.deadline_cap is None else new.deadline_cap + pause)
         if is_active(new) and new.state in _DRIVING:
-            new = _evolve(new, state=State.PREPARE_MAP, plan_reason="resume", plan_requested_at=None,
+            new = _evolve(new, state=Phase.PREPARE_MAP, plan_reason="resume", plan_requested_at=None,
                           plan_attempts=0, settle_count=0, aligning=False, progress_ref=None,
                           recovery=None, recovery_ref=None, recovery_since=None, enter_count=0, swerving=False)
     return new
@@ -646,7 +548,7 @@ def _budget(length: float, cfg: NavigatorConfig) -> float:
 
 
 def _on_map_ready(s: NavState, ev: MapReady, now: float, cfg: NavigatorConfig):
-    state = State.STOP if s.state is State.INITIALISE else s.state
+    state = Phase.STOP if s.state is Phase.INITIALISE else s.state
     return _evolve(s, map_ready=True, state=state, last_stamp=now), ()
 
 
@@ -660,7 +562,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
         tol = _num("GoalReceived.tolerance", ev.tolerance)
         if tol <= 0:
             raise InvalidEvent(f"GoalReceived.tolerance must be > 0 m, got {tol}")
-    goal = Goal(gid, x, y, theta, tol, now)
+    goal = ActiveGoal(gid, x, y, theta, tol, now)
     effects: tuple[Effect, ...] = ()
     if is_active(s):
         g = s.goal
@@ -668,7 +570,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
         if (g.goal_id, g.x, g.y, g.theta, g.tolerance) == (gid, x, y, theta, tol):
             return None     # the same goal sent again: keep going
         s, effects = _finish(s, now, OutcomeKind.CANCELLED, "preempted")
-    s2 = _evolve(s, state=State.PREPARE_MAP, goal=goal, waypoints=(), tails=(), wp_index=0,
+    s2 = _evolve(s, state=Phase.PREPARE_MAP, goal=goal, waypoints=(), tails=(), wp_index=0,
                  path_cost=None, started=now, deadline=None, deadline_cap=None, replans=0,
                  avoidance_episodes=0, outcome=None, finished_at=None, settle_count=0, aligning=False,
                  distance_remaining=None, plan_reason="goal", plan_requested_at=None,
@@ -677,9 +579,9 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
     return s2, effects
 
 
-def _on_cancel(s: NavState, ev: Cancel, now: float, cfg: NavigatorConfig):
+def _on_cancel(s: NavState, ev: CancelReceived, now: float, cfg: NavigatorConfig):
     if ev.goal_id is not None and not isinstance(ev.goal_id, str):
-        raise InvalidEvent(f"Cancel.goal_id must be a string or None, got {ev.goal_id!r}")
+        raise InvalidEvent(f"CancelReceived.goal_id must be a string or None, got {ev.goal_id!r}")
     if not is_active(s):
         return None
     assert s.goal is not None
@@ -688,9 +590,9 @@ def _on_cancel(s: NavState, ev: Cancel, now: float, cfg: NavigatorConfig):
     return _finish(_evolve(s, last_stamp=now), now, OutcomeKind.CANCELLED, "cancelled")
 
 
-def _on_estop(s: NavState, ev: Estop, now: float, cfg: NavigatorConfig):
+def _on_estop(s: NavState, ev: EstopReceived, now: float, cfg: NavigatorConfig):
     if not isinstance(ev.engaged, (bool, np.bool_)):
-        raise InvalidEvent(f"Estop.engaged must be a bool, got {ev.engaged!r}")
+        raise InvalidEvent(f"EstopReceived.engaged must be a bool, got {ev.engaged!r}")
     engaged = bool(ev.engaged)
     s2 = _rehold(s, _evolve(s, estopped=engaged, last_stamp=now), now)
     return s2, ((ZERO,) if engaged else ())
@@ -718,7 +620,7 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
     g = s.goal
     if not is_active(s) or g is None or gid != g.goal_id or ev.stamp < g.stamp or _held(s):
         return None     # another goal's, a previous incarnation's, or void until the hold ends
-    if s.state is State.PREPARE_MAP and not s.map_ready:
+    if s.state is Phase.PREPARE_MAP and not s.map_ready:
         return None
     lx, ly = wps[-1]
     if math.hypot(lx - g.x, ly - g.y) <= max(g.tolerance, cfg.waypoint_tolerance):
@@ -742,14 +644,14 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
     else:
         cap = s.deadline_cap
         deadline = min(cap, max(s.deadline, now + budget))
-    state = State.AVOID_OBSTACLES if s.state is State.AVOID_OBSTACLES else State.FOLLOW_PATH
+    state = Phase.AVOID_OBSTACLES if s.state is Phase.AVOID_OBSTACLES else Phase.FOLLOW_PATH
     # A plan the navigator asked for after a recovery (or the first one) restarts the progress
     # window; one the planner sends on its own (blocked, cheaper) does not, or a planner that keeps
     # re-routing a robot which never moves would hide it from the progress check.
     restart = first or s.plan_reason in ("clear", "recovery", "resume", "goal")
     s2 = _evolve(s, state=state, waypoints=wps, tails=_tails(wps), wp_index=0, path_cost=cost,
                  deadline=deadline, deadline_cap=cap, replans=replans, aligning=False,
-                 settle_count=s.settle_count if state is State.AVOID_OBSTACLES else 0,
+                 settle_count=s.settle_count if state is Phase.AVOID_OBSTACLES else 0,
                  distance_remaining=path_length(wps, s.last_pose), plan_reason=None,
                  plan_requested_at=None, plan_attempts=0, recovery=None, recovery_ref=None,
                  recovery_since=None, enter_count=0, swerving=False,
@@ -772,7 +674,7 @@ def _on_plan_failed(s: NavState, ev: PlanFailed, now: float, cfg: NavigatorConfi
 def _request(s: NavState, pose: tuple[float, float, float], now: float,
              reason: str, attempts: int) -> tuple[NavState, tuple[Effect, ...]]:
     assert s.goal is not None
-    s2 = _evolve(s, state=State.PLAN_PATH, plan_reason=reason, plan_requested_at=now,
+    s2 = _evolve(s, state=Phase.PLAN_PATH, plan_reason=reason, plan_requested_at=now,
                  plan_attempts=attempts, settle_count=0)
     return s2, (ZERO, RequestPlan(s.goal.goal_id, pose, (s.goal.x, s.goal.y), reason))
 
@@ -791,7 +693,7 @@ def _at_goal(s: NavState, pose: tuple[float, float, float], now: float,
         return _finish(s, now, OutcomeKind.REACHED, None)
     # Turning on the spot needs no avoidance for a disc robot, so the avoider is not consulted.
     rate = max(cfg.min_align_rate, min(cfg.max_turn_rate, cfg.align_gain * abs(err)))
-    s2 = _evolve(s, state=State.FOLLOW_PATH, aligning=True, settle_count=0, distance_remaining=0.0,
+    s2 = _evolve(s, state=Phase.FOLLOW_PATH, aligning=True, settle_count=0, distance_remaining=0.0,
                  wp_index=len(s.waypoints) - 1)
     return s2, (Command(0.0, math.copysign(rate, err)),)
 
@@ -804,14 +706,14 @@ def _avoid_command(avoid: AvoidInput, cfg: NavigatorConfig) -> Command:
 def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
              pose: tuple[float, float, float]):
     avoid = ev.avoid
-    if _held(s) or s.state in (State.INITIALISE, State.STOP):
+    if _held(s) or s.state in (Phase.INITIALISE, Phase.STOP):
         return s, (ZERO,)
     assert s.goal is not None
-    if s.state is State.PREPARE_MAP:
+    if s.state is Phase.PREPARE_MAP:
         if not s.map_ready:
             return s, (ZERO,)
         return _request(s, pose, now, s.plan_reason or "goal", 1)
-    if s.state is State.PLAN_PATH:
+    if s.state is Phase.PLAN_PATH:
         if s.plan_requested_at is not None and now - s.plan_requested_at > cfg.plan_timeout_s:
             if s.plan_attempts <= cfg.plan_retries:
                 return _request(s, pose, now, s.plan_reason or "goal", s.plan_attempts + 1)
@@ -820,7 +722,7 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
                            f"({s.plan_attempts} requests)")
         return s, (ZERO,)
 
-    if s.state is State.RECOVERY:
+    if s.state is Phase.RECOVERY:
         return _recover(s, pose, now, cfg)
     done = _at_goal(s, pose, now, cfg)
     if done is not None:
@@ -835,17 +737,17 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
     if avoid is not None and avoid.controller != "fuzzy":
         # A trajectory controller (navd.dwa) follows the path and avoids in one: its answer is the
         # command. Without one yet (it has not seen this path), the pure-pursuit follower drives.
-        if s.state is State.AVOID_OBSTACLES:
-            s = _evolve(s, state=State.FOLLOW_PATH, settle_count=0)
+        if s.state is Phase.AVOID_OBSTACLES:
+            s = _evolve(s, state=Phase.FOLLOW_PATH, settle_count=0)
         if active:
             s = _controller_episode(s, avoid, v_f, w_f, cfg)
             return s, (_avoid_command(avoid, cfg),)
         return s, (Command(v_f, w_f),)
 
-    if s.state is State.FOLLOW_PATH:
+    if s.state is Phase.FOLLOW_PATH:
         disagree = active and (abs(avoid.w - w_f) > cfg.avoid_enter_dw or avoid.v < v_f - cfg.avoid_enter_dv)
         if disagree and s.enter_count + 1 >= cfg.avoid_enter_scans:
-            s = _evolve(s, state=State.AVOID_OBSTACLES, settle_count=0, enter_count=0,
+            s = _evolve(s, state=Phase.AVOID_OBSTACLES, settle_count=0, enter_count=0,
                         avoidance_episodes=s.avoidance_episodes + 1)
             return s, (_avoid_command(avoid, cfg),)
         s = _evolve(s, enter_count=s.enter_count + 1 if disagree else 0)
@@ -905,7 +807,7 @@ def _leave_avoidance(s: NavState, pose: tuple[float, float, float], now: float, 
     if far and not recent:
         s2, eff = _request(_evolve(s, last_nav_replan=now), pose, now, "avoided", 1)
         return s2, eff
-    return _evolve(s, state=State.FOLLOW_PATH, settle_count=0, enter_count=0), (Command(v_f, w_f),)
+    return _evolve(s, state=Phase.FOLLOW_PATH, settle_count=0, enter_count=0), (Command(v_f, w_f),)
 
 
 # -- progress and recovery ----------------------------------------------------------------------
@@ -944,7 +846,7 @@ def _start_recovery(s: NavState, pose: tuple[float, float, float], now: float,
         return _request(s, pose, now, "recovery", 1)     # nothing driven to back along
     # rotate: (x, y, last theta, angle turned); backoff: (x, y, theta, trail index being backed to)
     start = float(len(s.trail) - 1) if kind == "backoff" else 0.0
-    s = _evolve(s, state=State.RECOVERY, recovery=kind, recovery_since=now,
+    s = _evolve(s, state=Phase.RECOVERY, recovery=kind, recovery_since=now,
                 recovery_ref=(pose[0], pose[1], pose[2], start))
     return _recover(s, pose, now, cfg)
 
@@ -1013,8 +915,8 @@ def _recover(s: NavState, pose: tuple[float, float, float], now: float,
 _HANDLERS = {
     MapReady: _on_map_ready,
     GoalReceived: _on_goal,
-    Cancel: _on_cancel,
-    Estop: _on_estop,
+    CancelReceived: _on_cancel,
+    EstopReceived: _on_estop,
     PlanReady: _on_plan_ready,
     PlanFailed: _on_plan_failed,
     Fault: _on_fault,
@@ -1084,14 +986,14 @@ def _step_tick(s: NavState, ev: Tick, cfg: NavigatorConfig) -> tuple[NavState, t
 
 def target(s: NavState) -> tuple[float, float] | None:
     """The waypoint being driven to (for the avoider's ZE rule and for monitoring)."""
-    if s.state not in (State.FOLLOW_PATH, State.AVOID_OBSTACLES, State.RECOVERY) or not s.waypoints:
+    if s.state not in (Phase.FOLLOW_PATH, Phase.AVOID_OBSTACLES, Phase.RECOVERY) or not s.waypoints:
         return None
     return s.waypoints[min(s.wp_index, len(s.waypoints) - 1)]
 
 
 def eta(s: NavState, cfg: NavigatorConfig) -> float | None:
     """Estimated seconds still to go (distance remaining at cruise speed), None when not driving."""
-    if not is_active(s) or s.state is State.PREPARE_MAP or s.distance_remaining is None:
+    if not is_active(s) or s.state is Phase.PREPARE_MAP or s.distance_remaining is None:
         return None
     return s.distance_remaining / cfg.cruise_speed
 

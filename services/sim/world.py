@@ -50,11 +50,16 @@ seed and the sequence of calls.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 from numba import njit
+from navd import validate as V
+from navd.robot import RobotGeometry
+from navd.errors import NavdValueError
 
 __all__ = [
     "WorldError",
@@ -74,7 +79,7 @@ _RELEASE = 1e-3  # m of clearance that ends a contact (> _CONTACT_TOL, hence hys
 _STREAM_WALKERS, _STREAM_PLACE, _STREAM_LASER, _STREAM_ODOM = 1, 2, 3, 4
 
 
-class WorldError(ValueError):
+class WorldError(NavdValueError):
     """Bad input to the world (bad array, unknown robot, non-finite number, ...)."""
 
 
@@ -82,45 +87,18 @@ class PlacementError(WorldError):
     """A body would be placed overlapping a wall or another body."""
 
 
-def _finite(name: str, value: float) -> float:
-    try:
-        f = float(value)
-    except (TypeError, ValueError):
-        raise WorldError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(f):
-        raise WorldError(f"{name} must be finite, got {value!r}")
-    return f
+_finite = functools.partial(V.finite, error=WorldError)
+_positive = functools.partial(V.positive, error=WorldError)
+_non_negative = functools.partial(V.non_negative, error=WorldError)
 
 
-def _positive(name: str, value: float) -> float:
-    f = _finite(name, value)
-    if f <= 0.0:
-        raise WorldError(f"{name} must be > 0, got {value!r}")
-    return f
+@dataclass(frozen=True, kw_only=True)
+class RobotSpec(RobotGeometry):
+    """The simulated body: the robot's geometry (navd.robot.RobotGeometry: radius, laser mounting,
+    motion limits; defaults are the Pioneer 2-DX's, ARIA p2dx parameters), refused as a WorldError.
+    Any RobotGeometry will do for add_robot: the daemon's and the body's are the same value."""
 
-
-def _non_negative(name: str, value: float) -> float:
-    f = _finite(name, value)
-    if f < 0.0:
-        raise WorldError(f"{name} must be >= 0, got {value!r}")
-    return f
-
-
-@dataclass(frozen=True)
-class RobotSpec:
-    """Body and motion limits; defaults are the Pioneer 2-DX's (ARIA p2dx parameters)."""
-
-    radius: float = 0.275
-    v_max: float = 0.75  # m/s
-    w_max: float = math.radians(100.0)  # rad/s
-    a_max: float = 0.3  # m/s^2 (same for speeding up and braking)
-    alpha_max: float = math.radians(100.0)  # rad/s^2
-    laser_offset: float = 0.0  # m ahead of the centre
-
-    def __post_init__(self) -> None:
-        for k in ("radius", "v_max", "w_max", "a_max", "alpha_max"):
-            _positive(f"RobotSpec.{k}", getattr(self, k))
-        _finite("RobotSpec.laser_offset", self.laser_offset)
+    error: ClassVar[type[ValueError]] = WorldError
 
 
 @dataclass(frozen=True)
@@ -388,7 +366,7 @@ class _Robot:
         "ox", "oy", "otheta", "ov", "ow", "collisions", "contact", "angles", "laser_rng", "odom_rng",
     )
 
-    def __init__(self, name: str, pose: Pose, spec: RobotSpec, laser: LaserSpec, noise: OdomNoise,
+    def __init__(self, name: str, pose: Pose, spec: RobotGeometry, laser: LaserSpec, noise: OdomNoise,
                  laser_rng: np.random.Generator, odom_rng: np.random.Generator) -> None:
         self.name, self.spec, self.laser, self.noise = name, spec, laser, noise
         self.x, self.y, self.theta = pose.x, pose.y, _wrap(pose.theta)
@@ -499,13 +477,13 @@ class World:
 
     # ------------------------------------------------------------------ building
 
-    def add_robot(self, name: str, pose: Pose, spec: RobotSpec = RobotSpec(), laser: LaserSpec = LaserSpec(),
+    def add_robot(self, name: str, pose: Pose, spec: RobotGeometry = RobotSpec(), laser: LaserSpec = LaserSpec(),
                   odom_noise: OdomNoise = OdomNoise()) -> None:
         if not isinstance(name, str) or not name:
             raise WorldError(f"robot name must be a non-empty string, got {name!r}")
         if name in self._robots:
             raise WorldError(f"robot {name!r} already exists")
-        for obj, cls in ((pose, Pose), (spec, RobotSpec), (laser, LaserSpec), (odom_noise, OdomNoise)):
+        for obj, cls in ((pose, Pose), (spec, RobotGeometry), (laser, LaserSpec), (odom_noise, OdomNoise)):
             if not isinstance(obj, cls):
                 raise WorldError(f"expected a {cls.__name__}, got {obj!r}")
         x, y, th = (_finite("pose.x", pose.x), _finite("pose.y", pose.y), _finite("pose.theta", pose.theta))
