@@ -27,7 +27,6 @@ import threading
 import time
 
 import numpy as np
-from scipy import ndimage
 
 from navd import config as C
 from navd import cspace, dwa, fuzzy, guard, localiser, mapper, scanfilter, wavefront
@@ -43,7 +42,8 @@ from navd.nodes.persist_node import StateKeeper
 from navd.nodes.planner_node import PlannerNode
 from navd.planner import PathPlanner
 from navd.robot import RobotGeometry
-from navd.scanfilter import KnownWalls
+from navd.scanfilter import KnownWalls, wall_snap
+from navd.local import LocalControl
 
 log = logging.getLogger("navd")
 GIL_SWITCH_S = 0.0005
@@ -116,10 +116,9 @@ class Daemon:
                            hysteresis=cfg.planner.hysteresis, unknown_is_free=cfg.map.unknown_is_free,
                            check_cheaper=cfg.planner.check_cheaper, relax=cfg.relax,
                            narrow_safety=cfg.planner.narrow_safety if cfg.planner.narrow_retry else None)
-        # Hits land on either side of a wall's edge: those within one cell of a prior wall are the wall's,
-        # so the given walls never grow a fringe of learned "objects".
-        wall_hits = ndimage.binary_dilation(core.cspace.walls, structure=np.ones((3, 3), bool))
-        om = mapper.ObjectMapper(prior.shape, prior.resolution, prior.origin, wall_hits, cfg.mapper)
+        # Hits within one cell of a prior wall are the wall's, so the given walls never grow a fringe
+        # of learned "objects" (the same rule as the scan filter's).
+        om = mapper.ObjectMapper(prior.shape, prior.resolution, prior.origin, wall_snap(core.cspace.walls), cfg.mapper)
         pose = T.POSE if cfg.localiser.enabled else T.ODOM
         lockstep = cfg.planner.lockstep
         self.navigator = NavigatorNode(bus, cfg.navigator, cfg.monitor.state_rate_hz, cfg.monitor.scan_timeout_s,
@@ -149,9 +148,9 @@ class Daemon:
         # The navigator starts before the avoider, which hands it each scan's answer in process; the
         # avoider subscribes to scans before the mapper, so a scan wakes the control path first.
         self.nodes = [*self.drivers, *loc_nodes, planner_node, self.navigator,
-                      AvoiderNode(bus, fuzzy.Avoider(cfg.avoider, rb), known, cfg.guard, rb.radius, pose,
-                                  rb.laser_offset, controller=make_controller(cfg, rb), lockstep=lockstep,
-                                  sink=self.navigator.on_avoidance),
+                      AvoiderNode(bus, LocalControl(fuzzy.Avoider(cfg.avoider, rb), rb, guard_cfg=cfg.guard,
+                                                    known_walls=known, controller=make_controller(cfg, rb)),
+                                  pose, lockstep=lockstep, sink=self.navigator.on_avoidance),
                       mapper_node]
 
 

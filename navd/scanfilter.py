@@ -46,13 +46,21 @@ def _expected(mask, cover, res, ox, oy, px, py, pth, r, a, keep, out):
             out[i] = mask[iy, ix] or cover[iy, ix] > 0
 
 
+def wall_snap(walls: np.ndarray) -> np.ndarray:
+    """The cells a reading on a wall may land in: the walls grown by one cell (3 x 3). A return
+    falls on either side of a wall's edge, so a hit there is the wall's: the mapper does not count
+    it as an object (navd.app) and this filter does not let it disturb the avoider."""
+    w = np.asarray(walls, dtype=bool)
+    return ndimage.binary_dilation(w, structure=np.ones((3, 3), bool)) if w.any() else w.copy()
+
+
 class KnownWalls:
     """Prior walls (fixed) and learned objects (``update_objects``), each snapped by one cell."""
 
     def __init__(self, walls: np.ndarray, resolution: float, origin: tuple[float, float], keep_within: float,
                  *, objects: bool = True, offsets: list[tuple[int, int]] | None = None):
         w = np.asarray(walls, dtype=bool)
-        self.mask = np.ascontiguousarray(ndimage.binary_dilation(w, structure=np.ones((3, 3), bool)) if w.any() else w)
+        self.mask = np.ascontiguousarray(wall_snap(w))
         self.resolution = float(resolution)
         self.origin = (float(origin[0]), float(origin[1]))
         self.keep_within = float(keep_within)

@@ -11,64 +11,18 @@ from __future__ import annotations
 import asyncio
 import math
 
-import numpy as np
-
 from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus
-from navd import guard
-from navd.dwa import TrajectoryController
-from navd.fuzzy import Avoider
+from navd.local import LocalAnswer, LocalControl, PathWindow
 from navd.nodes.common import AngleCache, LockstepBarrier
-from navd.scanfilter import KnownWalls, recentre
 
 
-def to_robot_frame(pose: tuple[float, float, float], x: float, y: float) -> tuple[float, float]:
-    dx, dy = x - pose[0], y - pose[1]
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    return (c * dx + s * dy, -s * dx + c * dy)
-
-
-class PathWindow:
-    """The latest path of a goal, and the stretch of it ahead of the robot in the robot frame."""
-
-    def __init__(self, points: np.ndarray, goal_id: str):
-        self.goal_id = goal_id
-        self.points = points
-        seg = np.hypot(*np.diff(points, axis=0).T) if len(points) > 1 else np.zeros(0)
-        self.tail = np.concatenate([np.cumsum(seg[::-1])[::-1], [0.0]])   # length from each point to the end
-        self.index = 0
-        self.message: m.Path | None = None
-
-    @classmethod
-    def from_message(cls, p: m.Path) -> "PathWindow | None":
-        pts = np.asarray(p.points if p.points else p.waypoints, dtype=np.float64).reshape(-1, 2)
-        if p.waypoints:
-            pts = np.vstack([pts, np.asarray(p.waypoints[-1:], dtype=np.float64)])   # end on the goal itself
-        if len(pts) == 0 or not np.isfinite(pts).all():
-            return None
-        w = cls(pts, p.goal_id)
-        w.message = p
-        return w
-
-    def ahead(self, pose: tuple[float, float, float], reach: float) -> tuple[np.ndarray, float]:
-        """(K, 2) path points from the robot's nearest one onward, `reach` m of them, in the robot
-        frame; and the path length left from there (plus the robot's distance to it)."""
-        pts = self.points
-        lo = self.index
-        hi = min(len(pts), lo + 400)          # the robot moves forward along the path; search ahead
-        d = np.hypot(pts[lo:hi, 0] - pose[0], pts[lo:hi, 1] - pose[1])
-        i = lo + int(np.argmin(d))
-        if d.min() > 1.0:                     # far from where we were: search the whole path
-            dd = np.hypot(pts[:, 0] - pose[0], pts[:, 1] - pose[1])
-            i = int(np.argmin(dd))
-        self.index = i
-        end = int(np.searchsorted(-self.tail, -(self.tail[i] - reach), side="right"))
-        seg = pts[i:max(end, i + 1) + 1]
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        dx, dy = seg[:, 0] - pose[0], seg[:, 1] - pose[1]
-        local = np.stack([c * dx + s * dy, -s * dx + c * dy], axis=1)
-        return local, float(self.tail[i] + math.hypot(pts[i, 0] - pose[0], pts[i, 1] - pose[1]))
+def path_window(p: m.Path) -> PathWindow | None:
+    w = PathWindow.from_points(p.points, p.waypoints, p.goal_id)
+    if w is not None:
+        w.source = p
+    return w
 
 
 class _Log:
@@ -83,32 +37,23 @@ class _Log:
 class AvoiderNode:
     name = "avoider"
 
-    def __init__(self, bus: Bus, avoider: Avoider, known_walls: KnownWalls | None = None,
-                 guard_cfg: guard.GuardConfig = guard.GuardConfig(), robot_radius: float = 0.275,
-                 pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0,
-                 controller: TrajectoryController | None = None, lockstep: bool = False,
-                 lockstep_wait_s: float = 1.0, sink=None):
+    def __init__(self, bus: Bus, local: LocalControl, pose_topic: T.Topic[m.Odom] = T.ODOM, *,
+                 lockstep: bool = False, lockstep_wait_s: float = 1.0, sink=None):
         # sink(avoidance, odom): awaited with each scan's answer before it is published (the
         # navigator node, in process: the command then leaves without another bus hop)
         self.sink = sink
         self.pose_topic = pose_topic
         self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
-        self.laser_offset = laser_offset
-        self.guard_cfg = guard_cfg
-        self.robot_radius = robot_radius
         self.bus = bus
-        self.avoider = avoider
-        self.known_walls = known_walls
-        self.controller = controller
+        self.local = local
+        self.known_walls = local.known_walls
+        self.controller = local.controller
         self._path: PathWindow | None = None
         self._map_stamp = -math.inf          # newest map update taken (lockstep pairing)
         self._held_updates: list[m.MapUpdate] = []   # lockstep: updates of a scan not yet due
         self._future: list[m.MapUpdate] = []         # updates of a geometry not yet announced
         self._targets_log, self._paths_log = _Log(), _Log()   # lockstep: messages in arrival order
         self._target: m.Target | None = None
-        if controller is not None:
-            c = controller.cfg
-            self._reach = c.v_max * c.horizon_s + c.lookahead + 2.0 * c.radius + 0.5
 
     def _follow_map(self, geometry, updates, given: list | None = None) -> None:
         """Keep the known-object filter in step with what the mapper reported (see scanfilter)."""
@@ -149,30 +94,10 @@ class AvoiderNode:
             self._take_path(p)
 
     def _take_path(self, p: m.Path | None) -> None:
-        if p is not None and p.status == "ok" and (self._path is None or self._path.message is not p):
-            w = PathWindow.from_message(p)
+        if p is not None and p.status == "ok" and (self._path is None or self._path.source is not p):
+            w = path_window(p)
             if w is not None:
                 self._path = w
-
-    def _trajectory(self, scan: m.Scan, odom: m.Odom | None, target: m.Target | None, ranges: np.ndarray,
-                    angs: np.ndarray, v_limit: float) -> m.Avoidance:
-        """The trajectory controller's command along the current goal's path (inactive without one)."""
-        path = self._path
-        pose = (odom.x, odom.y, odom.theta) if odom is not None else None
-        if pose is None or target is None or path is None or path.goal_id != target.goal_id:
-            return m.Avoidance(stamp=scan.stamp, v=0.0, w=0.0, active=False, nearest=math.inf, v_limit=v_limit,
-                               controller="dwa", ok=False)
-        local, left = path.ahead(pose, self._reach)
-        obstacles = None
-        if self.known_walls is not None:
-            # the map covers what the laser (looking ahead) does not: the sides and behind
-            c = self.controller.cfg
-            obstacles = self.known_walls.points_near(pose, c.radius + max(c.safety, c.slow_clearance) + 0.3,
-                                                     math.radians(85.0))
-        r = self.controller(ranges, angs, local, odom.v, odom.w, goal_dist=left, obstacles=obstacles)
-        return m.Avoidance(stamp=scan.stamp, v=max(0.0, float(r.v)), w=float(r.w), active=True,
-                           nearest=float(r.nearest), v_limit=v_limit, controller="dwa", ok=bool(r.ok),
-                           reason=r.reason)
 
     async def run(self, started: asyncio.Event) -> None:
         scans = self.bus.subscribe(T.SCAN)
@@ -264,27 +189,18 @@ class AvoiderNode:
             self._follow_map(geometry, updates)
         else:
             updates.drain(), geometry.drain()
-        target = self._target if self.lockstep else targets.latest()
+        if self.controller is not None and not self.lockstep:
+            self._take_paths(paths)
+        t = self._target if self.lockstep else targets.latest()
         pose = (odom.x, odom.y, odom.theta) if odom is not None else None
-        ranges, angs = recentre(scan.ranges, angles(scan), self.laser_offset)   # about the robot's centre
-        if self.controller is not None:
-            # The trajectory controller only commands arcs along which the true body can brake to
-            # a stop before any reading: it is its own guard. The straight-corridor guard (wider
-            # than the body, blind to curvature) would stop it in every gap it threads.
-            if not self.lockstep:
-                self._take_paths(paths)
-            return self._trajectory(scan, odom, target, ranges, angs, math.inf)
-        v_limit = guard.limit(ranges, angs, self.robot_radius, self.guard_cfg)   # every reading counts
-        if pose is not None and target is not None:
-            wp = to_robot_frame(pose, target.x, target.y)
-        else:
-            wp = (1.0, 0.0)        # no goal: straight ahead
-        if self.known_walls is not None and pose is not None:
-            expected = self.known_walls.expected(pose, ranges, angs)
-            expected &= ~guard.in_way(ranges, angs, self.robot_radius, self.guard_cfg, self.avoider.cfg.v_max)
-            ranges = np.where(expected, np.inf, ranges)
-        r = self.avoider(ranges, angs, wp)
-        return m.Avoidance(stamp=scan.stamp, v=float(r.v), w=float(r.w), active=bool(r.active),
-                           nearest=float(r.nearest), v_limit=v_limit,
-                           rules=[m.Rule(distance=f.distance, angle=f.angle, speed=f.speed, turn=f.turn,
-                                         strength=float(f.strength)) for f in r.rules[:8]])
+        r = self.local.step(scan.ranges, angles(scan), pose, odom.v if odom is not None else 0.0,
+                            odom.w if odom is not None else 0.0,
+                            None if t is None else (t.goal_id, t.x, t.y), self._path)
+        return to_message(scan.stamp, r)
+
+
+def to_message(stamp: float, r: LocalAnswer) -> m.Avoidance:
+    return m.Avoidance(stamp=stamp, v=r.v, w=r.w, active=r.active, nearest=r.nearest, v_limit=r.v_limit,
+                       controller=r.controller, ok=r.ok, reason=r.reason,
+                       rules=[m.Rule(distance=f.distance, angle=f.angle, speed=f.speed, turn=f.turn,
+                                     strength=float(f.strength)) for f in r.rules[:8]])
