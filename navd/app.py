@@ -131,7 +131,7 @@ class Daemon:
                                        lockstep=lockstep)]
         mapper_node = MapperNode(bus, om, pose, rb,
                                  clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep)
-        planner_node = PlannerNode(bus, core, cfg.monitor.map_rate_hz, static_mask=om.static_mask, pose_topic=pose,
+        planner_node = PlannerNode(bus, core, cfg.monitor.map_rate_hz, pose_topic=pose,
                                    grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells,
                                    clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep)
         if cfg.state.dir:

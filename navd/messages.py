@@ -250,11 +250,14 @@ class Path(Msg, frozen=True, kw_only=True):
 
 class MapUpdate(Msg, frozen=True, kw_only=True):
     """Mapper -> planner: object cells [iy, ix] that appeared or vanished on this scan, on the grid
-    of geometry `version`; off_map_box bounds (xmin, ymin, xmax, ymax, metres) laser hits beyond it."""
+    of geometry `version`; off_map_box bounds (xmin, ymin, xmax, ymax, metres) laser hits beyond it.
+    `static`: object cells that became static (seen at full count; they no longer age) since the
+    mapper last said so (about once a second of scan time), for the map's static layer."""
     stamp: Stamp
     version: Count = 0
     added: Annotated[list[Cell], Meta(max_length=MAX_POINTS)] = []
     removed: Annotated[list[Cell], Meta(max_length=MAX_POINTS)] = []
+    static: Annotated[list[Cell], Meta(max_length=MAX_POINTS)] = []
     off_map_hits: Count = 0
     off_map_box: tuple[Coord, Coord, Coord, Coord] | None = None
 

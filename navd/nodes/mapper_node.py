@@ -23,6 +23,9 @@ from navd.laser import hits_outside, laser_pose
 log = logging.getLogger("navd.mapper")
 
 
+STATIC_PERIOD_S = 1.0     # scan time between reports of objects that became static
+
+
 class MapperNode:
     name = "mapper"
 
@@ -43,6 +46,8 @@ class MapperNode:
         self._last_stamp: float | None = None
         self._clock = SourceClock("scan")
         self._clock_logged: set[str] = set()
+        self._static_said = np.zeros(mapper.shape, dtype=np.bool_)   # static objects the planner was told of
+        self._static_due = -np.inf
 
     def _regrid(self, g: m.MapGeometry) -> None:
         if g.version <= self.version:
@@ -56,6 +61,7 @@ class MapperNode:
             raise ValueError(f"map_geometry v{g.version} {g.width}x{g.height} (grow {g.grow}) does not follow "
                              f"the mapper's v{self.version} {w}x{h}")
         self.mapper.grow(*g.grow)
+        self._static_said = np.pad(self._static_said, ((b, t), (l, r)))
         self.version = g.version
         log.info("map grown to %dx%d cells (version %d)", g.width, g.height, g.version)
 
@@ -143,6 +149,19 @@ class MapperNode:
             self._pub.put(m.MapUpdate(stamp=self._time(stamp), version=self.version, added=[],
                                       removed=[tuple(c) for c in removed[i:i + m.MAX_POINTS]]))
 
+    def _newly_static(self, now: float) -> np.ndarray:
+        """Object cells that became static since the last report, once per STATIC_PERIOD_S of scan
+        time (a whole-grid comparison; the planner only draws them)."""
+        if now < self._static_due:
+            return np.zeros((0, 2), np.int64)
+        self._static_due = now + STATIC_PERIOD_S
+        st = self.mapper.static_mask()
+        if st.shape != self._static_said.shape:     # restored onto a grown grid (navd.nodes.persist_node)
+            self._static_said = np.zeros(st.shape, dtype=np.bool_)
+        new = st & ~self._static_said
+        self._static_said = st.copy()       # gone ones (cleared, removed) may be said again later
+        return np.argwhere(new)
+
     def _scan(self, scan: m.Scan, odom: m.Odom | None) -> None:
         now = self._time(scan.stamp)
         if odom is None:
@@ -164,13 +183,15 @@ class MapperNode:
             # the schema bounds the world; the planner can grow at most that far anyway
             wb = m.WORLD_BOUND
             box = tuple(min(wb, max(-wb, v)) for v in box)
-        if len(upd.added) or len(upd.removed) or box is not None or self.lockstep:
+        static = self._newly_static(now)
+        if len(upd.added) or len(upd.removed) or len(static) or box is not None or self.lockstep:
             # in pieces the schema accepts (ageing may free a great many cells at once)
             n = m.MAX_POINTS
-            added, removed = upd.added.tolist(), upd.removed.tolist()
-            for i in range(0, max(len(added), len(removed), 1), n):
+            added, removed, static = upd.added.tolist(), upd.removed.tolist(), static.tolist()
+            for i in range(0, max(len(added), len(removed), len(static), 1), n):
                 self._pub.put(m.MapUpdate(stamp=now, version=self.version,
                                           added=[tuple(c) for c in added[i:i + n]],
                                           removed=[tuple(c) for c in removed[i:i + n]],
+                                          static=[tuple(c) for c in static[i:i + n]],
                                           off_map_hits=int(upd.off_map_hits) if i == 0 else 0,
                                           off_map_box=box if i == 0 else None))

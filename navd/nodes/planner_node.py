@@ -53,7 +53,7 @@ def path_message(stamp: float, result: PlanOk | PlanFailure) -> m.Path:
 class PlannerNode:
     name = "planner"
 
-    def __init__(self, bus: Bus, core: PathPlanner, map_rate_hz: float = 1.0, static_mask=None,
+    def __init__(self, bus: Bus, core: PathPlanner, map_rate_hz: float = 1.0,
                  pose_topic: T.Topic = T.ODOM, grow: bool = True, grow_margin: float = 2.0,
                  max_cells: int = 4_000_000, clear_radius: float = 1.0, lockstep: bool = False,
                  lockstep_wait_s: float = 1.0):
@@ -68,7 +68,7 @@ class PlannerNode:
         self.map_period = 1.0 / map_rate_hz
         self._dirty = True
         self._stamp = 0.0
-        self._static_mask = static_mask        # callable -> bool array of static objects, or None
+        self._static = np.zeros(core.grid.shape, dtype=np.bool_)   # objects the mapper said are static (worker)
         self._pool: ThreadPoolExecutor | None = None
         self._updates: collections.deque[m.MapUpdate] = collections.deque()
         self._request: tuple[int, m.PlanRequest] | None = None   # the newest request not yet run
@@ -93,6 +93,8 @@ class PlannerNode:
         if pads is None:
             return None
         self.core.grow(*pads)
+        b, l, t, r = pads
+        self._static = np.pad(self._static, ((b, t), (l, r)))
         g = self.core.grid
         log.info("map grown by %s cells to %dx%d (version %d)", pads, g.width, g.height, self.core.version)
         return m.MapGeometry(stamp=stamp, version=self.core.version, resolution=g.resolution,
@@ -108,24 +110,42 @@ class PlannerNode:
                                          np.asarray(upd.removed, dtype=np.int64).reshape(-1, 2),
                                          version=upd.version)
         changed = change is not None and bool(len(change.newly_blocked) or len(change.newly_freed))
+        changed |= self._mark_static(upd)
         res = self.core.check(pose) if check and pose is not None else None
         return geometry, changed or geometry is not None, res, None, self.core.version
+
+    def _mark_static(self, upd: m.MapUpdate) -> bool:
+        """Keep the static layer: removed cells stop being static, reported ones become so (cells of
+        another geometry or off the grid are an error at the node's boundary, as in apply_objects)."""
+        st = self._static
+        if upd.removed:
+            rm = np.asarray(upd.removed, dtype=np.int64).reshape(-1, 2)
+            st[rm[:, 0], rm[:, 1]] = False       # apply_objects has checked them
+        if not upd.static:
+            return False
+        cells = np.asarray(upd.static, dtype=np.int64).reshape(-1, 2)
+        h, w = st.shape
+        if upd.version != self.core.version or (cells < 0).any() or (cells[:, 0] >= h).any() or (cells[:, 1] >= w).any():
+            raise ValueError(f"map_update: static cells off the {w}x{h} grid of version {self.core.version} "
+                             f"(update of version {upd.version})")
+        st[cells[:, 0], cells[:, 1]] = True
+        return True
 
     def _work_request(self, req: m.PlanRequest):
         t0 = time.perf_counter()
         geometry = self._grow_for(req.stamp, [(req.start_x, req.start_y), (req.goal_x, req.goal_y)])
         if req.reason == "clear":     # the navigator's recovery; the mapper forgets the same cells
             if self.core.clear_objects_near((req.start_x, req.start_y), self.clear_radius):
+                self._static &= self.core.cspace.objects
                 self._dirty = True
         res = self.core.plan(req.goal_id, (req.start_x, req.start_y), (req.goal_x, req.goal_y), reason=req.reason)
         return geometry, res, 1e3 * (time.perf_counter() - t0), self.core.version
 
-    def snapshot(self, stamp: float | None = None, static: np.ndarray | None = None) -> m.MapSnapshot:
+    def snapshot(self, stamp: float | None = None) -> m.MapSnapshot:
         """The learned map; call it in the worker (or before run() starts)."""
         g = self.core.grid
         layers = self.core.cspace.layers().copy()
-        if static is not None and static.shape == layers.shape:   # (the mapper may not have grown yet)
-            layers[static & (layers == 3)] = 5
+        layers[self._static & (layers == 3)] = 5
         return m.MapSnapshot(stamp=self._stamp if stamp is None else stamp, resolution=g.resolution,
                              origin_x=g.origin[0], origin_y=g.origin[1], width=g.width, height=g.height,
                              layers=layers.astype(np.uint8).tobytes(),
@@ -136,9 +156,7 @@ class PlannerNode:
         return await asyncio.get_running_loop().run_in_executor(self._pool, fn, *args)
 
     async def snapshot_async(self) -> m.MapSnapshot:
-        # The static mask belongs to the mapper, which lives on the loop: read it here, not in the worker.
-        static = self._static_mask() if self._static_mask is not None else None
-        return await self._in_worker(self.snapshot, self._stamp, static)
+        return await self._in_worker(self.snapshot, self._stamp)
 
     def pending(self) -> int:
         return len(self._updates) + (self._request is not None) + int(self._busy)
@@ -158,7 +176,7 @@ class PlannerNode:
             self._geometry_pub.put(geometry)
 
     async def _handle_update(self, upd: m.MapUpdate, odoms) -> None:
-        if not (upd.added or upd.removed or upd.off_map_box is not None):
+        if not (upd.added or upd.removed or upd.static or upd.off_map_box is not None):
             # Lockstep's empty update of a quiet scan: nothing for the core, no trip to the worker.
             self.map_stamp = upd.stamp if self.map_stamp is None else max(self.map_stamp, upd.stamp)
             return

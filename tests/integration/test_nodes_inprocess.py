@@ -1,0 +1,95 @@
+"""Nodes in process on one loopback zenoh session: the mapper and planner nodes as the daemon builds
+them (navd.app's cores), fed scans and odometry the way a driver would, read back over the bus.
+
+The mapper tells the planner which learned objects became static (map_update.static, about once a
+second of scan time); the planner draws them as layer 5 of the map snapshot. No in-process call
+between the two nodes carries it.
+"""
+from __future__ import annotations
+
+import asyncio
+import math
+
+import numpy as np
+
+from navd import mapper
+from navd import messages as m
+from navd import topics as T
+from navd.bus import Bus, loopback_endpoint
+from navd.grid import empty
+from navd.nodes.mapper_node import MapperNode
+from navd.nodes.planner_node import PlannerNode
+from navd.planner import PathPlanner
+from navd.scanfilter import wall_snap
+
+ANGLES = np.radians(np.linspace(-90.0, 90.0, 181))
+
+
+def box_scan(pose, box) -> list[float]:
+    """Ranges from `pose` to an axis-aligned box (x0, y0, x1, y1): a small exact ray cast."""
+    x0, y0, x1, y1 = box
+    out = []
+    for a in pose[2] + ANGLES:
+        c, s = math.cos(a), math.sin(a)
+        best = 8.0
+        lx = sorted(((x0 - pose[0]) / c, (x1 - pose[0]) / c)) if abs(c) > 1e-12 else [-math.inf, math.inf]
+        ly = sorted(((y0 - pose[1]) / s, (y1 - pose[1]) / s)) if abs(s) > 1e-12 else [-math.inf, math.inf]
+        enter, leave = max(lx[0], ly[0]), min(lx[1], ly[1])
+        if 0 < enter <= leave:
+            best = min(best, enter)
+        out.append(best)
+    return out
+
+
+async def test_static_objects_reach_the_planners_map_by_message():
+    ep = loopback_endpoint()
+    bus = await Bus.open("r1", listen=[ep])
+    client = await Bus.open("r1", connect=[ep])
+    try:
+        prior = empty(6.0, 6.0, 0.05)
+        core = PathPlanner(prior)
+        cfg = mapper.MapperConfig.simulation(static_threshold=14.0)   # full count (2 x threshold), as shipped
+        om = mapper.ObjectMapper(prior.shape, prior.resolution, prior.origin, wall_snap(core.cspace.walls), cfg)
+        nodes = [PlannerNode(bus, core, map_rate_hz=5.0), MapperNode(bus, om)]
+        async with asyncio.TaskGroup() as tg:
+            tasks = []
+            for n in nodes:
+                started = asyncio.Event()
+                tasks.append(tg.create_task(n.run(started)))
+                await started.wait()
+            updates = client.subscribe(T.MAP_UPDATE, latest_only=False)
+            await asyncio.sleep(0.3)
+            pose = (1.0, 3.0, 0.0)
+            ranges = box_scan(pose, (2.0, 2.8, 2.4, 3.2))
+            assert abs(min(ranges) - 1.0) < 1e-9
+            odom, scan = client.publisher(T.ODOM), client.publisher(T.SCAN)
+            static_said: list = []
+            for k in range(80):                        # 8 s of scans at 10 Hz: counts reach the cap
+                t = 0.1 * (k + 1)
+                odom.put(m.Odom(stamp=t, x=pose[0], y=pose[1], theta=pose[2]))
+                await asyncio.sleep(0.01)
+                scan.put(m.Scan(stamp=t, angle_min=float(ANGLES[0]), angle_increment=float(ANGLES[1] - ANGLES[0]),
+                                range_max=8.0, ranges=ranges))
+                await asyncio.sleep(0.03)
+                static_said += [c for u in updates.drain() for c in u.static]
+            assert static_said, "the mapper never said an object became static"
+            assert om.static_mask().any()
+            # the planner's snapshot, over the bus: the static cells are layer 5
+            snap = None
+            for _ in range(50):
+                snap = await client.query(T.MAP, timeout=2.0)
+                if snap is not None and 5 in np.frombuffer(snap.layers, np.uint8):
+                    break
+                await asyncio.sleep(0.1)
+            assert snap is not None
+            layers = np.frombuffer(snap.layers, np.uint8).reshape(snap.height, snap.width)
+            static_cells = set(map(tuple, np.argwhere(layers == 5).tolist()))
+            assert static_cells == set(map(tuple, np.argwhere(om.static_mask()).tolist()))
+            assert set(map(tuple, static_said)) >= static_cells
+            for t in tasks:
+                t.cancel()
+    except* asyncio.CancelledError:
+        pass
+    finally:
+        await client.close()
+        await bus.close()
