@@ -998,8 +998,28 @@ def eta(s: NavState, cfg: NavigatorConfig) -> float | None:
     return s.distance_remaining / cfg.cruise_speed
 
 
-def summary(s: NavState, cfg: NavigatorConfig | None = None) -> dict[str, Any]:
-    """Fields of the state topic (messages.State, less its stamp). Pass cfg for a correct eta."""
+@dataclass(frozen=True)
+class Summary:
+    """What the state topic says of the navigator (navd.messages.State, less its stamp)."""
+    state: str
+    goal_id: str | None
+    outcome: str | None
+    reason: str | None
+    distance_remaining: float | None
+    elapsed: float | None
+    eta: float | None
+    replans: int
+    avoidance_episodes: int
+    x: float | None
+    y: float | None
+    theta: float | None
+    target: tuple[float, float] | None
+    estop: bool
+    fault: str | None
+
+
+def summary(s: NavState, cfg: NavigatorConfig | None = None) -> Summary:
+    """The state topic's view of `s`. Pass cfg for a correct eta."""
     cfg = cfg if cfg is not None else NavigatorConfig()
     end = s.finished_at if s.finished_at is not None else s.last_stamp
     elapsed = None if s.started is None or end is None else max(0.0, end - s.started)
@@ -1007,20 +1027,21 @@ def summary(s: NavState, cfg: NavigatorConfig | None = None) -> dict[str, Any]:
     if reason is None and s.recovery is not None:
         reason = f"recovery {s.recovery} ({s.recovery_level} of {len(cfg.recoveries)}): no progress"
     pose = s.last_pose
-    return {
-        "state": s.state.value,
-        "goal_id": s.goal.goal_id if s.goal is not None else None,
-        "outcome": s.outcome.kind.value if s.outcome is not None else None,
-        "reason": reason,
-        "distance_remaining": s.distance_remaining,
-        "elapsed": elapsed,
-        "eta": eta(s, cfg),
-        "replans": s.replans,
-        "avoidance_episodes": s.avoidance_episodes,
-        "x": pose[0] if pose is not None else None,
-        "y": pose[1] if pose is not None else None,
-        "theta": pose[2] if pose is not None else None,
-        "target": target(s),
-        "estop": s.estopped,
-        "fault": s.fault,
-    }
+    t = target(s)
+    return Summary(
+        state=s.state.value,
+        goal_id=s.goal.goal_id if s.goal is not None else None,
+        outcome=s.outcome.kind.value if s.outcome is not None else None,
+        reason=reason,
+        distance_remaining=s.distance_remaining,
+        elapsed=elapsed,
+        eta=eta(s, cfg),
+        replans=s.replans,
+        avoidance_episodes=s.avoidance_episodes,
+        x=pose[0] if pose is not None else None,
+        y=pose[1] if pose is not None else None,
+        theta=pose[2] if pose is not None else None,
+        target=None if t is None else (float(t[0]), float(t[1])),
+        estop=s.estopped,
+        fault=s.fault,
+    )

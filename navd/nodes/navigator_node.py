@@ -120,18 +120,19 @@ class NavigatorNode:
 
     def state_message(self) -> m.State:
         d = nav.summary(self.s, self.cfg)
-        for k in ("distance_remaining", "elapsed", "eta"):
-            d[k] = finite_or_none(d[k])
-        if d["target"] is not None:
-            d["target"] = tuple(map(float, d["target"]))
-        if self._pose is not None:
-            d["x"], d["y"], d["theta"] = self._pose
-        if d["fault"] is None and self._device_faults:
-            d["fault"] = next(iter(self._device_faults.values()))
-        for k in ("reason", "fault"):      # within the schema, so every monitor can decode it
-            if d[k] is not None:
-                d[k] = d[k][:m.MAX_REASON]
-        return m.State(stamp=self._last_stamp, **d)
+        x, y, theta = self._pose if self._pose is not None else (d.x, d.y, d.theta)
+        fault = d.fault
+        if fault is None and self._device_faults:
+            fault = next(iter(self._device_faults.values()))
+
+        def clip(text: str | None) -> str | None:      # within the schema, so every monitor can decode it
+            return None if text is None else text[:m.MAX_REASON]
+
+        return m.State(stamp=self._last_stamp, state=d.state, goal_id=d.goal_id, outcome=d.outcome,
+                       reason=clip(d.reason), distance_remaining=finite_or_none(d.distance_remaining),
+                       elapsed=finite_or_none(d.elapsed), eta=finite_or_none(d.eta), replans=d.replans,
+                       avoidance_episodes=d.avoidance_episodes, x=x, y=y, theta=theta, target=d.target,
+                       estop=d.estop, fault=clip(fault))
 
     def _publish_state(self) -> None:
         self._state_pub.put(self.state_message())

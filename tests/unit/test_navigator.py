@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, replace
 
@@ -170,7 +171,7 @@ def test_reached_without_theta():
     s, eff = run(s, [Tick(3.0, (4.0, 3.9, math.pi / 2), QUIET)])
     assert eff == [ZERO, Finished("g1", Outcome(OutcomeKind.REACHED))]
     assert s.state is Phase.STOP and s.distance_remaining == 0.0
-    assert summary(s, CFG)["outcome"] == "reached"
+    assert summary(s, CFG).outcome == "reached"
 
 
 def test_reached_with_theta_turns_in_place_then_finishes():
@@ -343,7 +344,7 @@ def test_time_waiting_for_the_map_does_not_count():
     s, _ = run(initial_state(), [GoalReceived(0.0, "g", 4, 4), Tick(50.0, (0, 0, 0)), MapReady(60.0),
                                  Tick(61.0, (0, 0, 0)), PlanReady(61.5, "g", np.array(L_PATH), 8.0)])
     assert s.started == 0.0 and s.deadline == pytest.approx(61.5 + 100.0)
-    assert summary(s)["elapsed"] == pytest.approx(61.5)
+    assert summary(s).elapsed == pytest.approx(61.5)
 
 
 # -- cancel, estop, fault, preemption ---------------------------------------------------------
@@ -406,7 +407,7 @@ def test_fault_after_grace_ends_goal():
     assert eff == [ZERO] and s.fault == "stale laser" and s.state is Phase.FOLLOW_PATH
     s, eff = run(s, [Tick(12.0, (1, 0, 0), QUIET), Fault(14.0, "stale laser, lost base")], cfg)
     assert eff == [ZERO, ZERO] and s.fault_since == 10.0
-    assert summary(s, cfg)["reason"] == "stale laser, lost base"
+    assert summary(s, cfg).reason == "stale laser, lost base"
     # no scans any more: a repeated Fault is what lets the grace expire
     s, eff = run(s, [Fault(15.5, "stale laser, lost base")], cfg)
     assert eff == [ZERO, Finished("g1", Outcome(OutcomeKind.FAULT, "stale laser, lost base"))]
@@ -756,7 +757,7 @@ def test_invariants_over_random_event_sequences(seq):
             assert open_goal is None
         assert s.replans <= cfg.max_replans + 1
         info = summary(s, cfg)
-        assert info["state"] == s.state.value
+        assert info.state == s.state.value
         if before.state is Phase.STOP and s.state is Phase.STOP:
             assert s.outcome == before.outcome
 
@@ -768,20 +769,20 @@ def test_summary_and_eta_fit_the_state_message():
     s = following(t=1.0)
     s, _ = run(s, [Tick(4.0, (1.0, 0.0, 0.0), QUIET)])
     info = summary(s, CFG)
-    assert info["state"] == "follow_path" and info["goal_id"] == "g1" and info["outcome"] is None
-    assert info["distance_remaining"] == pytest.approx(7.0)
-    assert info["eta"] == pytest.approx(7.0 / 0.3) == eta(s, CFG)
-    assert info["elapsed"] == pytest.approx(3.5)
-    assert info["target"] == (2.0, 0.0) and (info["x"], info["y"]) == (1.0, 0.0)
+    assert info.state == "follow_path" and info.goal_id == "g1" and info.outcome is None
+    assert info.distance_remaining == pytest.approx(7.0)
+    assert info.eta == pytest.approx(7.0 / 0.3) == eta(s, CFG)
+    assert info.elapsed == pytest.approx(3.5)
+    assert info.target == (2.0, 0.0) and (info.x, info.y) == (1.0, 0.0)
     messages = pytest.importorskip("navd.messages")
     names = {f for f in messages.State.__struct_fields__} - {"stamp"}
-    assert set(info) == names
-    messages.State(stamp=4.0, **info)
+    assert {f.name for f in dataclasses.fields(info)} == names      # the one contract, field for field
+    messages.State(stamp=4.0, **dataclasses.asdict(info))
     assert eta(initial_state(), CFG) is None
     done, _ = run(s, [CancelReceived(6.0, None), Tick(9.0, (1, 0, 0))])
     info = summary(done, CFG)
-    assert info["outcome"] == "cancelled" and info["reason"] == "cancelled"
-    assert info["elapsed"] == pytest.approx(5.5) and info["eta"] is None
+    assert info.outcome == "cancelled" and info.reason == "cancelled"
+    assert info.elapsed == pytest.approx(5.5) and info.eta is None
 
 
 # -- progress, recovery and anti-thrash (issue 7) ---------------------------------------------
@@ -820,7 +821,7 @@ def test_no_progress_escalates_through_recoveries_then_stuck():
     assert s.state is Phase.RECOVERY and s.recovery == "rotate"
     c = only(eff, Command)
     assert c.v == 0.0 and abs(c.w) == cfg.max_turn_rate
-    assert summary(s, cfg)["state"] == "recovery" and "rotate" in summary(s, cfg)["reason"]
+    assert summary(s, cfg).state == "recovery" and "rotate" in summary(s, cfg).reason
     th = 0.0
     for _ in range(100):
         t += 0.1
