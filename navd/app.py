@@ -29,7 +29,7 @@ import time
 import numpy as np
 
 from navd import config as C
-from navd import cspace, dwa, fuzzy, guard, localiser, mapper, scanfilter, wavefront
+from navd import cspace, dwa, fuzzy, guard, localiser, mapper, relax, scanfilter, wavefront
 from navd.bus import Bus
 from navd.grid import Grid, MapError, empty, load_any
 from navd import topics as T
@@ -85,6 +85,7 @@ def warm_up() -> float:
     t0 = time.perf_counter()
     wavefront.warm_up()
     cspace.warm_up()
+    relax.warm_up()
     mapper.warm_up()
     guard.warm_up()
     scanfilter.warm_up()

@@ -17,13 +17,116 @@ path closer to anything. Start and goal stay fixed.
 The relaxed polyline is then simplified into waypoints by Douglas–Peucker, splitting a chord when
 it deviates more than `tolerance` from the polyline *or* passes closer to obstacles than the
 polyline it replaces. So the legs the robot drives are as safe as the relaxed path.
+
+The clearance field is an exact Euclidean distance transform (Felzenszwalb & Huttenlocher's
+separable lower-envelope algorithm, O(cells)) compiled with numba and run without the GIL, as is
+its gradient: scipy's distance_transform_edt holds the GIL for its whole call (about 20 ms on a
+500 x 500 grid, measured), which stalled the daemon's event loop, and so the scan -> cmd_vel path,
+for as long as the planner's worker thread relaxed a path.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
+
+_FAR = 1e12     # squared distance standing for "no blocked cell on this line" (grids are < 1e5 cells a side)
+
+
+@njit(cache=True, nogil=True)
+def _envelope(f, n, d, v, z):
+    """1-D squared distance transform of f[:n] into d[:n] (lower envelope of parabolas)."""
+    k = 0
+    v[0] = 0
+    z[0] = -np.inf
+    z[1] = np.inf
+    for q in range(1, n):
+        s = ((f[q] + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * q - 2.0 * v[k])
+        while s <= z[k]:
+            k -= 1
+            s = ((f[q] + q * q) - (f[v[k]] + v[k] * v[k])) / (2.0 * q - 2.0 * v[k])
+        k += 1
+        v[k] = q
+        z[k] = s
+        z[k + 1] = np.inf
+    k = 0
+    for q in range(n):
+        while z[k + 1] < q:
+            k += 1
+        d[q] = (q - v[k]) * (q - v[k]) + f[v[k]]
+
+
+@njit(cache=True, nogil=True)
+def _edt(blocked):
+    """Euclidean distance (cells) from each cell centre to the nearest blocked cell centre."""
+    h, w = blocked.shape
+    # along columns, for a binary input: two sweeps over rows (cache-friendly), squared at the end
+    g = np.empty((h, w))
+    for x in range(w):
+        g[0, x] = 0.0 if blocked[0, x] else _FAR
+    for y in range(1, h):
+        for x in range(w):
+            g[y, x] = 0.0 if blocked[y, x] else g[y - 1, x] + 1.0
+    for y in range(h - 2, -1, -1):
+        for x in range(w):
+            if g[y + 1, x] + 1.0 < g[y, x]:
+                g[y, x] = g[y + 1, x] + 1.0
+    for y in range(h):
+        for x in range(w):
+            g[y, x] = g[y, x] * g[y, x] if g[y, x] < _FAR * 0.5 else _FAR
+    # along rows: the lower envelope of parabolas
+    f = np.empty(w)
+    d = np.empty(w)
+    v = np.empty(w, dtype=np.int64)
+    z = np.empty(w + 1)
+    out = np.empty((h, w))
+    for y in range(h):
+        for x in range(w):
+            f[x] = g[y, x]
+        _envelope(f, w, d, v, z)
+        for x in range(w):
+            out[y, x] = math.sqrt(d[x])
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _gradient(a):
+    """np.gradient(a) of a 2-D array (central differences, one-sided at the edges)."""
+    h, w = a.shape
+    gy = np.zeros((h, w))
+    gx = np.zeros((h, w))
+    for y in range(h):
+        for x in range(w):
+            if h > 1:
+                if y == 0:
+                    gy[y, x] = a[1, x] - a[0, x]
+                elif y == h - 1:
+                    gy[y, x] = a[h - 1, x] - a[h - 2, x]
+                else:
+                    gy[y, x] = 0.5 * (a[y + 1, x] - a[y - 1, x])
+            if w > 1:
+                if x == 0:
+                    gx[y, x] = a[y, 1] - a[y, 0]
+                elif x == w - 1:
+                    gx[y, x] = a[y, w - 1] - a[y, w - 2]
+                else:
+                    gx[y, x] = 0.5 * (a[y, x + 1] - a[y, x - 1])
+    return gy, gx
+
+
+def distance_field(blocked: np.ndarray) -> np.ndarray:
+    """Distance (cells) from each cell centre to the nearest True cell of `blocked` (0 on them),
+    as scipy.ndimage.distance_transform_edt(~blocked), without holding the GIL."""
+    return _edt(np.ascontiguousarray(blocked, dtype=np.bool_))
+
+
+def warm_up() -> None:
+    b = np.zeros((4, 5), dtype=np.bool_)
+    b[1, 2] = True
+    _gradient(_edt(b))
 
 
 @dataclass(frozen=True)
@@ -52,11 +155,10 @@ class Clearance:
     def __init__(self, blocked: np.ndarray):
         b = np.asarray(blocked, dtype=bool)
         if b.any():
-            self.d = ndimage.distance_transform_edt(~b).astype(np.float64)
+            self.d = distance_field(b)
         else:
             self.d = np.full(b.shape, float(max(b.shape)), dtype=np.float64)
-        gy, gx = np.gradient(self.d)
-        self.gy, self.gx = gy, gx
+        self.gy, self.gx = _gradient(self.d)
 
     def sample(self, rc: np.ndarray) -> np.ndarray:
         """Bilinear clearance at continuous (row, col) positions (cell-centre coordinates)."""

@@ -174,3 +174,19 @@ def test_clear_objects_near_drops_learned_objects_and_reopens_the_path():
     assert p.clear_objects_near((5.05, 4.5), 1.0) == len(door)     # all of them
     assert not p.cspace.objects.any()
     assert isinstance(p.plan("g", (2.0, 2.0), (8.0, 2.0), reason="clear"), PlanOk)
+
+
+def test_clearance_field_is_scipys_exact_euclidean_distance_transform():
+    """navd.relax computes the clearance field without the GIL; it must equal scipy's EDT."""
+    from scipy import ndimage
+    from navd import relax as R
+    rng = np.random.default_rng(3)
+    for shape, p in [((1, 1), 1.0), ((1, 9), 0.3), ((11, 1), 0.3), ((37, 53), 0.05), ((120, 90), 0.3), ((64, 64), 0.002)]:
+        b = rng.random(shape) < p
+        b.flat[0] = True
+        d = R.distance_field(b)
+        assert np.allclose(d, ndimage.distance_transform_edt(~b), rtol=0, atol=1e-9), shape
+        if min(shape) > 1:
+            gy, gx = R._gradient(d)
+            ey, ex = np.gradient(d)
+            assert np.allclose(gy, ey) and np.allclose(gx, ex)
