@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test test-fast lint typecheck check bench venv clean
 
 $(STAMP): pyproject.toml
 	@echo "creating $(VENV) and installing navd (log: $(VENV)/install.log)..."
@@ -21,6 +21,19 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# the fast lane: the unit tests without the slow ones (no processes, no zenoh), well under a minute
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not slow" tests/unit
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
+
+# mypy: strict on the pure cores, checked on the shell (pyproject.toml [tool.mypy])
+typecheck: $(STAMP)
+	$(BIN)/mypy
+
+check: lint typecheck
 
 bench: $(STAMP)
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done

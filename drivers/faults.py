@@ -11,7 +11,7 @@ subscriber's bug cannot stop a driver that keeps a robot under control.
 from __future__ import annotations
 
 import logging
-from typing import Callable
+from typing import Any, Callable
 
 FaultCallback = Callable[[str, str, bool], None]  # (code, detail, active)
 
@@ -25,6 +25,7 @@ class FaultReporter:
     """
 
     _log: logging.Logger
+    stats: Any          # the driver's counters (faults, callback_errors and its own)
     _log_name: str
     fault: str | None
     on_fault: FaultCallback | None

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Generic, Iterator, TypeVar
+from typing import Any, Generic, Iterator, TypeVar
 
 F = TypeVar("F")  # what a decoder yields: a payload, a telegram, an ACK byte ...
 E = TypeVar("E")  # the events a protocol core emits
@@ -56,6 +56,7 @@ class ResyncDecoder(Generic[F]):
 
     _buf: bytearray
     _max_buffer: int
+    stats: Any      # the subclass's counters (garbage_bytes, abandoned, resyncs and its own)
 
     def feed(self, data: bytes | bytearray | memoryview) -> None:
         self._buf += data
@@ -103,7 +104,7 @@ class SansIOProtocol(Generic[E]):
     ``_flush_idle(now)`` at the start of their ``tick``.
     """
 
-    def __init__(self, decoder: ResyncDecoder, idle_gap_s: float) -> None:
+    def __init__(self, decoder: ResyncDecoder[Any], idle_gap_s: float) -> None:
         self.decoder = decoder
         self.idle_gap_s = idle_gap_s
         self._events: deque[E] = deque()
@@ -136,5 +137,5 @@ class SansIOProtocol(Generic[E]):
             for item in self.decoder.flush():
                 self._handle(item, now)
 
-    def _handle(self, item, now: float) -> None:
+    def _handle(self, item: Any, now: float) -> None:
         raise NotImplementedError

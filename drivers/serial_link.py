@@ -99,11 +99,13 @@ class SerialLink:
         except (BlockingIOError, InterruptedError):
             return
         except OSError as exc:
+            assert self._loop is not None     # a reader only runs while the link is open
             self._loop.remove_reader(ser.fileno())
             self._fail(exc)
             return
         if not data:
             # Readable but empty: the other end hung up (a pty master closed, a USB adapter gone).
+            assert self._loop is not None
             self._loop.remove_reader(ser.fileno())
             self._fail(OSError("device disconnected (hang-up)"))
             return

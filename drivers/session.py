@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from typing import Any
 
 import serial
 
@@ -38,6 +39,9 @@ class SerialDriver(FaultReporter):
     ``tick_s``), ``proto`` (a :class:`drivers.sansio.SansIOProtocol`), ``stats`` (with
     ``sessions``, ``faults`` and ``callback_errors``) and ``on_fault``, and implements
     ``_session`` and ``_stop_device``."""
+
+    cfg: Any            # the driver's config struct
+    proto: Any          # its sans-I/O protocol
 
     def __init__(self, *, drain_s: float, close_bound_s: float) -> None:
         self.fault: str | None = None

@@ -214,13 +214,13 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
             raise _Stop()
     except* _Stop:
         log.info("shutting down")
-    except* (MapError, C.ConfigError) as eg:
-        for e in eg.exceptions:
+    except* (MapError, C.ConfigError) as bad:
+        for e in bad.exceptions:
             log.error("%s", e)
         status = 2
     except* Exception as eg:
-        for e in eg.exceptions:
-            log.error("node crashed: %r", e, exc_info=e)
+        for err in eg.exceptions:
+            log.error("node crashed: %r", err, exc_info=err)
         status = 1
     finally:
         sd_notify("STOPPING=1")

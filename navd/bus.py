@@ -20,7 +20,7 @@ import logging
 import math
 import time
 from collections.abc import AsyncIterator, Callable
-from typing import Any, Generic, TypeVar
+from typing import Any, Generic, TypeVar, cast
 
 import msgspec
 import zenoh
@@ -98,6 +98,7 @@ def decode(topic: T.Topic[M], payload: bytes, encoding: str = MSGPACK) -> M:
     as_json = topic.json and (encoding.startswith(JSON) or encoding.startswith("text/")
                               or payload[:1] in (b"{", b" ", b"\n"))
     try:
+        dec: msgspec.json.Decoder[Any] | msgspec.msgpack.Decoder[Any]
         if as_json:
             dec = _json_decoders.get(topic.type) or _json_decoders.setdefault(topic.type, msgspec.json.Decoder(topic.type))
         else:
@@ -213,7 +214,7 @@ class Subscription(Generic[M]):
         """The newest message, waiting at most `timeout` s for one stamped `stamp` or later (then
         the newest anyway). Zenoh does not keep the order of samples across keys, so a lockstep
         node pairs a scan with the pose of the same instant by stamp, not by arrival."""
-        return await self.until(lambda: self._last is not None and self._last.stamp >= stamp, timeout)
+        return await self.until(lambda: self._last is not None and cast(Any, self._last).stamp >= stamp, timeout)
         try:
             async with asyncio.timeout(timeout):
                 while not self._closed:
@@ -251,7 +252,7 @@ class Publisher(Generic[M]):
         self.sent += 1
 
     def matching(self) -> bool:
-        return bool(self._pub.matching_status.matching)
+        return bool(self._pub.matching_status.matching)  # type: ignore[attr-defined]  # the stub says bool
 
     def close(self) -> None:
         try:
@@ -323,7 +324,7 @@ class Bus:
 
         def handle(q: zenoh.Query) -> None:
             try:
-                value = answer(dict(q.parameters))
+                value = answer(dict(q.parameters))  # type: ignore[call-overload]  # iterable of pairs
                 if inspect.isawaitable(value):
                     # The answer needs the owner's worker (e.g. the planner's): reply when it is ready,
                     # without holding up the loop.
@@ -348,7 +349,7 @@ class Bus:
             loop.call_soon_threadsafe(replies.append, r)
 
         def on_done():
-            loop.call_soon_threadsafe(lambda: done.done() or done.set_result(None))
+            loop.call_soon_threadsafe(lambda: None if done.done() else done.set_result(None))
 
         self.session.get(topic.key(robot or self.robot), zenoh.handlers.Callback(on_reply, on_done), timeout=timeout)
         await done

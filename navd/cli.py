@@ -91,7 +91,8 @@ def _read_queries(path: str) -> list[tuple[float, float, float, float]]:
         try:
             if len(parts) != 4:
                 raise ValueError
-            q = tuple(float(v) for v in parts)
+            sx, sy, gx, gy = (float(v) for v in parts)
+            q = (sx, sy, gx, gy)
         except ValueError:
             raise ValueError(f"{p}:{n}: expected 'sx sy gx gy', got {line!r}") from None
         out.append(q)

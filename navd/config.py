@@ -18,6 +18,7 @@ import re
 import tomllib
 import typing
 from pathlib import Path
+from collections.abc import Iterator
 from typing import Any
 
 import msgspec
@@ -188,10 +189,10 @@ class Config(Section, frozen=True, kw_only=True):
         p = Path(name)
         return p if p.is_absolute() else Path(self.base_dir) / p
 
-    def zenoh_extra(self) -> dict:
+    def zenoh_extra(self) -> dict[str, Any]:
         """The transport settings for zenoh beyond endpoints (TLS), with paths resolved."""
         t = self.bus.tls
-        tls = {k: str(self.path(v)) for k, v in (("root_ca_certificate", t.root_ca_certificate),
+        tls: dict[str, str | bool] = {k: str(self.path(v)) for k, v in (("root_ca_certificate", t.root_ca_certificate),
                                                  ("listen_certificate", t.listen_certificate),
                                                  ("listen_private_key", t.listen_private_key),
                                                  ("connect_certificate", t.connect_certificate),
@@ -265,7 +266,7 @@ def endpoint_problem(ep: Any) -> str | None:
     return None
 
 
-def _numbers(obj: Any, where: str):
+def _numbers(obj: Any, where: str) -> Iterator[tuple[str, float]]:
     """(dotted key, number) for every int/float leaf of a config tree (tuples: the key itself)."""
     if isinstance(obj, bool) or obj is None or isinstance(obj, str):
         return
@@ -371,7 +372,7 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("robot_name", "a non-empty name without '/' or '*'", cfg.robot_name)
 
 
-def from_dict(data: dict, file: str = "<config>", base_dir: str = ".") -> Config:
+def from_dict(data: dict[str, Any], file: str = "<config>", base_dir: str = ".") -> Config:
     if "base_dir" in data:
         raise ConfigError(f"{file}: unknown key 'base_dir'")
     if isinstance(data.get("avoider"), dict) and "robot_radius" in data["avoider"]:
@@ -392,12 +393,12 @@ def from_dict(data: dict, file: str = "<config>", base_dir: str = ".") -> Config
     return cfg
 
 
-def _given(data: dict, section: str, key: str) -> bool:
+def _given(data: dict[str, Any], section: str, key: str) -> bool:
     sec = data.get(section)
     return isinstance(sec, dict) and key in sec
 
 
-def _apply_limits(cfg: Config, data: dict, file: str) -> Config:
+def _apply_limits(cfg: Config, data: dict[str, Any], file: str) -> Config:
     """[robot]'s limits bound what the cores may command; keys left out default from them
     (navigator, avoider, guard, and the trajectory controller of [controller]).
 
@@ -420,7 +421,7 @@ def _apply_limits(cfg: Config, data: dict, file: str) -> Config:
                                   f"{rb.w_max:g} rad/s, got {nav.max_turn_rate!r}")
             nav = dataclasses.replace(nav, max_turn_rate=rb.w_max,
                                       min_align_rate=min(nav.min_align_rate, rb.w_max))
-        changes = {}
+        changes: dict[str, Any] = {}
         for key, cap in (("v_max", min(rb.v_max, nav.cruise_speed)), ("w_max", min(rb.w_max, nav.max_turn_rate))):
             if not _given(data, "avoider", key):
                 changes[key] = cap
@@ -448,7 +449,7 @@ def _apply_limits(cfg: Config, data: dict, file: str) -> Config:
     return msgspec.structs.replace(cfg, navigator=nav, avoider=av, guard=gd, controller=ct)
 
 
-def load(path: str | Path, overrides: dict | None = None) -> Config:
+def load(path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
@@ -463,23 +464,23 @@ def load(path: str | Path, overrides: dict | None = None) -> Config:
     return from_dict(data, str(path), str(path.resolve().parent))
 
 
-def deep_merge(a: dict, b: dict) -> dict:
+def deep_merge(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
     out = dict(a)
     for k, v in b.items():
         out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
     return out
 
 
-def to_dict(cfg: Config) -> dict:
+def to_dict(cfg: Config) -> dict[str, Any]:
     """The config as plain data (for writing a derived TOML, e.g. by the scenario runner)."""
-    d = msgspec.to_builtins(cfg)
+    d: dict[str, Any] = msgspec.to_builtins(cfg)
     d.pop("base_dir", None)
     return d
 
 
-def to_toml(data: dict) -> str:
+def to_toml(data: dict[str, Any]) -> str:
     """Plain data -> TOML text (enough for navd's own configs: tables, scalars, lists, no None)."""
-    def scalar(v) -> str:
+    def scalar(v: Any) -> str:
         if isinstance(v, bool):
             return "true" if v else "false"
         if isinstance(v, (int, float)):
@@ -494,7 +495,7 @@ def to_toml(data: dict) -> str:
 
     lines: list[str] = []
 
-    def table(d: dict, prefix: str) -> None:
+    def table(d: dict[str, Any], prefix: str) -> None:
         subs = []
         for k, v in d.items():
             if v is None:

@@ -255,7 +255,7 @@ def _update(
     object_zone: np.ndarray,
     blocked: np.ndarray,
     mark: np.ndarray,
-):
+) -> tuple[np.ndarray, np.ndarray]:
     """Apply removals then additions; return (newly_blocked, newly_freed) as (N, 2) int32.
 
     Candidates are the cells whose cover crossed zero or whose raw object flag changed; only those

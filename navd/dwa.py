@@ -168,7 +168,7 @@ class ControlResult:
 
 
 @njit(cache=True, nogil=True)
-def _points(ranges, angles, range_max, obs, reach, out):
+def _points(ranges, angles, range_max, obs, reach, out):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """Valid scan and obstacle points within reach into out[0:2, :n]; returns (n, nearest)."""
     n = 0
     nearest = np.inf
@@ -203,7 +203,7 @@ def _points(ranges, angles, range_max, obs, reach, out):
 
 
 @njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
-def _circle_dist(xs, ys, qs, k, sk, out):
+def _circle_dist(xs, ys, qs, k, sk, out):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     # Branch-free and without division checks so it vectorises: every point's distance from the
     # arc's circle (m2 >= 0 exactly: it is (|k| * distance from the circle's centre)^2).
     ak = abs(k)
@@ -214,7 +214,7 @@ def _circle_dist(xs, ys, qs, k, sk, out):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _on_span(ux, uy, x, phi, length, k):
+def _on_span(ux, uy, x, phi, length, k):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """Whether a point projects inside the arc of turning angle phi (segment: length) from the start.
 
     (ux, uy) is m (sin t, cos t) for the point's angle t around the circle's centre, m > 0, so the
@@ -232,7 +232,7 @@ def _on_span(ux, uy, x, phi, length, k):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, hard, sat, scratch):
+def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, hard, sat, scratch):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """(admissible, clearance) of the forward arc (v > 0, w) for points (xs, ys), q = r^2.
 
     Admissible: no point within radius + hard of the arc's first ``need`` metres, except that a
@@ -289,7 +289,7 @@ def _arc(xs, ys, qs, rs, n, v, w, length, need, radius, hard, sat, scratch):
 
 
 @njit(cache=True, nogil=True)
-def _path_terms(ex, ey, eth, pts, dirs):
+def _path_terms(ex, ey, eth, pts, dirs):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """(distance of (ex, ey) from the polyline pts, heading error at its nearest point in [0, pi])."""
     best = np.inf
     bdir = 0.0
@@ -322,7 +322,7 @@ _PAR = ("radius", "safety", "v_max", "w_max", "a_max", "alpha_max", "v_min", "dt
 
 
 @njit(cache=True, nogil=True)
-def _window(now, acc, dt, lo, hi, cap, n, out):
+def _window(now, acc, dt, lo, hi, cap, n, out):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """n samples of [now - acc dt, now + acc dt] within [lo, hi], the top lowered toward cap as far
     as the window allows, into out; 0 is a sample when inside. Returns the count."""
     a = min(max(now - acc * dt, lo), hi)
@@ -342,7 +342,7 @@ def _window(now, acc, dt, lo, hi, cap, n, out):
 
 
 @njit(cache=True, nogil=True)
-def _path_prep(path, v_max, horizon, lookahead, radius, goal_dist):
+def _path_prep(path, v_max, horizon, lookahead, radius, goal_dist):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """The path near the robot: (local polyline from the robot's projection to past the carrot,
     direction of each of its pieces, carrot x, carrot y, remaining length to the goal)."""
     k = path.shape[0]
@@ -422,7 +422,7 @@ def _path_prep(path, v_max, horizon, lookahead, radius, goal_dist):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scratch, vs, ws):
+def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scratch, vs, ws):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """The whole step. Returns (v, w, code, nearest, clearance, n_admissible); code 0 = ok,
     1 = blocked (turning toward the path), 2 = contact, 3 = stalled (standing still scores best)."""
     radius = par[0]
@@ -594,21 +594,22 @@ class TrajectoryController:
         self._origin = np.zeros((1, 2))
 
     @staticmethod
-    def _array(x, name: str) -> np.ndarray:
+    def _array(x: object, name: str) -> np.ndarray:
         try:
             return np.ascontiguousarray(x, dtype=np.float64)
         except (TypeError, ValueError) as exc:
             raise TrajectoryInputError(f"{name} must be numbers ({exc})") from None
 
     @staticmethod
-    def _number(x, name: str, *, none_ok: bool = False) -> float:
+    def _number(x: object, name: str, *, none_ok: bool = False) -> float:
         if x is None and none_ok:
             return -1.0
         if isinstance(x, bool) or not isinstance(x, (int, float, np.floating, np.integer)) or not math.isfinite(x):
             raise TrajectoryInputError(f"{name} must be a finite number, got {x!r}")
         return float(x)
 
-    def __call__(self, ranges, angles, path, v_now: float, w_now: float, *, obstacles=None,
+    def __call__(self, ranges: object, angles: object, path: object, v_now: float, w_now: float, *,
+                 obstacles: object = None,
                  goal_dist: float | None = None) -> ControlResult:
         r = self._array(ranges, "ranges")
         a = self._array(angles, "angles")

@@ -92,7 +92,7 @@ SPEED_SETS: tuple[str, ...] = ("ZE", "PS", "PM")
 TURN_SETS: tuple[str, ...] = ("NM", "NS", "ZE", "PS", "PM")
 
 
-def _table(rows: dict[str, tuple]) -> Mapping[str, Mapping[str, object]]:
+def _table(rows: dict[str, tuple[object, ...]]) -> Mapping[str, Mapping[str, object]]:
     return MappingProxyType(
         {d: MappingProxyType(dict(zip(ANGLE_SETS, cells, strict=True))) for d, cells in rows.items()}
     )
@@ -181,7 +181,7 @@ class FuzzyConfig:
 
 def _check_trap(name: str, p: object) -> None:
     try:
-        vals = tuple(float(v) for v in p)  # type: ignore[union-attr]
+        vals = tuple(float(v) for v in p)  # type: ignore[attr-defined]
     except (TypeError, ValueError):
         raise FuzzyConfigError(f"FuzzyConfig.{name} must be 4 numbers (a, b, c, d), got {p!r}") from None
     if len(vals) != 4 or not all(math.isfinite(v) for v in vals):
@@ -229,13 +229,15 @@ def _edges(params: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.n
 def _membership(x: np.ndarray, params: np.ndarray) -> np.ndarray:
     """Memberships (k, n) of x (n,) in k trapezoids (k, 4)."""
     s_l, o_l, s_r, o_r = (e[:, None] for e in _edges(params))
-    return np.clip(np.minimum(x * s_l + o_l, x * s_r + o_r), 0.0, 1.0)
+    out: np.ndarray = np.clip(np.minimum(x * s_l + o_l, x * s_r + o_r), 0.0, 1.0)
+    return out
 
 
 def trapezoid(x: np.ndarray, abcd: Trap) -> np.ndarray:
     """Membership of x in one trapezoid set (same conventions as the avoider's sets)."""
     _check_trap("abcd", abcd)
-    return _membership(np.asarray(x, dtype=float).ravel(), np.asarray([abcd], dtype=float))[0]
+    out: np.ndarray = _membership(np.asarray(x, dtype=float).ravel(), np.asarray([abcd], dtype=float))[0]
+    return out
 
 
 def _trapz_weights(u: np.ndarray) -> np.ndarray:
@@ -307,8 +309,8 @@ class Avoider:
         u_w = unit * cfg.w_max
         curves_v = _membership(u_v, _sets(cfg, "speed", SPEED_SETS) * cfg.v_max)
         curves_w = _membership(u_w, _sets(cfg, "turn", TURN_SETS) * cfg.w_max)
-        for label, rows, names in (("speed", curves_v, SPEED_SETS), ("turn", curves_w, TURN_SETS)):
-            for s, row in zip(names, rows):
+        for label, rows, set_names in (("speed", curves_v, SPEED_SETS), ("turn", curves_w, TURN_SETS)):
+            for s, row in zip(set_names, rows):
                 if not row.any():
                     raise FuzzyConfigError(
                         f"FuzzyConfig.{label}_{s.lower()} is narrower than the output sampling "
@@ -324,7 +326,7 @@ class Avoider:
         self._turn_of: dict[int, list[str]] = {}
         self._cell_curves: dict[int, np.ndarray] = {}
         for side in (-1, 1):
-            names = []
+            names: list[str] = []
             for d, a in cells:
                 t = TURN_TABLE[d][a]
                 names.append(t if isinstance(t, str) else t[0 if side < 0 else 1])

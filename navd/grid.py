@@ -26,6 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from navd.errors import NavdValueError
@@ -81,13 +82,13 @@ class Grid:
 
     # -- classes of cell ---------------------------------------------------------------------
     def occupied(self) -> np.ndarray:
-        return self.data == OCCUPIED
+        return np.asarray(self.data == OCCUPIED)
 
     def unknown(self) -> np.ndarray:
-        return self.data == UNKNOWN
+        return np.asarray(self.data == UNKNOWN)
 
     def free(self) -> np.ndarray:
-        return self.data == FREE
+        return np.asarray(self.data == FREE)
 
     # -- transforms ----------------------------------------------------------------------------
     def world_to_cell(self, x: float, y: float) -> tuple[int, int]:
@@ -202,7 +203,7 @@ def _read_image(path: Path) -> np.ndarray:
                 return np.clip(np.round(arr * 255.0 / top), 0, 255).astype(np.uint8)
             if im.mode in ("RGBA", "LA", "PA") or (im.mode == "P" and "transparency" in im.info):
                 # map_server averages the colour channels and ignores alpha for occupancy.
-                im = im.convert("RGBA").convert("RGB")
+                return np.asarray(im.convert("RGBA").convert("RGB").convert("L"), dtype=np.uint8)
             return np.asarray(im.convert("L"), dtype=np.uint8)
     except UnidentifiedImageError as exc:
         raise MapError(f"{path}: not a readable image ({exc})") from None
@@ -221,7 +222,7 @@ def load_image(path: str | Path, resolution: float, origin: tuple[float, float] 
     return Grid(np.ascontiguousarray(data), float(resolution), origin, source=str(path))
 
 
-def _parse_yaml(path: Path) -> dict:
+def _parse_yaml(path: Path) -> dict[str, Any]:
     import yaml
 
     if not path.is_file():
@@ -235,7 +236,7 @@ def _parse_yaml(path: Path) -> dict:
     return doc
 
 
-def _num(path: Path, doc: dict, key: str, default: float | None = None) -> float:
+def _num(path: Path, doc: dict[str, Any], key: str, default: float | None = None) -> float:
     if key not in doc:
         if default is None:
             raise MapError(f"{path}: missing key '{key}'")

@@ -78,6 +78,8 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Sequence
+from typing import Any, cast
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -121,7 +123,7 @@ def _int(name: str, v: object, lo: int) -> int:
 
 def _pose(name: str, p: object) -> tuple[float, float, float]:
     try:
-        x, y, th = p  # type: ignore[misc]
+        x, y, th = cast("Sequence[Any]", p)   # anything unpackable; checked below
     except (TypeError, ValueError):
         raise LocaliserError(f"{name} must be a pose (x, y, theta), got {p!r}") from None
     return (_finite(f"{name} x", x), _finite(f"{name} y", y), _finite(f"{name} theta", th))
@@ -214,7 +216,7 @@ class Estimate:
 
 
 @njit(cache=True)
-def _scan_loglik(p, beams, table, through, res, ox, oy, outside):  # pragma: no cover - compiled
+def _scan_loglik(p, beams, table, through, res, ox, oy, outside):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled (a numba kernel: typed by numba)
     """Sum over beams of log p for every particle (N, 3).
 
     ``beams`` rows are (ex, ey, qx, qy) in the robot frame: the endpoint and a point a little
@@ -259,7 +261,7 @@ def _scan_loglik(p, beams, table, through, res, ox, oy, outside):  # pragma: no 
 
 
 @njit(cache=True)
-def _select_beams(r, a, range_max, k, u, off, back):  # pragma: no cover - compiled
+def _select_beams(r, a, range_max, k, u, off, back):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled (a numba kernel: typed by numba)
     """Rows (ex, ey, qx, qy) in the robot frame for k returns spread evenly over the usable ones
     (finite, 0 < r < range_max), the comb offset by u in [0, 1) of its spacing: endpoint and the
     back point ``back`` before it (NaN when the beam is shorter than that)."""
@@ -292,7 +294,7 @@ def _select_beams(r, a, range_max, k, u, off, back):  # pragma: no cover - compi
 
 
 @njit(cache=True)
-def _motion(p, e, rot1, trans, rot2, s_rot1, s_trans, s_rot2):  # pragma: no cover - compiled
+def _motion(p, e, rot1, trans, rot2, s_rot1, s_trans, s_rot2):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled (a numba kernel: typed by numba)
     """Apply (rot1, trans, rot2) with per-particle noise e (3, N) to every particle, in place."""
     for i in range(p.shape[0]):
         h = p[i, 2] + rot1 + s_rot1 * e[0, i]
@@ -304,7 +306,7 @@ def _motion(p, e, rot1, trans, rot2, s_rot1, s_trans, s_rot2):  # pragma: no cov
 
 
 @njit(cache=True)
-def _weighted_stats(p, w):  # pragma: no cover - compiled
+def _weighted_stats(p, w):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled (a numba kernel: typed by numba)
     """Weighted mean (circular for theta) and covariance (theta wrapped about its mean)."""
     n = p.shape[0]
     x = 0.0
@@ -336,7 +338,7 @@ def _weighted_stats(p, w):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _systematic(w, u):  # pragma: no cover - compiled
+def _systematic(w, u):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled (a numba kernel: typed by numba)
     """Low-variance resampling: indices of the particles hit by the comb (u + k) / N."""
     n = w.shape[0]
     idx = np.empty(n, dtype=np.int64)
@@ -531,8 +533,9 @@ class Localiser:
         beams = _select_beams(r, a, float(range_max), r.size, 0.0, self.laser_offset, self._back)
         table, through, outside, _ = self._table(float(range_max))
         p = np.ascontiguousarray(np.asarray(poses, dtype=np.float64).reshape(-1, 3))
-        return _scan_loglik(p, beams, table, through, self._fres,
-                            self.origin[0], self.origin[1], outside)
+        out: np.ndarray = _scan_loglik(p, beams, table, through, self._fres,
+                                       self.origin[0], self.origin[1], outside)
+        return out
 
     # ------------------------------------------------------------------ control
 

@@ -194,7 +194,7 @@ def _scan(
     is_live: np.ndarray, live: np.ndarray, state: np.ndarray,
     hitn: np.ndarray, clr_stamp: np.ndarray,
     age_q: int, thr_q: int, cap_q: int, static_q: int, hit_q: int, max_hits: int, clear_q: int,
-):
+) -> tuple[np.ndarray, np.ndarray, int, int, int, int]:
     """One scan. Arrays are flat views of the [iy, ix] grids; state = [n_live, n_objects, scan_no].
 
     Returns (added, removed, hits, wall_hits, off_map_hits, no_returns).
@@ -556,7 +556,9 @@ class ObjectMapper:
         if not any(pads):
             return
         widths = ((int(bottom), int(top)), (int(left), int(right)))
-        q, objects, static = (np.pad(a, widths) for a in (self._q, self._objects, self._static))
+        q: np.ndarray = np.pad(self._q, widths)
+        objects: np.ndarray = np.pad(self._objects, widths)
+        static: np.ndarray = np.pad(self._static, widths)
         new_walls = np.pad(self._walls, widths) if walls is None else walls
         h, w = q.shape
         self.shape = (h, w)
@@ -654,7 +656,7 @@ class ObjectMapper:
 
 
 @njit(cache=True, nogil=True)
-def _sparse(q: np.ndarray, static: np.ndarray):
+def _sparse(q: np.ndarray, static: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     nq = 0
     ns = 0
     for i in range(q.shape[0]):
@@ -685,7 +687,8 @@ def sparse(q: np.ndarray, static: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     sf = np.ascontiguousarray(static, dtype=np.bool_).reshape(-1)
     if qf.shape != sf.shape:
         raise MapperError(f"counts ({qf.shape}) and static flags ({sf.shape}) differ in size")
-    return _sparse(qf, sf)
+    idx, counts, flags = _sparse(qf, sf)
+    return idx, counts, flags
 
 
 def warm_up() -> None:

@@ -79,7 +79,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from typing import Any, Protocol, Union, runtime_checkable
 
@@ -231,9 +231,12 @@ class AvoidInput(Protocol):
     """What the navigator reads of the avoider's answer (navd.fuzzy.AvoidResult fits). Optional:
     ``v_limit`` (the guard's speed cap) and ``controller`` (anything but "fuzzy": the answer is a
     trajectory controller's command to drive, not an avoidance request)."""
-    v: float
-    w: float
-    active: bool
+    @property
+    def v(self) -> float: ...
+    @property
+    def w(self) -> float: ...
+    @property
+    def active(self) -> bool: ...
 
 
 @dataclass(frozen=True)
@@ -380,6 +383,17 @@ class NavState:
     path_start: tuple[float, float] | None = None   # where the robot was when the path arrived
 
 
+Step = tuple[NavState, tuple[Effect, ...]]     # a transition: the new state and what to do
+
+
+class _Idle:
+    """No avoider answer (never active)."""
+    v: float = 0.0
+    w: float = 0.0
+    active: bool = False
+
+
+_IDLE = _Idle()
 _NAVSTATE_FIELDS = frozenset(f.name for f in fields(NavState))
 
 
@@ -540,12 +554,12 @@ def _budget(length: float, cfg: NavigatorConfig) -> float:
     return cfg.timeout_factor * length / cfg.cruise_speed + cfg.timeout_margin_s
 
 
-def _on_map_ready(s: NavState, ev: MapReady, now: float, cfg: NavigatorConfig):
+def _on_map_ready(s: NavState, ev: MapReady, now: float, cfg: NavigatorConfig) -> Step | None:
     state = Phase.STOP if s.state is Phase.INITIALISE else s.state
     return _evolve(s, map_ready=True, state=state, last_stamp=now), ()
 
 
-def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
+def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig) -> Step | None:
     gid = _text("GoalReceived.goal_id", ev.goal_id)
     x, y = _num("GoalReceived.x", ev.x), _num("GoalReceived.y", ev.y)
     theta = None if ev.theta is None else _wrap(_num("GoalReceived.theta", ev.theta))
@@ -572,7 +586,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
     return s2, effects
 
 
-def _on_cancel(s: NavState, ev: CancelReceived, now: float, cfg: NavigatorConfig):
+def _on_cancel(s: NavState, ev: CancelReceived, now: float, cfg: NavigatorConfig) -> Step | None:
     if ev.goal_id is not None and not isinstance(ev.goal_id, str):
         raise InvalidEvent(f"CancelReceived.goal_id must be a string or None, got {ev.goal_id!r}")
     if not is_active(s):
@@ -583,7 +597,7 @@ def _on_cancel(s: NavState, ev: CancelReceived, now: float, cfg: NavigatorConfig
     return _finish(_evolve(s, last_stamp=now), now, OutcomeKind.CANCELLED, "cancelled")
 
 
-def _on_estop(s: NavState, ev: EstopReceived, now: float, cfg: NavigatorConfig):
+def _on_estop(s: NavState, ev: EstopReceived, now: float, cfg: NavigatorConfig) -> Step | None:
     if not isinstance(ev.engaged, (bool, np.bool_)):
         raise InvalidEvent(f"EstopReceived.engaged must be a bool, got {ev.engaged!r}")
     engaged = bool(ev.engaged)
@@ -591,19 +605,19 @@ def _on_estop(s: NavState, ev: EstopReceived, now: float, cfg: NavigatorConfig):
     return s2, ((ZERO,) if engaged else ())
 
 
-def _on_fault(s: NavState, ev: Fault, now: float, cfg: NavigatorConfig):
+def _on_fault(s: NavState, ev: Fault, now: float, cfg: NavigatorConfig) -> Step | None:
     reason = _text("Fault.reason", ev.reason)
     since = s.fault_since if s.fault is not None else now
     return _rehold(s, _evolve(s, fault=reason, fault_since=since, last_stamp=now), now), (ZERO,)
 
 
-def _on_fault_cleared(s: NavState, ev: FaultCleared, now: float, cfg: NavigatorConfig):
+def _on_fault_cleared(s: NavState, ev: FaultCleared, now: float, cfg: NavigatorConfig) -> Step | None:
     if s.fault is None:
         return None
     return _rehold(s, _evolve(s, fault=None, fault_since=None, last_stamp=now), now), ()
 
 
-def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig):
+def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig) -> Step | None:
     gid = _text("PlanReady.goal_id", ev.goal_id)
     wps = _waypoints(ev.waypoints)
     cost = _num("PlanReady.cost", ev.cost)
@@ -653,7 +667,7 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
     return s2, ()
 
 
-def _on_plan_failed(s: NavState, ev: PlanFailed, now: float, cfg: NavigatorConfig):
+def _on_plan_failed(s: NavState, ev: PlanFailed, now: float, cfg: NavigatorConfig) -> Step | None:
     gid = _text("PlanFailed.goal_id", ev.goal_id)
     kind = _text("PlanFailed.kind", ev.kind)
     reason = _text("PlanFailed.reason", ev.reason, allow_empty=True)
@@ -697,8 +711,9 @@ def _avoid_command(avoid: AvoidInput, cfg: NavigatorConfig) -> Command:
 
 
 def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
-             pose: tuple[float, float, float]):
-    avoid = ev.avoid
+             pose: tuple[float, float, float]) -> Step:
+    # no avoider answer reads as an idle one (not active: its v and w are never looked at)
+    avoid: AvoidInput = ev.avoid if ev.avoid is not None else _IDLE
     if _held(s) or s.state in (Phase.INITIALISE, Phase.STOP):
         return s, (ZERO,)
     assert s.goal is not None
@@ -726,8 +741,8 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
             return stuck
     v_f, w_f, idx, remaining = _follow(pose, s.waypoints, s.wp_index, cfg, s.tails)
     s = _evolve(s, wp_index=idx, distance_remaining=remaining)
-    active = avoid is not None and bool(avoid.active)
-    if avoid is not None and getattr(avoid, "controller", "fuzzy") != "fuzzy":
+    active = ev.avoid is not None and bool(avoid.active)
+    if ev.avoid is not None and getattr(avoid, "controller", "fuzzy") != "fuzzy":
         # A trajectory controller (navd.dwa) follows the path and avoids in one: its answer is the
         # command. Without one yet (it has not seen this path), the pure-pursuit follower drives.
         if s.state is Phase.AVOID_OBSTACLES:
@@ -863,19 +878,19 @@ def _recover(s: NavState, pose: tuple[float, float, float], now: float,
         # Reverse *along* the driven trail, point by point (the laser does not see behind; the
         # trail is where the body has just been), not straight to a point some way back, which may
         # cut a corner the robot drove round.
-        t = s.trail
+        trail = s.trail
         j = int(acc)
-        while j > 0 and (math.hypot(t[j][0] - pose[0], t[j][1] - pose[1]) < _BACK_STEP
-                         or math.hypot(t[j - 1][0] - pose[0], t[j - 1][1] - pose[1])
-                         <= math.hypot(t[j - 1][0] - t[j][0], t[j - 1][1] - t[j][1])):
+        while j > 0 and (math.hypot(trail[j][0] - pose[0], trail[j][1] - pose[1]) < _BACK_STEP
+                         or math.hypot(trail[j - 1][0] - pose[0], trail[j - 1][1] - pose[1])
+                         <= math.hypot(trail[j - 1][0] - trail[j][0], trail[j - 1][1] - trail[j][1])):
             j -= 1         # passed: nearer the point before it than this one is
-        start = len(t) - 1
-        backed = sum(math.hypot(t[i][0] - t[i - 1][0], t[i][1] - t[i - 1][1]) for i in range(j + 1, start + 1))
+        start = len(trail) - 1
+        backed = sum(math.hypot(trail[i][0] - trail[i - 1][0], trail[i][1] - trail[i - 1][1]) for i in range(j + 1, start + 1))
         limit = 2.0 * cfg.recovery_backoff / cfg.recovery_backoff_speed + 2.0
         if j <= 0 or backed >= cfg.recovery_backoff or elapsed > limit:
             return _request(s, pose, now, "recovery", 1)
         s = _evolve(s, recovery_ref=(x0, y0, th_prev, float(j)))
-        goal = t[j]
+        goal = trail[j]
         rear = pose[2] + math.pi
         err = _wrap(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - rear)
         w = _clamp(cfg.align_gain * err, -cfg.max_turn_rate, cfg.max_turn_rate)
@@ -887,7 +902,7 @@ def _recover(s: NavState, pose: tuple[float, float, float], now: float,
     return s, (ZERO,)
 
 
-_HANDLERS = {
+_HANDLERS: dict[type, Callable[[NavState, Any, float, NavigatorConfig], Step | None]] = {
     MapReady: _on_map_ready,
     GoalReceived: _on_goal,
     CancelReceived: _on_cancel,

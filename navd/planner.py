@@ -137,6 +137,7 @@ class PathPlanner:
     def _ensure_narrow(self) -> None:
         if self._narrow is None:
             walls = self.cspace.walls
+            assert self.narrow_safety is not None
             self._narrow = CSpace(walls, self.grid.resolution, robot_radius=self._radius, safety=self.narrow_safety)
             if self.cspace.objects.any():
                 self._narrow.set_objects(self.cspace.objects)
@@ -216,6 +217,7 @@ class PathPlanner:
     def _ok(self, reason: str, cost_cells: float) -> PlanOk:
         g = self.grid
         cells = self._cells
+        assert cells is not None       # set by the plan just made
         if self.relax.enabled:
             if self.narrow_mode:
                 if self._narrow_clearance is None:
@@ -341,6 +343,7 @@ class PathPlanner:
     def _advance(self, pose_xy: tuple[float, float]) -> int:
         """Index of the path cell nearest the robot, searched a little ahead of the last one."""
         cells = self._cells
+        assert cells is not None       # callers check for a current path
         here = np.asarray(self.grid.world_to_cell(*pose_xy), dtype=np.float64)
         lo = self._progress
         hi = min(len(cells), lo + 200)
@@ -352,6 +355,7 @@ class PathPlanner:
         """Metres left along the current path from the robot's nearest path cell."""
         if self._cells is None:
             return float("nan")
+        assert self._cum is not None
         return float(self._cum[self._advance(pose_xy)]) * self.grid.resolution
 
     def path_blocked(self, pose_xy: tuple[float, float]) -> bool:
@@ -391,4 +395,4 @@ def objects_near(objects: np.ndarray, grid: Grid, xy: tuple[float, float], radiu
     if found is None:
         return np.zeros((0, 2), np.int64)
     (sy, sx), disc = found
-    return (np.argwhere(disc & objects[sy, sx]) + np.array([sy.start, sx.start])).astype(np.int64)
+    return np.asarray(np.argwhere(disc & objects[sy, sx]) + np.array([sy.start, sx.start]), dtype=np.int64)

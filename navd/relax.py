@@ -60,7 +60,8 @@ class Clearance:
 
     def sample(self, rc: np.ndarray) -> np.ndarray:
         """Bilinear clearance at continuous (row, col) positions (cell-centre coordinates)."""
-        return ndimage.map_coordinates(self.d, rc.T, order=1, mode="nearest")
+        out: np.ndarray = ndimage.map_coordinates(self.d, rc.T, order=1, mode="nearest")
+        return out
 
     def grad(self, rc: np.ndarray) -> np.ndarray:
         gy = ndimage.map_coordinates(self.gy, rc.T, order=1, mode="nearest")

@@ -28,11 +28,13 @@ import numpy as np
 from numba import njit
 from scipy import ndimage
 
-from navd.laser import hits_outside, laser_pose, recentre  # noqa: F401 - re-exported
+from navd.laser import hits_outside as hits_outside  # re-exported
+from navd.laser import laser_pose as laser_pose
+from navd.laser import recentre as recentre
 
 
 @njit(cache=True, nogil=True)
-def _expected(mask, cover, res, ox, oy, px, py, pth, r, a, keep, out):
+def _expected(mask, cover, res, ox, oy, px, py, pth, r, a, keep, out):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     h, w = mask.shape
     for i in range(r.shape[0]):
         ri = r[i]
@@ -58,7 +60,7 @@ class KnownWalls:
         self.keep_within = float(keep_within)
         self.walls = np.ascontiguousarray(w)      # undilated, for points_near
         self.track_objects = bool(objects)
-        self.objects = np.zeros(self.mask.shape, dtype=np.bool_)
+        self.objects: np.ndarray = np.zeros(self.mask.shape, dtype=np.bool_)
         self.cover = np.zeros(self.mask.shape, dtype=np.int16)   # objects within one cell
         # per geometry version: cells added below and left since version 0 (the planner's, when the
         # filter starts on a map that has grown already)
@@ -110,7 +112,7 @@ class KnownWalls:
         lx, ly, d = lx[keep], ly[keep], d[keep]
         return np.stack([lx, ly], axis=1)
 
-    def update_objects(self, added, removed, version: int = 0) -> None:
+    def update_objects(self, added: object, removed: object, version: int = 0) -> None:
         """Object cells ([iy, ix] of geometry ``version``) the mapper added / removed."""
         if not self.track_objects:
             return
@@ -120,7 +122,8 @@ class KnownWalls:
         h, w = self.objects.shape
         for cells, on in ((removed, False), (added, True)):
             c = np.asarray(cells, dtype=np.int64).reshape(-1, 2) + shift
-            for iy, ix in c.tolist():
+            rows: list[list[int]] = c.tolist()
+            for iy, ix in rows:
                 if not (0 <= iy < h and 0 <= ix < w) or self.objects[iy, ix] == on:
                     continue          # off the map, or no change (removing what was never added)
                 self.objects[iy, ix] = on

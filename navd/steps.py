@@ -98,7 +98,7 @@ def _frame(resolution: float, origin: object) -> tuple[float, float, float]:
     if not (math.isfinite(res) and res > 0):
         raise PathError(f"resolution must be finite and > 0, got {resolution!r}")
     try:
-        ox, oy = (float(v) for v in origin)  # type: ignore[union-attr]
+        ox, oy = (float(v) for v in origin)  # type: ignore[attr-defined]
     except (TypeError, ValueError):
         raise PathError(f"origin must be (x, y) in metres, got {origin!r}") from None
     if not (math.isfinite(ox) and math.isfinite(oy)):

@@ -67,6 +67,7 @@ from __future__ import annotations
 
 import enum
 import math
+from typing import Any
 from dataclasses import dataclass
 
 import numpy as np
@@ -126,7 +127,7 @@ class Plan:
 
 
 @njit(cache=True, nogil=True)
-def _grow_ring(qi, qk, head, tail):
+def _grow_ring(qi, qk, head, tail):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     # Unwrap into a buffer twice as large; the caller restarts at head 0.
     cap = qi.shape[0]
     m = cap - 1
@@ -139,7 +140,7 @@ def _grow_ring(qi, qk, head, tail):
 
 
 @njit(cache=True, nogil=True)
-def _init_sentinel(blocked, dist, wp):
+def _init_sentinel(blocked, dist, wp):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """-inf on blocked and border cells, inf (not reached yet) elsewhere."""
     h, w = blocked.shape
     ninf = -_INF
@@ -155,7 +156,7 @@ def _init_sentinel(blocked, dist, wp):
 
 
 @njit(cache=True, nogil=True)
-def _extract(dist, wp, out):
+def _extract(dist, wp, out):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     # inner cells, with the sentinel turned back into inf, in one pass
     h, w = out.shape
     for y in range(h):
@@ -166,7 +167,7 @@ def _extract(dist, wp, out):
 
 
 @njit(cache=True, nogil=True)
-def _sweep(dist, wp_, q1i, q1k, q2i, q2k, st, diag):
+def _sweep(dist, wp_, q1i, q1k, q2i, q2k, st, diag):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """Two-FIFO Dijkstra over sentinel labels; st = [h1, t1, h2, t2].
 
     Returns 1 when a ring must grow (state saved in st), 0 when done.
@@ -281,7 +282,7 @@ def _sweep(dist, wp_, q1i, q1k, q2i, q2k, st, diag):
 
 
 @njit(cache=True, nogil=True)
-def _propagate_sentinel(dist, wp, goal, diag):
+def _propagate_sentinel(dist, wp, goal, diag):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """Full field from ``goal`` into labels prepared by _init_sentinel."""
     cap = 4096
     q1i = np.empty(cap, np.int32)
@@ -305,7 +306,7 @@ def _propagate_sentinel(dist, wp, goal, diag):
 
 
 @njit(cache=True, nogil=True)
-def _floor_sort(idx, keys):
+def _floor_sort(idx, keys):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """(idx, keys) reordered by non-decreasing floor(key), keys finite and >= 0: a counting
     sort (or a comparison sort when the keys are too spread for the counts to pay)."""
     n = keys.shape[0]
@@ -342,13 +343,13 @@ def _floor_sort(idx, keys):
 
 
 @njit(cache=True, nogil=True)
-def _ring8(wp):
+def _ring8(wp):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     # the 8 neighbour offsets, axial first
     return (1, -1, wp, -wp, wp + 1, wp - 1, -wp + 1, -wp - 1)
 
 
 @njit(cache=True, nogil=True)
-def _invalidate(dist, mark, wp_, diag, goal, nb_idx, rings, inv, limit):
+def _invalidate(dist, mark, wp_, diag, goal, nb_idx, rings, inv, limit):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """Phase 1 of the repair: every cell that lost all support gets label inf.
 
     Cells are decided bucket by bucket of floor(old label) (see the module docstring): the
@@ -480,7 +481,7 @@ def _invalidate(dist, mark, wp_, diag, goal, nb_idx, rings, inv, limit):
 
 
 @njit(cache=True, nogil=True)
-def _seed(dist, mark, wp_, diag, goal, inv, ninv, nf_idx, cand):
+def _seed(dist, mark, wp_, diag, goal, inv, ninv, nf_idx, cand):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """Phase 2: the best label over its neighbours, where it improves, for every invalidated
     cell and every cell a new edge ends at: a freed cell (its own edges are relaxed when it is
     popped) and, in 8-mode, its axial neighbours (the ends of the diagonals that pass it).
@@ -568,7 +569,7 @@ def _seed(dist, mark, wp_, diag, goal, inv, ninv, nf_idx, cand):
 
 
 @njit(cache=True, nogil=True)
-def _lower(dist, mark, wp_, diag, si, sk, rings):
+def _lower(dist, mark, wp_, diag, si, sk, rings):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """Phase 3: lowering-only propagation from the seeds, bucket by bucket of floor(label).
 
     A bucket holds a cell at most once (mark = bucket % 3 + 1), so the label is read when the
@@ -687,7 +688,7 @@ def _lower(dist, mark, wp_, diag, si, sk, rings):
 
 
 @njit(cache=True, nogil=True)
-def _repair(dist, mark, wp, diag, goal, nb_idx, nf_idx, rings, inv, limit):
+def _repair(dist, mark, wp, diag, goal, nb_idx, nf_idx, rings, inv, limit):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """Exact in-place repair of sentinel labels after cells were blocked (nb_idx) and freed
     (nf_idx); see the module docstring.  rings (3, n) and inv (n): int32 scratch for the n
     cells of the padded grid (only the part used is touched).  Returns the number of
@@ -706,7 +707,7 @@ def _repair(dist, mark, wp, diag, goal, nb_idx, nf_idx, rings, inv, limit):
 
 
 @njit(cache=True, nogil=True)
-def _descend2d(field, blk, sy, sx, diag):
+def _descend2d(field, blk, sy, sx, diag):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """Steepest descent on 2-D arrays (any layout). Returns (cells, n_axial, n_diag, status).
 
     status 0: reached the goal (label 0); 1: start unreachable; 2: field has no descent.
@@ -777,7 +778,7 @@ def _descend2d(field, blk, sy, sx, diag):
 
 
 @njit(cache=True, nogil=True)
-def _nearest_free2d(blk, cy, cx):
+def _nearest_free2d(blk, cy, cx):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """Free cell minimising (d^2, iy, ix) from an in-bounds cell, by square rings."""
     h, w = blk.shape
     best = -1
@@ -838,12 +839,12 @@ def _check_connectivity(connectivity: object) -> int:
         or connectivity not in (4, 8)
     ):
         raise ValueError(f"connectivity must be 4 or 8, got {connectivity!r}")
-    return int(connectivity)  # type: ignore[arg-type]
+    return int(connectivity)
 
 
 def _check_cell(cell: object, name: str) -> tuple[int, int]:
     try:
-        seq = tuple(cell)  # type: ignore[arg-type]
+        seq: tuple[Any, ...] = tuple(cell)  # type: ignore[arg-type]  # any iterable; checked below
     except TypeError:
         raise ValueError(f"{name} must be an (iy, ix) pair of integers, got {cell!r}") from None
     if len(seq) != 2 or not all(
@@ -902,7 +903,8 @@ def propagate(blocked: np.ndarray, goal: tuple[int, int], connectivity: int = 8)
     return out
 
 
-def _descend_checked(field: np.ndarray, blocked: np.ndarray, start: tuple[int, int], diag: bool):
+def _descend_checked(field: np.ndarray, blocked: np.ndarray, start: tuple[int, int],
+                     diag: bool) -> tuple[np.ndarray, int, int]:
     cells, nax, ndg, status = _descend2d(field, blocked, start[0], start[1], diag)
     if status == 2:
         raise ValueError(
@@ -931,7 +933,7 @@ def descend(
     if not _in_map(blocked.shape, start):
         raise ValueError(f"start {start} is off the map of shape {blocked.shape}")
     cells, _, _ = _descend_checked(field, blocked, start, diag)
-    return cells
+    return np.asarray(cells)
 
 
 def nearest_free(blocked: np.ndarray, cell: tuple[int, int]) -> tuple[int, int] | None:
@@ -980,7 +982,8 @@ def _pre_checks(
     return start, goal, None
 
 
-def _make_plan(field2d, blocked2d, start, goal, diag) -> Plan | PlanFailure:
+def _make_plan(field2d: np.ndarray, blocked2d: np.ndarray, start: tuple[int, int], goal: tuple[int, int],
+               diag: bool) -> Plan | PlanFailure:
     cells, nax, ndg = _descend_checked(field2d, blocked2d, start, diag)
     if cells.shape[0] == 0:
         return PlanFailure(

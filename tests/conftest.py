@@ -19,3 +19,11 @@ def data_path(*parts: str) -> Path:
 def free_port() -> int:
     from navd.bus import loopback_endpoint
     return int(loopback_endpoint().rsplit(":", 1)[1])
+
+
+def pytest_collection_modifyitems(config, items):
+    """Every integration test is `slow` (real processes, zenoh sessions, pty devices): `make
+    test-fast` runs the rest (`-m "not slow"`). Scenario modules mark themselves `scenario`."""
+    for item in items:
+        if "integration" in item.path.parts:
+            item.add_marker(pytest.mark.slow)

@@ -25,9 +25,8 @@ import logging
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable, Literal
+from typing import Callable
 
-import msgspec
 import numpy as np
 
 from ..faults import FaultCallback

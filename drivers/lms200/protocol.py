@@ -53,7 +53,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..sansio import NEED_DATA, SansIOProtocol  # noqa: F401 - NEED_DATA is re-exported
+from ..sansio import NEED_DATA as NEED_DATA  # re-exported
+from ..sansio import SansIOProtocol
 from . import telegrams as tg
 from .telegrams import Mode, Reply, Telegram, TelegramDecoder, TelegramError
 from navd.errors import NavdValueError
@@ -283,8 +284,8 @@ class LMS200Protocol(SansIOProtocol[Event]):
         rest = list(self._steps)
         for step in rest:
             self._out += step.payload
-        step = self._step
-        if any(st.name == "park-baud" for st in rest) or (step and step.name == "park-baud"):
+        cur = self._step
+        if any(st.name == "park-baud" for st in rest) or (cur and cur.name == "park-baud"):
             self.baud = PARK_BAUD
         self._finish_parking()
 

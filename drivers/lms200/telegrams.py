@@ -411,6 +411,6 @@ def encode_measurements(raw: np.ndarray, units: int = UNITS_MM, flags: np.ndarra
         f = np.asarray(flags).astype(np.uint16)
         if f.shape != raw.shape or (f.size and f.max() > 7):
             raise TelegramError("LMS flags must match the values and lie in 0..7")
-        words = words | (f << 13)
+        words = (words | (f << 13)).astype(np.uint16)
     info = raw.size | (units << 14)
     return struct.pack("<H", info) + words.astype("<u2").tobytes()

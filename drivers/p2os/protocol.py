@@ -51,7 +51,8 @@ from dataclasses import dataclass
 
 import msgspec
 
-from ..sansio import NEED_DATA, SansIOProtocol  # noqa: F401 - NEED_DATA is re-exported
+from ..sansio import NEED_DATA as NEED_DATA  # re-exported
+from ..sansio import SansIOProtocol
 from . import packets as pk
 from .packets import Cmd, FrameDecoder, PacketError
 from navd.errors import NavdValueError
@@ -501,10 +502,10 @@ class P2OSProtocol(SansIOProtocol[Event]):
             return jump
         rx, ry, rth = self._ref
         bx, by, bth = self._base
-        dx = self._acc_xy[0] * p.dist_conv - rx
-        dy = self._acc_xy[1] * p.dist_conv - ry
+        ex = self._acc_xy[0] * p.dist_conv - rx
+        ey = self._acc_xy[1] * p.dist_conv - ry
         c, s = math.cos(rth), math.sin(rth)
-        lx, ly = c * dx + s * dy, -s * dx + c * dy
+        lx, ly = c * ex + s * ey, -s * ex + c * ey
         c, s = math.cos(bth), math.sin(bth)
         self._pose = (bx + c * lx - s * ly, by + s * lx + c * ly, _wrap_angle(bth + th - rth))
         vl = sip.lvel_raw * p.vel_conv

@@ -40,6 +40,7 @@ class LockstepBarrier:
         if not self.enabled:
             return None
         prev, self._prev = self._prev, stamp
+        assert self.sub is not None       # enabled
         if prev is None:
             return self.sub.latest()
         done = await self.sub.latest_at(prev, self.timeout)

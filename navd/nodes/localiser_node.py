@@ -80,7 +80,7 @@ class LocaliserNode:
             async for o in odoms:
                 prev = self._odom_stamp
                 if self.lockstep and prev is not None:
-                    await self._wait(cv, lambda: self._scan_stamp is not None and self._scan_stamp >= prev,
+                    await self._wait(cv, lambda: self._scan_stamp is not None and self._scan_stamp >= prev,  # noqa: B023 - awaited in this iteration
                                      f"the scan of t={prev:.2f}")
                 with self.bus.boundary(T.ODOM.name, self.name):
                     correct_one(o)
@@ -90,7 +90,7 @@ class LocaliserNode:
         async def update():
             async for s in scans:
                 if self.lockstep:
-                    await self._wait(cv, lambda: self._odom_stamp is not None and self._odom_stamp >= s.stamp,
+                    await self._wait(cv, lambda: self._odom_stamp is not None and self._odom_stamp >= s.stamp,  # noqa: B023 - awaited in this iteration
                                      f"the odometry of t={s.stamp:.2f}")
                 with self.bus.boundary(T.SCAN.name, self.name):
                     update_one(s)

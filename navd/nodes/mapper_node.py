@@ -163,7 +163,8 @@ class MapperNode:
         if box is not None:
             # the schema bounds the world; the planner can grow at most that far anyway
             wb = m.WORLD_BOUND
-            box = tuple(min(wb, max(-wb, v)) for v in box)
+            x0, y0, x1, y1 = (min(wb, max(-wb, v)) for v in box)
+            box = (x0, y0, x1, y1)
         if len(upd.added) or len(upd.removed) or box is not None or self.lockstep:
             # in pieces the schema accepts (ageing may free a great many cells at once)
             n = m.MAX_POINTS

@@ -213,6 +213,7 @@ class PlannerNode:
     async def _serve(self, odoms) -> None:
         """The one consumer of the queues: one input at a time, updates first, in order."""
         wake = self._wake
+        assert wake is not None           # made by run() before the tasks start
         while True:
             if self._updates:
                 upd = self._updates.popleft()
@@ -254,7 +255,7 @@ class PlannerNode:
         self._path_pub = self.bus.publisher(T.PATH)
         self._geometry_pub = self.bus.publisher(T.MAP_GEOMETRY)
         self._progress_pub = self.bus.publisher(T.PLANNER_PROGRESS)
-        self._wake = asyncio.Event()
+        self._wake = wake = asyncio.Event()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navd-planner")
         self.bus.queryable(T.MAP, lambda params: self.snapshot_async())
         self.bus.declare_alive(self.name)
@@ -269,13 +270,13 @@ class PlannerNode:
                 else:
                     self._request_since = time.monotonic()
                 self._request = (self._seq, req)
-                self._wake.set()
+                wake.set()
 
         async def take_updates():
             async for upd in updates:
                 self._stamp = max(self._stamp, upd.stamp)
                 self._updates.append(upd)
-                self._wake.set()
+                wake.set()
 
         async def publish_map():
             pub = self.bus.publisher(T.MAP)

@@ -11,7 +11,7 @@ import pytest
 
 from tests.conftest import data_path
 
-pytestmark = pytest.mark.timeout(400)
+pytestmark = [pytest.mark.timeout(400), pytest.mark.scenario, pytest.mark.slow]
 
 FIELDS = ("suite", "robot", "runs", "jobs", "rates", "counts", "collisions", "path_ratio", "time_ratio",
           "replans_per_m", "wall_time_s", "run_wall_median_s", "run_cpu_median_s", "startup_median_s",

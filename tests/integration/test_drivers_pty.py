@@ -341,7 +341,7 @@ async def test_p2os_cancellation_that_meets_a_finished_wait_still_stops_and_clos
             assert done, f"run() swallowed the cancellation (round {i})"
             assert b.task.cancelled()
             # the tail is written when the task is cancelled; the pty device reads it a moment later
-            await until(lambda: b.cmds(t)[-4:] == STOP_TAIL and not b.robot.motors_enabled, what="the stop tail")
+            await until(lambda: b.cmds(t)[-4:] == STOP_TAIL and not b.robot.motors_enabled, what="the stop tail")  # noqa: B023 - awaited here
             assert b.body.v == 0 and not b.robot.motors_enabled and b.robot.state == "wait_sync0"
     finally:
         if b.task is not None and not b.task.done():

@@ -12,7 +12,7 @@ import pytest
 
 from services.sim.scenario import SCENARIOS, load_scenario, run_scenario
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.scenario, pytest.mark.slow]
 
 
 @pytest.mark.parametrize("controller", ["dwa", "fuzzy"])

@@ -10,7 +10,7 @@ import pytest
 
 from services.sim.scenario import SCENARIOS, load_scenario
 
-pytestmark = pytest.mark.timeout(400)
+pytestmark = [pytest.mark.timeout(400), pytest.mark.scenario, pytest.mark.slow]
 
 FILES = sorted(p for p in SCENARIOS.glob("*.toml"))
 

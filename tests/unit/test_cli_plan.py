@@ -9,6 +9,9 @@ import pytest
 
 from tests.conftest import ROOT, data_path
 
+# every test runs the `navd` command in a subprocess (seconds each, more under load)
+pytestmark = pytest.mark.slow
+
 
 def navd(*args, timeout=120):
     return subprocess.run([sys.executable, "-m", "navd.cli", *args], capture_output=True, text=True,

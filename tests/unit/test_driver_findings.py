@@ -7,7 +7,6 @@ import math
 
 import pytest
 
-from drivers.lms200 import telegrams as tg
 from drivers.lms200.protocol import LMS200Protocol, State as LState
 from drivers.lms200.telegrams import Reply
 from drivers.p2os import packets as pk

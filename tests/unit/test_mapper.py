@@ -94,7 +94,7 @@ def test_counts_are_capped_and_vanish_after_the_computed_number_of_scans() -> No
                 assert len(u.removed) == 0
             assert u.hits == 0 and u.no_returns == 1
         # it keeps ageing to zero and leaves the live list
-        for k in range(200):
+        for _ in range(200):
             beam(m, hit=False)
         assert m.counts[TARGET] == 0 and m.n_live == 0 and m.n_objects == 0
 
