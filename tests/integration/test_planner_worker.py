@@ -15,6 +15,7 @@ from navd.bus import Bus, loopback_endpoint
 from navd.grid import empty
 from navd.nodes.planner_node import PlannerNode
 from navd.planner import PathPlanner
+from navd.robot import RobotGeometry
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -59,7 +60,7 @@ def request(stamp: float, goal: tuple[float, float], gid: str = "g") -> m.PlanRe
 @pytest.fixture
 async def node():
     bus = await Bus.open("pw", mode="peer", listen=[loopback_endpoint()])
-    core = SlowCore(empty(4.0, 4.0, 0.05), robot_radius=0.2, safety=0.0)
+    core = SlowCore(empty(4.0, 4.0, 0.05), geometry=RobotGeometry(radius=0.2, safety=0.0))
     pn = PlannerNode(bus, core, map_rate_hz=50.0)
     started = asyncio.Event()
     task = asyncio.create_task(pn.run(started))
