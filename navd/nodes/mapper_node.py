@@ -115,7 +115,7 @@ class MapperNode:
                     odom = odoms.latest()
                 self._track_period(scan.stamp)
                 for req in requests.drain():
-                    if req.reason == "clear":   # the navigator's recovery: forget what is near the robot
+                    if req.reason == m.PlanReason.CLEAR:   # the navigator's recovery: forget what is near the robot
                         with self.bus.boundary(T.PLAN_REQUEST.name, self.name):
                             self._clear(req, scan.stamp)
                 with self.bus.boundary(T.SCAN.name, self.name):

@@ -114,7 +114,7 @@ class PlannerNode:
     def _work_request(self, req: m.PlanRequest):
         t0 = time.perf_counter()
         geometry = self._grow_for(req.stamp, [(req.start_x, req.start_y), (req.goal_x, req.goal_y)])
-        if req.reason == "clear":     # the navigator's recovery; the mapper forgets the same cells
+        if req.reason == m.PlanReason.CLEAR:     # the navigator's recovery; the mapper forgets the same cells
             if self.core.clear_objects_near((req.start_x, req.start_y), self.clear_radius):
                 self._dirty = True
         res = self.core.plan(req.goal_id, (req.start_x, req.start_y), (req.goal_x, req.goal_y), reason=req.reason)
