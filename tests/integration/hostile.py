@@ -46,6 +46,8 @@ def _for(info: msgspec.inspect.Type, depth: int = 0) -> st.SearchStrategy:
         return st.none()
     if isinstance(info, I.LiteralType):
         return st.sampled_from(list(info.values)) | st.sampled_from(["", "bogus", HUGE_TEXT])
+    if isinstance(info, I.EnumType):      # the closed sets (StrEnum): their values and anything else
+        return st.sampled_from([e.value for e in info.cls]) | st.sampled_from(["", "bogus", HUGE_TEXT])
     if isinstance(info, I.UnionType):
         return st.one_of(*[_for(t, depth) for t in info.types])
     if isinstance(info, (I.ListType, I.VarTupleType)):
