@@ -79,7 +79,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, fields
 from typing import Any, Protocol, Union, runtime_checkable
 
@@ -229,16 +229,22 @@ class NavigatorConfig:
 @runtime_checkable
 class AvoidInput(Protocol):
     """What the navigator reads of the local controller's answer for a scan (navd.messages.Avoidance,
-    and navd.fuzzy.AvoidResult, fit): ``v_limit`` is the collision guard's cap on forward speed
-    (inf: none), ``controller`` anything but "fuzzy" when the answer is a trajectory controller's
-    command to drive rather than an avoidance request, and ``ok`` False when that controller found
-    no admissible progress."""
-    v: float
-    w: float
-    active: bool
-    v_limit: float
-    controller: str
-    ok: bool
+    navd.local.LocalAnswer and navd.fuzzy.AvoidResult fit): ``v_limit`` is the collision guard's cap
+    on forward speed (inf: none), ``controller`` anything but "fuzzy" when the answer is a trajectory
+    controller's command to drive rather than an avoidance request, and ``ok`` False when that
+    controller found no admissible progress. Read-only (frozen messages and results fit)."""
+    @property
+    def v(self) -> float: ...
+    @property
+    def w(self) -> float: ...
+    @property
+    def active(self) -> bool: ...
+    @property
+    def v_limit(self) -> float: ...
+    @property
+    def controller(self) -> str: ...
+    @property
+    def ok(self) -> bool: ...
 
 
 @dataclass(frozen=True)
@@ -386,6 +392,20 @@ class NavState:
     path_start: tuple[float, float] | None = None   # where the robot was when the path arrived
 
 
+Step = tuple[NavState, tuple[Effect, ...]]     # a transition: the new state and what to do
+
+
+class _Idle:
+    """No avoider answer (never active)."""
+    v: float = 0.0
+    w: float = 0.0
+    active: bool = False
+    v_limit: float = math.inf
+    controller: str = "fuzzy"
+    ok: bool = True
+
+
+_IDLE = _Idle()
 _NAVSTATE_FIELDS = frozenset(f.name for f in fields(NavState))
 
 
@@ -547,12 +567,12 @@ def _budget(length: float, cfg: NavigatorConfig) -> float:
     return cfg.timeout_factor * length / cfg.cruise_speed + cfg.timeout_margin_s
 
 
-def _on_map_ready(s: NavState, ev: MapReady, now: float, cfg: NavigatorConfig):
+def _on_map_ready(s: NavState, ev: MapReady, now: float, cfg: NavigatorConfig) -> Step | None:
     state = Phase.STOP if s.state is Phase.INITIALISE else s.state
     return _evolve(s, map_ready=True, state=state, last_stamp=now), ()
 
 
-def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
+def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig) -> Step | None:
     gid = _text("GoalReceived.goal_id", ev.goal_id)
     x, y = _num("GoalReceived.x", ev.x), _num("GoalReceived.y", ev.y)
     theta = None if ev.theta is None else _wrap(_num("GoalReceived.theta", ev.theta))
@@ -579,7 +599,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
     return s2, effects
 
 
-def _on_cancel(s: NavState, ev: CancelReceived, now: float, cfg: NavigatorConfig):
+def _on_cancel(s: NavState, ev: CancelReceived, now: float, cfg: NavigatorConfig) -> Step | None:
     if ev.goal_id is not None and not isinstance(ev.goal_id, str):
         raise InvalidEvent(f"CancelReceived.goal_id must be a string or None, got {ev.goal_id!r}")
     if not is_active(s):
@@ -590,7 +610,7 @@ def _on_cancel(s: NavState, ev: CancelReceived, now: float, cfg: NavigatorConfig
     return _finish(_evolve(s, last_stamp=now), now, OutcomeKind.CANCELLED, "cancelled")
 
 
-def _on_estop(s: NavState, ev: EstopReceived, now: float, cfg: NavigatorConfig):
+def _on_estop(s: NavState, ev: EstopReceived, now: float, cfg: NavigatorConfig) -> Step | None:
     if not isinstance(ev.engaged, (bool, np.bool_)):
         raise InvalidEvent(f"EstopReceived.engaged must be a bool, got {ev.engaged!r}")
     engaged = bool(ev.engaged)
@@ -598,19 +618,19 @@ def _on_estop(s: NavState, ev: EstopReceived, now: float, cfg: NavigatorConfig):
     return s2, ((ZERO,) if engaged else ())
 
 
-def _on_fault(s: NavState, ev: Fault, now: float, cfg: NavigatorConfig):
+def _on_fault(s: NavState, ev: Fault, now: float, cfg: NavigatorConfig) -> Step | None:
     reason = _text("Fault.reason", ev.reason)
     since = s.fault_since if s.fault is not None else now
     return _rehold(s, _evolve(s, fault=reason, fault_since=since, last_stamp=now), now), (ZERO,)
 
 
-def _on_fault_cleared(s: NavState, ev: FaultCleared, now: float, cfg: NavigatorConfig):
+def _on_fault_cleared(s: NavState, ev: FaultCleared, now: float, cfg: NavigatorConfig) -> Step | None:
     if s.fault is None:
         return None
     return _rehold(s, _evolve(s, fault=None, fault_since=None, last_stamp=now), now), ()
 
 
-def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig):
+def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig) -> Step | None:
     gid = _text("PlanReady.goal_id", ev.goal_id)
     wps = _waypoints(ev.waypoints)
     cost = _num("PlanReady.cost", ev.cost)
@@ -660,7 +680,7 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
     return s2, ()
 
 
-def _on_plan_failed(s: NavState, ev: PlanFailed, now: float, cfg: NavigatorConfig):
+def _on_plan_failed(s: NavState, ev: PlanFailed, now: float, cfg: NavigatorConfig) -> Step | None:
     gid = _text("PlanFailed.goal_id", ev.goal_id)
     kind = _text("PlanFailed.kind", ev.kind)
     reason = _text("PlanFailed.reason", ev.reason, allow_empty=True)
@@ -704,8 +724,9 @@ def _avoid_command(avoid: AvoidInput, cfg: NavigatorConfig) -> Command:
 
 
 def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
-             pose: tuple[float, float, float]):
-    avoid = ev.avoid
+             pose: tuple[float, float, float]) -> Step:
+    # no avoider answer reads as an idle one (not active: its v and w are never looked at)
+    avoid: AvoidInput = ev.avoid if ev.avoid is not None else _IDLE
     if _held(s) or s.state in (Phase.INITIALISE, Phase.STOP):
         return s, (ZERO,)
     assert s.goal is not None
@@ -733,8 +754,8 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
             return stuck
     v_f, w_f, idx, remaining = _follow(pose, s.waypoints, s.wp_index, cfg, s.tails)
     s = _evolve(s, wp_index=idx, distance_remaining=remaining)
-    active = avoid is not None and bool(avoid.active)
-    if avoid is not None and avoid.controller != "fuzzy":
+    active = ev.avoid is not None and bool(avoid.active)
+    if ev.avoid is not None and avoid.controller != "fuzzy":
         # A trajectory controller (navd.dwa) follows the path and avoids in one: its answer is the
         # command. Without one yet (it has not seen this path), the pure-pursuit follower drives.
         if s.state is Phase.AVOID_OBSTACLES:
@@ -767,7 +788,7 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
     return _evolve(s, settle_count=settle), (_avoid_command(avoid, cfg),)
 
 
-def _controller_episode(s: NavState, avoid, v_f: float, w_f: float, cfg: NavigatorConfig) -> NavState:
+def _controller_episode(s: NavState, avoid: AvoidInput, v_f: float, w_f: float, cfg: NavigatorConfig) -> NavState:
     """Count avoidance episodes under a trajectory controller as the fuzzy avoider's are counted:
     one starts when its command has departed from the path follower's (turn by more than
     ``avoid_enter_dw`` or slower by more than ``avoid_enter_dv``) for ``avoid_enter_scans`` scans,
@@ -888,19 +909,19 @@ def _recover(s: NavState, pose: tuple[float, float, float], now: float,
         # Reverse *along* the driven trail, point by point (the laser does not see behind; the
         # trail is where the body has just been), not straight to a point some way back, which may
         # cut a corner the robot drove round.
-        t = s.trail
+        trail = s.trail
         j = int(acc)
-        while j > 0 and (math.hypot(t[j][0] - pose[0], t[j][1] - pose[1]) < _BACK_STEP
-                         or math.hypot(t[j - 1][0] - pose[0], t[j - 1][1] - pose[1])
-                         <= math.hypot(t[j - 1][0] - t[j][0], t[j - 1][1] - t[j][1])):
+        while j > 0 and (math.hypot(trail[j][0] - pose[0], trail[j][1] - pose[1]) < _BACK_STEP
+                         or math.hypot(trail[j - 1][0] - pose[0], trail[j - 1][1] - pose[1])
+                         <= math.hypot(trail[j - 1][0] - trail[j][0], trail[j - 1][1] - trail[j][1])):
             j -= 1         # passed: nearer the point before it than this one is
-        start = len(t) - 1
-        backed = sum(math.hypot(t[i][0] - t[i - 1][0], t[i][1] - t[i - 1][1]) for i in range(j + 1, start + 1))
+        start = len(trail) - 1
+        backed = sum(math.hypot(trail[i][0] - trail[i - 1][0], trail[i][1] - trail[i - 1][1]) for i in range(j + 1, start + 1))
         limit = 2.0 * cfg.recovery_backoff / cfg.recovery_backoff_speed + 2.0
         if j <= 0 or backed >= cfg.recovery_backoff or elapsed > limit:
             return _request(s, pose, now, "recovery", 1)
         s = _evolve(s, recovery_ref=(x0, y0, th_prev, float(j)))
-        goal = t[j]
+        goal = trail[j]
         rear = pose[2] + math.pi
         err = _wrap(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - rear)
         w = _clamp(cfg.align_gain * err, -cfg.max_turn_rate, cfg.max_turn_rate)
@@ -912,7 +933,7 @@ def _recover(s: NavState, pose: tuple[float, float, float], now: float,
     return s, (ZERO,)
 
 
-_HANDLERS = {
+_HANDLERS: dict[type, Callable[[NavState, Any, float, NavigatorConfig], Step | None]] = {
     MapReady: _on_map_ready,
     GoalReceived: _on_goal,
     CancelReceived: _on_cancel,
@@ -956,7 +977,7 @@ def step(s: NavState, ev: Event, cfg: NavigatorConfig) -> tuple[NavState, tuple[
     return s2, pre + tuple(e for e in effects if not isinstance(e, Command))
 
 
-def _guarded(effects: tuple[Effect, ...], avoid: Any) -> tuple[Effect, ...]:
+def _guarded(effects: tuple[Effect, ...], avoid: AvoidInput | None) -> tuple[Effect, ...]:
     """Cap forward speed by the collision guard's limit for this scan (navd.guard), if the avoid
     input carries one. Turning is left alone: a disc turning on the spot hits nothing."""
     v_limit = None if avoid is None else avoid.v_limit

@@ -121,7 +121,7 @@ class MapperNode:
                     odom = odoms.latest()
                 self._track_period(scan.stamp)
                 for req in requests.drain():
-                    if req.reason == "clear":   # the navigator's recovery: forget what is near the robot
+                    if req.reason == m.PlanReason.CLEAR:   # the navigator's recovery: forget what is near the robot
                         with self.bus.boundary(T.PLAN_REQUEST.name, self.name):
                             self._clear(req, scan.stamp)
                 with self.bus.boundary(T.SCAN.name, self.name):
@@ -182,7 +182,8 @@ class MapperNode:
         if box is not None:
             # the schema bounds the world; the planner can grow at most that far anyway
             wb = m.WORLD_BOUND
-            box = tuple(min(wb, max(-wb, v)) for v in box)
+            x0, y0, x1, y1 = (min(wb, max(-wb, v)) for v in box)
+            box = (x0, y0, x1, y1)
         static = self._newly_static(now)
         if len(upd.added) or len(upd.removed) or len(static) or box is not None or self.lockstep:
             # in pieces the schema accepts (ageing may free a great many cells at once)

@@ -134,7 +134,7 @@ class PlannerNode:
     def _work_request(self, req: m.PlanRequest):
         t0 = time.perf_counter()
         geometry = self._grow_for(req.stamp, [(req.start_x, req.start_y), (req.goal_x, req.goal_y)])
-        if req.reason == "clear":     # the navigator's recovery; the mapper forgets the same cells
+        if req.reason == m.PlanReason.CLEAR:     # the navigator's recovery; the mapper forgets the same cells
             if self.core.clear_objects_near((req.start_x, req.start_y), self.clear_radius):
                 self._static &= self.core.cspace.objects
                 self._dirty = True
@@ -231,6 +231,7 @@ class PlannerNode:
     async def _serve(self, odoms) -> None:
         """The one consumer of the queues: one input at a time, updates first, in order."""
         wake = self._wake
+        assert wake is not None           # made by run() before the tasks start
         while True:
             if self._updates:
                 upd = self._updates.popleft()
@@ -272,7 +273,7 @@ class PlannerNode:
         self._path_pub = self.bus.publisher(T.PATH)
         self._geometry_pub = self.bus.publisher(T.MAP_GEOMETRY)
         self._progress_pub = self.bus.publisher(T.PLANNER_PROGRESS)
-        self._wake = asyncio.Event()
+        self._wake = wake = asyncio.Event()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navd-planner")
         self.bus.queryable(T.MAP, lambda params: self.snapshot_async())
         self.bus.declare_alive(self.name)
@@ -287,13 +288,13 @@ class PlannerNode:
                 else:
                     self._request_since = time.monotonic()
                 self._request = (self._seq, req)
-                self._wake.set()
+                wake.set()
 
         async def take_updates():
             async for upd in updates:
                 self._stamp = max(self._stamp, upd.stamp)
                 self._updates.append(upd)
-                self._wake.set()
+                wake.set()
 
         async def publish_map():
             pub = self.bus.publisher(T.MAP)
