@@ -145,16 +145,19 @@ class LocalControl:
         return LocalAnswer(v=float(res.v), w=float(res.w), active=bool(res.active), nearest=float(res.nearest),
                            v_limit=float(v_limit), rules=tuple(res.rules))
 
-    def _trajectory(self, r: np.ndarray, a: np.ndarray, pose, v_now: float, w_now: float, target,
+    def _trajectory(self, r: np.ndarray, a: np.ndarray, pose: tuple[float, float, float] | None, v_now: float,
+                    w_now: float, target: tuple[str | None, float, float] | None,
                     path: PathWindow | None) -> LocalAnswer:
+        ctl = self.controller
+        assert ctl is not None
         if pose is None or target is None or path is None or path.goal_id != target[0]:
             return LocalAnswer(v=0.0, w=0.0, active=False, nearest=math.inf, controller="dwa", ok=False)
         local, left = path.ahead(pose, self.reach)
         obstacles = None
         if self.known_walls is not None:
-            c = self.controller.cfg
+            c = ctl.cfg
             obstacles = self.known_walls.points_near(pose, c.radius + max(c.safety, c.slow_clearance)
                                                      + MAP_POINTS_MARGIN, MAP_POINTS_BEARING)
-        res = self.controller(r, a, local, v_now, w_now, goal_dist=left, obstacles=obstacles)
+        res = ctl(r, a, local, v_now, w_now, goal_dist=left, obstacles=obstacles)
         return LocalAnswer(v=max(0.0, float(res.v)), w=float(res.w), active=True, nearest=float(res.nearest),
                            controller="dwa", ok=bool(res.ok), reason=res.reason)

@@ -37,7 +37,7 @@ _FAR = 1e12     # squared distance standing for "no blocked cell on this line" (
 
 
 @njit(cache=True, nogil=True)
-def _envelope(f, n, d, v, z):
+def _envelope(f: np.ndarray, n: int, d: np.ndarray, v: np.ndarray, z: np.ndarray) -> None:
     """1-D squared distance transform of f[:n] into d[:n] (lower envelope of parabolas)."""
     k = 0
     v[0] = 0
@@ -60,7 +60,7 @@ def _envelope(f, n, d, v, z):
 
 
 @njit(cache=True, nogil=True)
-def _edt(blocked):
+def _edt(blocked: np.ndarray) -> np.ndarray:
     """Euclidean distance (cells) from each cell centre to the nearest blocked cell centre."""
     h, w = blocked.shape
     # along columns, for a binary input: two sweeps over rows (cache-friendly), squared at the end
@@ -93,7 +93,7 @@ def _edt(blocked):
 
 
 @njit(cache=True, nogil=True)
-def _gradient(a):
+def _gradient(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """np.gradient(a) of a 2-D array (central differences, one-sided at the edges)."""
     h, w = a.shape
     gy = np.zeros((h, w))
@@ -120,7 +120,8 @@ def _gradient(a):
 def distance_field(blocked: np.ndarray) -> np.ndarray:
     """Distance (cells) from each cell centre to the nearest True cell of `blocked` (0 on them),
     as scipy.ndimage.distance_transform_edt(~blocked), without holding the GIL."""
-    return _edt(np.ascontiguousarray(blocked, dtype=np.bool_))
+    out: np.ndarray = _edt(np.ascontiguousarray(blocked, dtype=np.bool_))
+    return out
 
 
 def warm_up() -> None:
