@@ -190,6 +190,9 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
     status = 0
     try:
         daemon.build(bus)
+        # the static frames and the body, for viewers (navctl foxglove) on other machines
+        from navd.frames import description_from_config
+        bus.queryable(T.ROBOT_DESCRIPTION, lambda params: description_from_config(cfg, time.monotonic()))
         bus.declare_alive("daemon")
         async with asyncio.TaskGroup() as tg:
             for node in daemon.nodes:

@@ -62,6 +62,12 @@ Reason = Annotated[str, Meta(max_length=MAX_REASON)]
 Label = Annotated[str, Meta(max_length=MAX_LABEL)]
 Point = tuple[Coord, Coord]
 Cell = tuple[Cells, Cells]
+FrameId = Annotated[str, Meta(max_length=MAX_LABEL)]
+
+# Frames (REP 103/105): the map (fixed, the goal's and the plan's frame); odom (continuous, drifts:
+# odometry); base_link (the robot's centre); laser (the scanner, `robot.laser_offset` ahead of
+# base_link). The localiser publishes map -> odom; without it map and odom coincide.
+MAP_FRAME, ODOM_FRAME, BASE_FRAME, LASER_FRAME = "map", "odom", "base_link", "laser"
 
 PathStatus = Literal["ok", "start_off_map", "goal_off_map", "start_blocked", "goal_blocked", "no_path"]
 NavState = Literal["initialise", "prepare_map", "plan_path", "follow_path", "avoid_obstacles", "recovery", "stop"]
@@ -94,6 +100,7 @@ class Scan(Msg, frozen=True, kw_only=True):
     angle_increment: Increment
     range_max: RangeMax
     ranges: Annotated[list[Range], Meta(min_length=1, max_length=MAX_RANGES)]   # >= range_max: no return
+    frame_id: FrameId = LASER_FRAME
 
     def _check(self) -> None:
         # the fan must stay within one turn so that every reading has a distinct bearing
@@ -104,13 +111,16 @@ class Scan(Msg, frozen=True, kw_only=True):
 
 
 class Odom(Msg, frozen=True, kw_only=True):
-    """The base's pose estimate in the odometry/map frame and its velocities."""
+    """The pose of `child_frame_id` in `frame_id` and its velocities: odometry (odom -> base_link)
+    on the odom topic, the localiser's corrected pose (map -> base_link) on the pose topic."""
     stamp: Stamp
     x: Coord
     y: Coord
     theta: Angle
     v: Speed = 0.0
     w: Speed = 0.0
+    frame_id: FrameId = ODOM_FRAME
+    child_frame_id: FrameId = BASE_FRAME
 
 
 class CmdVel(Msg, frozen=True, kw_only=True):
@@ -171,6 +181,7 @@ class Path(Msg, frozen=True, kw_only=True):
     points: Annotated[list[Point], Meta(max_length=MAX_POINTS)] = []       # the cell path (pictures, monitoring)
     cost: Distance = math.inf                                              # metres
     nearest_free: Point | None = None
+    frame_id: FrameId = MAP_FRAME
 
 
 class MapUpdate(Msg, frozen=True, kw_only=True):
@@ -236,6 +247,7 @@ class MapSnapshot(Msg, frozen=True, kw_only=True):
     layers: Annotated[bytes, Meta(max_length=MAX_LAYERS)]
     objects: Count = 0
     version: Count = 0
+    frame_id: FrameId = MAP_FRAME
 
     def _check(self) -> None:
         if len(self.layers) != self.width * self.height:
@@ -282,6 +294,7 @@ class State(Msg, frozen=True, kw_only=True):
     target: tuple[float, float] | None = None   # the waypoint being driven to
     estop: bool = False
     fault: Reason | None = None
+    frame_id: FrameId = MAP_FRAME                # of x, y, theta and target
 
 
 class Target(Msg, frozen=True, kw_only=True):
@@ -290,6 +303,7 @@ class Target(Msg, frozen=True, kw_only=True):
     goal_id: Id | None
     x: Coord
     y: Coord
+    frame_id: FrameId = MAP_FRAME
 
 
 class DeviceStatus(Msg, frozen=True, kw_only=True):
@@ -327,3 +341,34 @@ class GroundTruth(Msg, frozen=True, kw_only=True):
     collisions: Count = 0
     in_contact: bool = False
     clearance: Distance = math.inf
+    frame_id: FrameId = MAP_FRAME
+
+
+# -- frames -------------------------------------------------------------------------------------
+
+
+class Transform(Msg, frozen=True, kw_only=True):
+    """The pose of frame `child` in frame `parent` (planar: x, y in metres, theta in radians)."""
+    parent: FrameId
+    child: FrameId
+    x: Coord = 0.0
+    y: Coord = 0.0
+    theta: Angle = 0.0
+
+
+class Transforms(Msg, frozen=True, kw_only=True):
+    """Transforms valid at `stamp` (the localiser's map -> odom on the tf topic)."""
+    stamp: Stamp
+    transforms: Annotated[list[Transform], Meta(max_length=64)] = []
+
+
+class RobotDescription(Msg, frozen=True, kw_only=True):
+    """What a viewer needs to draw the robot (the robot_description queryable): the static frames
+    (base_link -> laser; map -> odom as identity when no localiser runs), the body and the window."""
+    stamp: Stamp
+    transforms: Annotated[list[Transform], Meta(max_length=64)] = []
+    radius: Distance = 0.0
+    safety: Distance = 0.0
+    laser_offset: Annotated[float, Meta(ge=-1e3, le=1e3)] = 0.0
+    avoid_window: Distance = 0.0      # the fuzzy avoider's window (window_factor x radius)
+    localiser: bool = False           # true: map -> odom comes on the tf topic

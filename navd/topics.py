@@ -52,9 +52,13 @@ TICK_DONE = Topic("tick_done", m.TickDone, reliable=True,
                   doc="navigator -> avoider, mapper: a scan's command is out (the lockstep's barrier)")
 TRUTH = Topic("truth", m.GroundTruth, reliable=False, doc="simulator ground truth")
 STATS = Topic("stats", m.Stats, reliable=False, doc="queryable: rejected input per source and kind, clock re-bases")
+TF = Topic("tf", m.Transforms, reliable=False, doc="localiser -> monitors: the map -> odom correction, per scan update")
+ROBOT_DESCRIPTION = Topic("robot_description", m.RobotDescription, reliable=False,
+                          doc="queryable: static frames (base_link -> laser), body radius, avoidance window")
 
 ALL: tuple[Topic, ...] = (SCAN, ODOM, POSE, CMD_VEL, GOAL, CANCEL, ESTOP, PLAN_REQUEST, PATH, MAP_UPDATE, MAP_GEOMETRY, MAP,
-                          AVOIDANCE, TARGET, STATE, DEVICE, ERRORS, PLANNER_PROGRESS, TICK_DONE, TRUTH, STATS)
+                          AVOIDANCE, TARGET, STATE, DEVICE, ERRORS, PLANNER_PROGRESS, TICK_DONE, TRUTH, STATS,
+                          TF, ROBOT_DESCRIPTION)
 BY_NAME = {t.name: t for t in ALL}
 
 

@@ -20,6 +20,7 @@ import numpy as np
 from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus
+from navd.frames import map_to_odom
 from navd.localiser import Localiser
 from navd.nodes.common import AngleCache
 
@@ -49,6 +50,7 @@ class LocaliserNode:
         odoms = self.bus.subscribe(T.ODOM, latest_only=False)
         scans = self.bus.subscribe(T.SCAN)
         pub = self.bus.publisher(T.POSE)
+        tf_pub = self.bus.publisher(T.TF)
         angles = AngleCache()
         last: list[m.Odom] = []
         cv = asyncio.Condition()
@@ -61,7 +63,8 @@ class LocaliserNode:
         def correct_one(o: m.Odom) -> None:
             last[:] = [o]
             x, y, th = self.loc.correct((o.x, o.y, o.theta))
-            pub.put(m.Odom(stamp=o.stamp, x=x, y=y, theta=th, v=o.v, w=o.w))
+            pub.put(m.Odom(stamp=o.stamp, x=x, y=y, theta=th, v=o.v, w=o.w, frame_id=m.MAP_FRAME,
+                           child_frame_id=o.child_frame_id))
 
         def update_one(s: m.Scan) -> None:
             if not last:
@@ -69,6 +72,7 @@ class LocaliserNode:
             o = last[0]
             est = self.loc.update((o.x, o.y, o.theta), np.asarray(s.ranges, dtype=np.float64), angles(s),
                                   s.range_max, s.stamp)
+            tf_pub.put(map_to_odom(self.loc.correction, s.stamp))     # REP 105: map -> odom
             if est.lost and not self.lost_reported:
                 self.lost_reported = True
                 log.warning("localiser lost its pose; re-seeding around the estimate")
