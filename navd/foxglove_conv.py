@@ -6,8 +6,8 @@ Theory of operation
 A :class:`Converter` is fed the robot's messages one by one (``feed(topic_name, msg)``) and answers
 the Foxglove messages to log, as ``Out(channel, schema, data)``: ``schema`` is a Foxglove schema
 name (``"Grid"``, ``"LaserScan"``, ...) with ``data`` a plain dict shaped as that schema's JSON
-form (field names as Foxglove's docs give them), or ``"json"`` with ``data`` the JSON bytes of a
-navd message. :func:`build` turns such a dict into the foxglove-sdk object that encodes it
+form (field names as Foxglove's docs give them), or ``"json:<Type>"`` with ``data`` the JSON bytes
+of a navd message of that type. :func:`build` turns such a dict into the foxglove-sdk object that encodes it
 (protobuf), so the conversion itself is plain data, readable and testable without a server.
 
 What each channel holds (the README's Foxglove section lists them for users):
@@ -65,7 +65,7 @@ MAX_CUBES = 20_000          # object cells drawn as cubes at most (the grid show
 @dataclass(frozen=True)
 class Out:
     channel: str            # Foxglove topic, e.g. "/scan"
-    schema: str             # a foxglove.messages class name, or "json"
+    schema: str             # a foxglove.messages class name, or "json:<navd message type>"
     data: Any               # dict (schema) or bytes (json)
 
 
@@ -251,7 +251,7 @@ class Converter:
         for t in d.transforms:
             if t.parent == F.MAP and t.child == F.ODOM and not d.localiser:
                 self.map_odom = t
-        return [Out("/robot_description", "json", json_bytes(d)),
+        return [Out("/robot_description", "json:" + type(d).__name__, json_bytes(d)),
                 Out("/tf", "FrameTransforms", {"transforms": [frame_transform(d.stamp, t) for t in d.transforms]})]
 
     def static_transforms(self, stamp: float) -> list[dict]:
@@ -320,28 +320,28 @@ class Converter:
 
     def _on_avoidance(self, a: m.Avoidance) -> list[Out]:
         return [Out("/avoidance", "SceneUpdate", avoidance_scene(a, self.description)),
-                Out("/avoidance_rules", "json", json_bytes(a))]
+                Out("/avoidance_rules", "json:" + type(a).__name__, json_bytes(a))]
 
     def _on_goal(self, g: m.Goal) -> list[Out]:
         self.goal = g
         return [Out("/markers", "SceneUpdate", markers_scene(0.0, self.goal, self.target)),
-                Out("/goal", "json", json_bytes(g))]
+                Out("/goal", "json:" + type(g).__name__, json_bytes(g))]
 
     def _on_target(self, t: m.Target) -> list[Out]:
         self.target = t
         return [Out("/markers", "SceneUpdate", markers_scene(t.stamp, self.goal, self.target))]
 
     def _on_state(self, s: m.State) -> list[Out]:
-        return [Out("/state", "json", json_bytes(s))]
+        return [Out("/state", "json:" + type(s).__name__, json_bytes(s))]
 
     def _on_errors(self, e: m.Error) -> list[Out]:
-        return [Out("/errors", "json", json_bytes(e))]
+        return [Out("/errors", "json:" + type(e).__name__, json_bytes(e))]
 
     def _on_device(self, d: m.DeviceStatus) -> list[Out]:
-        return [Out("/device", "json", json_bytes(d))]
+        return [Out("/device", "json:" + type(d).__name__, json_bytes(d))]
 
     def _on_goal_result(self, r: Any) -> list[Out]:
-        return [Out("/goal_result", "json", json_bytes(r))] if self.goal_result else []
+        return [Out("/goal_result", "json:" + type(r).__name__, json_bytes(r))] if self.goal_result else []
 
 
 # -- goals from Foxglove -------------------------------------------------------------------------

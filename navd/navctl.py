@@ -209,7 +209,115 @@ def build_parser() -> argparse.ArgumentParser:
     mp = sub.add_parser("map", help="save the learned map snapshot (.png or .yaml)")
     mp.add_argument("--out", default="map.png")
     mp.add_argument("--timeout", type=float, default=3.0)
+    _add_foxglove_parsers(sub)
     return p
+
+
+# -- Foxglove live view, MCAP recording and replay (navd/foxglove_bridge.py) -------------------------
+
+
+def _add_foxglove_parsers(sub) -> None:
+    fx = sub.add_parser("foxglove", help="a Foxglove WebSocket server showing the robot live")
+    fx.add_argument("--host", default="127.0.0.1", help="address to serve on (127.0.0.1)")
+    fx.add_argument("--port", type=int, default=8765, help="port (8765; 0 = any free one)")
+    fx.add_argument("--read-only", action="store_true", help="no goals from Foxglove")
+    fx.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = on Ctrl-C)")
+    rc = sub.add_parser("record", help="record the robot's topics and the Foxglove channels to an MCAP file")
+    rc.add_argument("--out", required=True, help="the .mcap file to write")
+    rc.add_argument("--duration", type=float, default=0.0, help="seconds to record (0 = until Ctrl-C)")
+    rc.add_argument("--force", action="store_true", help="overwrite an existing file")
+    rp = sub.add_parser("replay", help="publish a recording's sensor topics (scan, odom) to the robot again")
+    rp.add_argument("file", help="an MCAP file from navctl record or navd-sim scenario --record")
+    rp.add_argument("--speed", type=float, default=1.0, help="x the recorded pace (0 = as fast as possible)")
+    rp.add_argument("--with-goals", action="store_true", help="also the recorded goals")
+    rp.add_argument("--start", type=float, default=0.0, help="skip the first S seconds")
+    rp.add_argument("--end", type=float, default=float("inf"), help="stop at S seconds")
+
+
+async def _until_stopped(duration: float) -> None:
+    import signal
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except (NotImplementedError, RuntimeError):
+            pass
+    try:
+        await asyncio.wait_for(stop.wait(), timeout=duration if duration > 0 else None)
+    except TimeoutError:
+        pass
+
+
+async def _foxglove(args) -> int:
+    from navd import foxglove_bridge as FB
+    if not 0 <= args.port <= 65535:
+        print(f"navctl foxglove: --port {args.port} is not a port", file=sys.stderr)
+        return 2
+    bus = await _open(args)
+    stop = asyncio.Event()
+    try:
+        server = asyncio.create_task(FB.serve(bus, args.robot, args.host, args.port,
+                                              allow_goals=not args.read_only, stop=stop))
+        waiter = asyncio.create_task(_until_stopped(args.duration))
+        done, _ = await asyncio.wait({server, waiter}, return_when=asyncio.FIRST_COMPLETED)
+        stop.set()
+        await server
+        return 0
+    except (RuntimeError, OSError) as exc:          # the port is taken, the host is not ours
+        print(f"navctl foxglove: cannot serve on {args.host}:{args.port} ({exc})", file=sys.stderr)
+        return 1
+    finally:
+        await bus.close()
+
+
+async def _record(args) -> int:
+    from pathlib import Path
+    from navd import foxglove_bridge as FB
+    why = FB.check_out_path(args.out)
+    if why is None and Path(args.out).exists() and not args.force:
+        why = f"{args.out} exists (--force overwrites it)"
+    if why:
+        print(f"navctl record: {why}", file=sys.stderr)
+        return 2
+    bus = await _open(args)
+    try:
+        rec = FB.Recorder(bus.session, args.robot, args.out, overwrite=args.force)
+        print(f"navctl record: robot {args.robot} -> {args.out}" + (f" for {args.duration:g} s" if args.duration
+                                                                     else " until Ctrl-C"), flush=True)
+        await _until_stopped(args.duration)
+        rec.close()
+        n = sum(rec.tap.counts.values())
+        print(f"navctl record: {n} messages, {Path(args.out).stat().st_size / 1e6:.2f} MB -> {args.out}")
+        return 0 if n else 1
+    finally:
+        await bus.close()
+
+
+async def _replay(args) -> int:
+    from pathlib import Path
+    from navd import foxglove_bridge as FB
+    if not Path(args.file).is_file():
+        print(f"navctl replay: no file {args.file}", file=sys.stderr)
+        return 2
+    if not (args.speed >= 0 and math.isfinite(args.speed)):
+        print("navctl replay: --speed must be >= 0", file=sys.stderr)
+        return 2
+    names = FB.SENSOR_TOPICS + (("goal",) if args.with_goals else ())
+    bus = await _open(args)
+    try:
+        await asyncio.sleep(0.3)        # let the subscription routes settle
+        try:
+            fig = await FB.replay(bus, args.robot, args.file, args.speed, names, args.start, args.end)
+        except Exception as exc:        # not an MCAP file, no navd topics in it
+            print(f"navctl replay: {args.file}: {exc}", file=sys.stderr)
+            return 1
+        await asyncio.sleep(0.1)
+    finally:
+        await bus.close()
+    print(f"navctl replay: {fig['sent']} messages ({', '.join(names)}) of {fig['recorded_s']:.1f} s recorded "
+          f"in {fig['wall_s']:.1f} s" + (f"; {fig['refused']} refused" if fig["refused"] else ""))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -238,6 +346,8 @@ def _dispatch(args) -> int:
         return asyncio.run(_status(args))
     if args.cmd == "watch":
         return asyncio.run(_watch(args))
+    if args.cmd in ("foxglove", "record", "replay"):
+        return asyncio.run({"foxglove": _foxglove, "record": _record, "replay": _replay}[args.cmd](args))
     return asyncio.run(_map(args))
 
 

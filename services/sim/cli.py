@@ -80,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--png", help="write a picture of the run here")
     sc.add_argument("--json", action="store_true", help="print one JSON object")
     sc.add_argument("--daemon-log", metavar="FILE", help="keep the daemon's log here (else it goes with the run's temp dir)")
+    sc.add_argument("--record", metavar="FILE.mcap", help="record every topic and the Foxglove channels (simulated time)")
     b = sub.add_parser("bench", help="the navigation benchmark: generated office worlds or the BARN worlds")
     b.add_argument("suite", choices=("office", "barn"))
     b.add_argument("--jobs", type=int, default=1, help="runs in parallel (worker processes)")

@@ -226,7 +226,7 @@ class Result:
 
 async def run_scenario(sc: Scenario, png: str | None = None, lockstep: bool = True, speedup: float = 5.0,
                        progress=None, daemon_log: Path | None = None, draw_if=None,
-                       keep_trajectory: bool = False) -> Result:
+                       keep_trajectory: bool = False, record: str | None = None) -> Result:
     """One run. ``draw_if(outcome)`` (when given) decides whether ``png`` is drawn at all, so a
     benchmark can picture only its failures; ``keep_trajectory`` returns the true track."""
     check(sc)
@@ -264,7 +264,7 @@ async def run_scenario(sc: Scenario, png: str | None = None, lockstep: bool = Tr
                                     env={**os.environ, "PYTHONUNBUFFERED": "1"})
             try:
                 return await _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, progress,
-                                    t_wall, devices, draw_if, keep_trajectory)
+                                    t_wall, devices, draw_if, keep_trajectory, record)
             except ScenarioError as exc:
                 logf.flush()
                 tail = "\n".join(Path(log_path).read_text(errors="replace").splitlines()[-12:])
@@ -306,12 +306,13 @@ async def _wait_alive(bus: Bus, proc, nodes: set[str], timeout: float) -> None:
 
 
 async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, progress, t_wall,
-                 devices, draw_if=None, keep_trajectory=False) -> Result:
+                 devices, draw_if=None, keep_trajectory=False, record=None) -> Result:
     # A peer keeps retrying while the daemon starts; zenoh's default retry (1 s, doubling) would add
     # up to seconds to every run after the daemon is listening.
     bus = await Bus.open("r1", mode="peer", connect=[endpoint],
                          extra={"connect": {"retry": {"period_init_ms": 50, "period_max_ms": 100,
                                                       "period_increase_factor": 1.5}}})
+    recorder = None
     try:
         nodes = {"navigator", "planner", "mapper", "avoider"}
         if devices is not None:
@@ -354,6 +355,10 @@ async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, 
                     res, ox, oy = grids[u.version]
                     seen.update((ox + (ix + 0.5) * res, oy + (iy + 0.5) * res) for iy, ix in u.added)
 
+        if record:
+            # every topic and the Foxglove channels, stamped with simulated time (navd/foxglove_bridge.py)
+            from navd.foxglove_bridge import Recorder
+            recorder = Recorder(bus.session, "r1", record, clock=lambda: int(world.time * 1e9), overwrite=True)
         step = devices.step_once if devices is not None else sim.step_once
         rec = devices.rec if devices is not None else sim.rec
         for _ in range(3):                       # odometry and scans flowing before the goal
@@ -423,6 +428,9 @@ async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, 
             res.png = str(draw(png, sc, world, world_grid, snapshot, plans, rec, outcome, seen))
         return res
     finally:
+        if recorder is not None:
+            await asyncio.sleep(0.1)       # the run's last messages
+            await asyncio.to_thread(recorder.close)
         await bus.close()
 
 
@@ -572,13 +580,18 @@ def main_scenario(args) -> int:
     try:
         sc = apply_flags(load_scenario(args.file), args)
         load_world(sc)
+        if getattr(args, "record", None):
+            from navd.foxglove_bridge import check_out_path
+            why = check_out_path(args.record)
+            if why:
+                raise ScenarioError(f"--record: {why}")
     except (ScenarioError, MapError) as exc:
         print(f"navd-sim scenario: {exc}", file=sys.stderr)
         return 2
     try:
         log_file = Path(args.daemon_log) if getattr(args, "daemon_log", None) else None
         res = asyncio.run(run_scenario(sc, png=args.png, lockstep=not args.realtime, speedup=args.speed_up,
-                                       daemon_log=log_file))
+                                       daemon_log=log_file, record=getattr(args, "record", None)))
     except (ScenarioError, MapError, C.ConfigError) as exc:
         print(f"navd-sim scenario: {exc}", file=sys.stderr)
         return 2
