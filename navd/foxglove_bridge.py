@@ -38,6 +38,8 @@ RAW_ENCODING = "msgpack"
 RAW_NOTE = ("navd message as sent on the zenoh key (msgpack of the Struct named by the schema, "
             "navd/messages.py); JSON-sent goals/cancels/estops re-encoded as msgpack")
 # Topics a viewer does not need live (lockstep bookkeeping, per-scan plan traffic): recorded raw only.
+# Channels a viewer connecting late should still see: the live view repeats their newest message.
+LATCHED = ("/map", "/objects", "/robot_description", "/path", "/waypoints", "/markers")
 NOT_CONVERTED = {"plan_request", "map_update", "map_geometry", "planner_progress", "tick_done", "cmd_vel", "stats"}
 
 
@@ -51,11 +53,13 @@ class Tap:
     navd topic) into the foxglove context `ctx`. `clock()` gives the log time in nanoseconds."""
 
     def __init__(self, session: zenoh.Session, robot: str, ctx, *, raw: bool = False,
-                 clock: Callable[[], int] | None = None, describe: bool = True):
+                 clock: Callable[[], int] | None = None, describe: bool = True, latch_s: float = 0.0):
         import foxglove
         self._fox = foxglove
         self.session, self.robot, self.ctx, self.raw = session, robot, ctx, raw
         self.clock = clock or time.time_ns
+        self.latch_s = latch_s          # > 0 (live): repeat the map, plan and robot every latch_s seconds
+        self._latched: dict[str, FC.Out] = {}
         self.conv = FC.Converter(goal_result="goal_result" in T.BY_NAME)
         self._channels: dict[str, Any] = {}
         self._raw_channels: dict[str, Any] = {}
@@ -78,19 +82,38 @@ class Tap:
         if not self._closed.is_set():
             self._q.put((str(s.key_expr), s.payload.to_bytes(), str(s.encoding), self.clock()))
 
+    def _query(self, topic: T.Topic, timeout: float = 1.0):
+        for r in self.session.get(topic.key(self.robot), timeout=timeout):
+            if r.ok is not None:
+                return B.decode(topic, r.ok.payload.to_bytes(), str(r.ok.encoding))
+        return None
+
     def _describe(self) -> None:
-        """Ask the daemon's robot_description until it answers (an older daemon never does)."""
-        key = T.ROBOT_DESCRIPTION.key(self.robot)
+        """Ask the daemon's robot_description until it answers (an older daemon never does), and its
+        map once (the map topic only carries changes); then, live, repeat what a viewer that
+        connects later would otherwise miss."""
+        have_desc = have_map = False
         while not self._closed.is_set():
-            try:
-                for r in self.session.get(key, timeout=1.0):
-                    if r.ok is not None:
-                        d = B.decode(T.ROBOT_DESCRIPTION, r.ok.payload.to_bytes(), str(r.ok.encoding))
-                        self._q.put(("description", d, "", self.clock()))
-                        return
-            except Exception as exc:       # a closing session, an old daemon: keep the defaults
-                log.debug("robot_description: %s", exc)
-            self._closed.wait(2.0)
+            for topic, have in ((T.ROBOT_DESCRIPTION, have_desc), (T.MAP, have_map)):
+                if have:
+                    continue
+                try:
+                    value = self._query(topic)
+                except Exception as exc:       # a closing session, an old daemon: keep the defaults
+                    log.debug("%s: %s", topic.name, exc)
+                    value = None
+                if value is not None:
+                    self._q.put(("description" if topic is T.ROBOT_DESCRIPTION else "query:" + topic.name,
+                                 value, "", self.clock()))
+                    if topic is T.ROBOT_DESCRIPTION:
+                        have_desc = True
+                    else:
+                        have_map = True
+            if have_desc and have_map and not self.latch_s:
+                return
+            self._closed.wait(self.latch_s or 2.0)
+            if self.latch_s:
+                self._q.put(("repeat", None, "", self.clock()))
 
     def _work(self) -> None:
         while True:
@@ -105,6 +128,10 @@ class Tap:
                 with self._lock:
                     if key == "description":
                         self._log(self.conv.set_description(payload), t_ns)
+                    elif key.startswith("query:"):
+                        self._log(self.conv.feed(key[6:], payload), t_ns)
+                    elif key == "repeat":
+                        self._log(list(self._latched.values()), t_ns)
                     else:
                         self._handle(key, payload, enc, t_ns)
             except Exception as exc:   # a viewer must not die of one odd message
@@ -147,6 +174,8 @@ class Tap:
 
     def _log(self, outs: list[FC.Out], t_ns: int) -> None:
         for o in outs:
+            if self.latch_s and o.channel in LATCHED:
+                self._latched[o.channel] = o
             ch = self._channels.get(o.channel)
             if ch is None:
                 if o.schema.startswith("json:"):
@@ -223,7 +252,7 @@ async def serve(bus: B.Bus, robot: str, host: str, port: int, allow_goals: bool 
     import foxglove
     from foxglove.websocket import Capability
     ctx = foxglove.Context()
-    tap = Tap(bus.session, robot, ctx)
+    tap = Tap(bus.session, robot, ctx, latch_s=2.0)
     goal_pub = bus.publisher(T.GOAL, robot)
     listener = GoalListener(goal_pub.put, tap.conv.odom_pose) if allow_goals else None
     server = foxglove.start_server(name=f"navd {robot}", host=host, port=port, context=ctx,
