@@ -61,7 +61,10 @@ def pct(xs: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
 
 
-async def bench(duration: float, goal_every: float, warmup: float, daemon_src: str | None = None) -> int:
+async def bench(duration: float, goal_every: float, warmup: float, daemon_src: str | None = None,
+                side=None, result: dict | None = None) -> int:
+    """`side(endpoint)`, if given, is called once the daemon is up (e.g. to start a viewer) and
+    returns a callable that ends it; `result` receives the latencies (ms) and the daemon's CPU %."""
     endpoint = loopback_endpoint()
     with tempfile.TemporaryDirectory(prefix="navd-bench-") as tmp:
         cfg = {"robot_name": "r1",
@@ -77,7 +80,7 @@ async def bench(duration: float, goal_every: float, warmup: float, daemon_src: s
                                     stdout=logf, stderr=subprocess.STDOUT, cwd=tmp,
                                     env=_env(daemon_src))
             try:
-                return await _drive(endpoint, proc, log_path, duration, goal_every, warmup, daemon_src)
+                return await _drive(endpoint, proc, log_path, duration, goal_every, warmup, daemon_src, side, result)
             finally:
                 proc.terminate()
                 try:
@@ -88,7 +91,7 @@ async def bench(duration: float, goal_every: float, warmup: float, daemon_src: s
 
 
 async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_every: float, warmup: float,
-                 daemon_src: str | None) -> int:
+                 daemon_src: str | None, side=None, result: dict | None = None) -> int:
     grid = load_map_yaml(MAP)
     world = build_world(WorldSpec(occupied=grid.occupied(), resolution=grid.resolution, origin=grid.origin,
                                   start=(1.0, 1.5, 0.0), seed=1))
@@ -103,6 +106,7 @@ async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_ever
                 print("the daemon did not come up:\n" + log_path.read_text()[-2000:], file=sys.stderr)
                 return 1
             await asyncio.sleep(0.1)
+        end_side = await side(endpoint) if side is not None else None
 
         sent: dict[float, float] = {}          # scan stamp -> perf_counter just before its put
         got: dict[float, float] = {}           # scan stamp -> perf_counter at the command's arrival
@@ -160,12 +164,16 @@ async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_ever
         wall = time.perf_counter() - wall0
         plans = paths.drain()
         sub.undeclare()
+        if end_side is not None:
+            await end_side()
     finally:
         await bus.close()
 
     stamps = sorted(sent)[measure_from:]
     lat = [1e3 * (got[s] - sent[s]) for s in stamps if s in got]
     missing = sum(1 for s in stamps if s not in got)
+    if result is not None:
+        result.update(latency_ms=lat, missing=missing, daemon_cpu_pct=100 * cpu / wall, scans=len(stamps))
     text = log_path.read_text(errors="replace")
     plan_ms = [float(x) for x in re.findall(r"plan \S+ for \S+: \S+ in ([0-9.]+) ms", text)]
     print(f"scan -> cmd_vel over zenoh, daemon on a 500x500 grid ({MAP.name}), scans at 10 Hz real time, "

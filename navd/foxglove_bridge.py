@@ -38,7 +38,8 @@ RAW_ENCODING = "msgpack"
 RAW_NOTE = ("navd message as sent on the zenoh key (msgpack of the Struct named by the schema, "
             "navd/messages.py); JSON-sent goals/cancels/estops re-encoded as msgpack")
 # Topics a viewer does not need live (lockstep bookkeeping, per-scan plan traffic): recorded raw only.
-# Channels a viewer connecting late should still see: the live view repeats their newest message.
+# Channels a viewer connecting late should still see: the live view repeats their newest message
+# when a client subscribes to one (the map topic itself only carries changes).
 LATCHED = ("/map", "/objects", "/robot_description", "/path", "/waypoints", "/markers")
 NOT_CONVERTED = {"plan_request", "map_update", "map_geometry", "planner_progress", "tick_done", "cmd_vel", "stats"}
 
@@ -53,12 +54,12 @@ class Tap:
     navd topic) into the foxglove context `ctx`. `clock()` gives the log time in nanoseconds."""
 
     def __init__(self, session: zenoh.Session, robot: str, ctx, *, raw: bool = False,
-                 clock: Callable[[], int] | None = None, describe: bool = True, latch_s: float = 0.0):
+                 clock: Callable[[], int] | None = None, describe: bool = True, latch: bool = False):
         import foxglove
         self._fox = foxglove
         self.session, self.robot, self.ctx, self.raw = session, robot, ctx, raw
         self.clock = clock or time.time_ns
-        self.latch_s = latch_s          # > 0 (live): repeat the map, plan and robot every latch_s seconds
+        self.latch = latch              # live: a viewer subscribing late gets the newest map, plan, robot
         self._latched: dict[str, FC.Out] = {}
         self.conv = FC.Converter(goal_result="goal_result" in T.BY_NAME)
         self._channels: dict[str, Any] = {}
@@ -90,8 +91,7 @@ class Tap:
 
     def _describe(self) -> None:
         """Ask the daemon's robot_description until it answers (an older daemon never does), and its
-        map once (the map topic only carries changes); then, live, repeat what a viewer that
-        connects later would otherwise miss."""
+        map once (the map topic only carries changes)."""
         have_desc = have_map = False
         while not self._closed.is_set():
             for topic, have in ((T.ROBOT_DESCRIPTION, have_desc), (T.MAP, have_map)):
@@ -109,11 +109,9 @@ class Tap:
                         have_desc = True
                     else:
                         have_map = True
-            if have_desc and have_map and not self.latch_s:
+            if have_desc and have_map:
                 return
-            self._closed.wait(self.latch_s or 2.0)
-            if self.latch_s:
-                self._q.put(("repeat", None, "", self.clock()))
+            self._closed.wait(2.0)
 
     def _work(self) -> None:
         while True:
@@ -131,7 +129,8 @@ class Tap:
                     elif key.startswith("query:"):
                         self._log(self.conv.feed(key[6:], payload), t_ns)
                     elif key == "repeat":
-                        self._log(list(self._latched.values()), t_ns)
+                        if payload in self._latched:
+                            self._log([self._latched[payload]], t_ns)
                     else:
                         self._handle(key, payload, enc, t_ns)
             except Exception as exc:   # a viewer must not die of one odd message
@@ -174,7 +173,7 @@ class Tap:
 
     def _log(self, outs: list[FC.Out], t_ns: int) -> None:
         for o in outs:
-            if self.latch_s and o.channel in LATCHED:
+            if self.latch and o.channel in LATCHED:
                 self._latched[o.channel] = o
             ch = self._channels.get(o.channel)
             if ch is None:
@@ -190,6 +189,10 @@ class Tap:
                 ch.log(o.data, log_time=t_ns)
             else:
                 ch.log(FC.build(o.schema, o.data), log_time=t_ns)
+
+    def repeat(self, channel: str) -> None:
+        """Log the newest message of a latched channel again (a client just subscribed to it)."""
+        self._q.put(("repeat", channel, "", self.clock()))
 
     def flush(self, timeout: float = 5.0) -> None:
         """Wait until everything queued so far has been logged."""
@@ -212,16 +215,23 @@ class Tap:
 # -- the live view ----------------------------------------------------------------------------------
 
 
-class GoalListener:
-    """foxglove-sdk ServerListener: goals a Foxglove user publishes (a client channel whose topic
-    ends in "goal", JSON) go to the robot's goal topic; anything else is logged once and dropped."""
+class Listener:
+    """foxglove-sdk ServerListener: a client subscribing to a latched channel gets its newest
+    message again; goals a Foxglove user publishes (a client channel whose topic ends in "goal",
+    JSON) go to the robot's goal topic (publish_goal None: refused, read-only)."""
 
-    def __init__(self, publish_goal: Callable[[m.Goal], None], map_from_odom: Callable[[], tuple]):
+    def __init__(self, publish_goal: Callable[[m.Goal], None] | None, map_from_odom: Callable[[], tuple],
+                 on_subscribe: Callable[[str], None] | None = None):
         self._publish = publish_goal
+        self._on_subscribe = on_subscribe
         self._map_from_odom = map_from_odom
         self._channels: dict[tuple[int, int], str] = {}
         self.sent: list[m.Goal] = []
         self.refused: list[str] = []
+
+    def on_subscribe(self, client, channel) -> None:
+        if self._on_subscribe is not None and channel.topic in LATCHED:
+            self._on_subscribe(channel.topic)
 
     def on_client_advertise(self, client, channel) -> None:
         self._channels[(client.id, channel.id)] = channel.topic
@@ -232,6 +242,9 @@ class GoalListener:
 
     def on_message_data(self, client, client_channel_id: int, data: bytes) -> None:
         topic = self._channels.get((client.id, client_channel_id), "")
+        if self._publish is None:
+            self.refused.append(f"{topic}: read-only viewer")
+            return
         if not topic.rstrip("/").endswith("goal"):
             self.refused.append(f"{topic}: not a goal topic")
             return
@@ -252,9 +265,9 @@ async def serve(bus: B.Bus, robot: str, host: str, port: int, allow_goals: bool 
     import foxglove
     from foxglove.websocket import Capability
     ctx = foxglove.Context()
-    tap = Tap(bus.session, robot, ctx, latch_s=2.0)
+    tap = Tap(bus.session, robot, ctx, latch=True)
     goal_pub = bus.publisher(T.GOAL, robot)
-    listener = GoalListener(goal_pub.put, tap.conv.odom_pose) if allow_goals else None
+    listener = Listener(goal_pub.put if allow_goals else None, tap.conv.odom_pose, tap.repeat)
     server = foxglove.start_server(name=f"navd {robot}", host=host, port=port, context=ctx,
                                    capabilities=[Capability.ClientPublish] if allow_goals else [],
                                    supported_encodings=["json"] if allow_goals else None,

@@ -59,6 +59,11 @@ PALETTE = np.array([
     [240, 150, 40, 255],    # object aged away
 ], dtype=np.uint8)
 
+# Every channel the converter may log (the layout in configs/foxglove/ uses only these).
+CHANNELS = ("/map", "/objects", "/scan", "/tf", "/odom", "/pose", "/truth", "/path", "/waypoints", "/avoidance",
+            "/avoidance_rules", "/markers", "/goal", "/state", "/errors", "/device", "/goal_result",
+            "/robot_description")
+
 MAX_CUBES = 20_000          # object cells drawn as cubes at most (the grid shows them all anyway)
 
 

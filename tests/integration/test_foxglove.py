@@ -145,13 +145,16 @@ async def test_live_view_channels_goal_from_foxglove_and_navctl_record(tmp_path)
             assert chans["/scan"]["schemaName"] == "foxglove.LaserScan"
             assert chans["/map"]["schemaName"] == "foxglove.Grid"
             assert chans["/state"]["encoding"] == "json" and chans["/state"]["schemaName"] == "navd.State"
-            # subscribe to the scan: binary message data comes
-            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": chans["/scan"]["id"]}]}))
+            # subscribe to the scan and the map: binary message data comes for both (the map, which
+            # only changes now and then, is repeated for a client that subscribes late)
+            await ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": chans["/scan"]["id"]},
+                                                                           {"id": 2, "channelId": chans["/map"]["id"]}]}))
+            got: set[int] = set()
             async with asyncio.timeout(20):
-                while True:
+                while got != {1, 2}:
                     msg = await ws.recv()
-                    if isinstance(msg, bytes) and msg[0] == 1 and struct.unpack_from("<I", msg, 1)[0] == 1:
-                        break
+                    if isinstance(msg, bytes) and msg[0] == 1:
+                        got.add(struct.unpack_from("<I", msg, 1)[0])
             # a goal from Foxglove (the 3D panel's pose tool) reaches the robot's goal topic
             await ws.send(json.dumps({"op": "advertise", "channels": [
                 {"id": 5, "topic": "/goal", "encoding": "json", "schemaName": "geometry_msgs/PoseStamped"}]}))

@@ -207,3 +207,16 @@ def test_bad_goals_from_foxglove_are_refused_with_a_reason(payload):
     with pytest.raises(FC.GoalInputError) as e:
         FC.goal_from_client(payload, (0, 0, 0), "fox")
     assert str(e.value)
+
+
+def test_the_shipped_layout_uses_only_channels_the_bridge_logs():
+    import json
+    import re
+    from tests.conftest import ROOT
+    layout = json.loads((ROOT / "configs" / "foxglove" / "navd-layout.json").read_text())
+    text = json.dumps(layout["configById"])
+    used = set(re.findall(r'"(/[a-z_]+)', text)) | {p.split(".")[0] for p in re.findall(r'"(/[a-z_]+\.[a-z_.]+)"', text)}
+    used -= {"/clicked_point", "/initialpose"}        # the 3D panel's other publish tools, unused
+    assert used and used <= set(FC.CHANNELS), used - set(FC.CHANNELS)
+    assert layout["configById"]["3D!navd-map"]["publish"]["poseTopic"] == "/goal"
+    assert "/goal" in {o.channel for o in FC.Converter().feed("goal", m.Goal(id="g", x=0, y=0))}
