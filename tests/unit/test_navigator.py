@@ -771,7 +771,7 @@ def test_summary_and_eta_fit_the_state_message():
     assert info["elapsed"] == pytest.approx(3.5)
     assert info["target"] == (2.0, 0.0) and (info["x"], info["y"]) == (1.0, 0.0)
     messages = pytest.importorskip("navd.messages")
-    names = {f for f in messages.State.__struct_fields__} - {"stamp"}
+    names = {f for f in messages.State.__struct_fields__} - {"stamp", "frame_id"}   # frame_id: the constant map frame
     assert set(info) == names
     messages.State(stamp=4.0, **info)
     assert eta(initial_state(), CFG) is None
