@@ -19,6 +19,7 @@ import argparse
 import asyncio
 import json
 import os
+import signal
 import statistics
 import subprocess
 import sys
@@ -44,21 +45,19 @@ def summary(lat: list[float]) -> str:
 
 
 class Viewer:
-    """`navctl foxglove` (and optionally `navctl record`) as processes, a WebSocket client subscribed
-    to every channel; counts the messages and bytes the client gets."""
+    """`navctl foxglove` (and optionally `navctl record`) as processes, and a WebSocket client in a
+    process of its own (so that its work does not delay this process's timing of the commands)
+    subscribed to every channel, counting the messages and bytes it gets."""
 
     def __init__(self, record: Path | None = None):
         self.record = record
         self.procs: list[subprocess.Popen] = []
         self.msgs = 0
         self.bytes = 0
-        self.cpu0 = 0.0
-        self.t0 = 0.0
-        self._task = None
+        self.wall = float("nan")
         self.cpu_pct = float("nan")
 
     async def start(self, endpoint: str):
-        import websockets
         port = free_port()
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         self.view = subprocess.Popen([sys.executable, "-m", "navd.navctl", "--connect", endpoint, "foxglove",
@@ -69,71 +68,94 @@ class Viewer:
             self.procs.append(subprocess.Popen([sys.executable, "-m", "navd.navctl", "--connect", endpoint, "record",
                                                 "--out", str(self.record), "--force"], env=env,
                                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
-        for _ in range(300):
-            try:
-                self.ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
-                                                   max_size=None)
-                break
-            except OSError:
-                await asyncio.sleep(0.1)
-        else:
-            raise RuntimeError("navctl foxglove did not start")
-        self._task = asyncio.create_task(self._read())
+        self.client = subprocess.Popen([sys.executable, __file__, "--client", str(port)], env=env,
+                                       stdout=subprocess.PIPE, text=True)
+        line = await asyncio.to_thread(self.client.stdout.readline)
+        if not line.startswith("connected"):
+            raise RuntimeError("the WebSocket client did not connect to navctl foxglove")
         await asyncio.sleep(3.0)           # channels advertised and subscribed
         self.cpu0, self.t0 = BL.cpu_seconds(self.view.pid), time.perf_counter()
         return self.stop
 
-    async def _read(self):
-        subscribed: set[int] = set()
-        sid = 0
-        async for msg in self.ws:
-            if isinstance(msg, str):
-                j = json.loads(msg)
-                if j.get("op") == "advertise":
-                    subs = []
-                    for c in j["channels"]:
-                        if c["id"] not in subscribed:
-                            subscribed.add(c["id"])
-                            sid += 1
-                            subs.append({"id": sid, "channelId": c["id"]})
-                    if subs:
-                        await self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-            else:
-                self.msgs += 1
-                self.bytes += len(msg)
-
     async def stop(self):
         self.cpu_pct = 100 * (BL.cpu_seconds(self.view.pid) - self.cpu0) / (time.perf_counter() - self.t0)
         self.wall = time.perf_counter() - self.t0
-        self._task.cancel()
-        await self.ws.close()
+        self.client.send_signal(signal.SIGINT)
+        out = await asyncio.to_thread(self.client.stdout.read)
+        try:
+            counts = json.loads(out.strip().splitlines()[-1])
+            self.msgs, self.bytes = counts["msgs"], counts["bytes"]
+        except (ValueError, IndexError, KeyError):
+            pass
         for p in self.procs:
-            p.send_signal(2)          # SIGINT: navctl record closes its file
-        for p in self.procs:
+            p.send_signal(signal.SIGINT)          # navctl record closes its file
+        for p in self.procs + [self.client]:
             try:
                 p.wait(20)
             except subprocess.TimeoutExpired:
                 p.kill()
 
 
+async def client(port: int) -> None:
+    """The viewer's stand-in: subscribe to every channel advertised, count what comes, print it."""
+    import websockets
+    for _ in range(300):
+        try:
+            ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], max_size=None)
+            break
+        except OSError:
+            await asyncio.sleep(0.1)
+    else:
+        return
+    print("connected", flush=True)
+    counts = {"msgs": 0, "bytes": 0}
+    stop = asyncio.Event()
+    asyncio.get_running_loop().add_signal_handler(signal.SIGINT, stop.set)
+
+    async def read():
+        subscribed: set[int] = set()
+        async for msg in ws:
+            if isinstance(msg, str):
+                j = json.loads(msg)
+                if j.get("op") == "advertise":
+                    subs = [{"id": c["id"], "channelId": c["id"]} for c in j["channels"] if c["id"] not in subscribed]
+                    subscribed.update(c["id"] for c in j["channels"])
+                    if subs:
+                        await ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
+            else:
+                counts["msgs"] += 1
+                counts["bytes"] += len(msg)
+
+    task = asyncio.create_task(read())
+    await stop.wait()
+    task.cancel()
+    await ws.close()
+    print(json.dumps(counts), flush=True)
+
+
 async def latency(duration: float, tmp: Path) -> None:
-    base: dict = {}
-    await BL.bench(duration, 4.0, 3.0, result=base)
-    viewer = Viewer(record=tmp / "live.mcap")
-    withv: dict = {}
-    await BL.bench(duration, 4.0, 3.0, side=viewer.start, result=withv)
+    runs = []
+    for label, viewer in (("no viewer", None), ("navctl foxglove + a client", Viewer()),
+                          ("the same + navctl record", Viewer(record=tmp / "live.mcap"))):
+        res: dict = {}
+        await BL.bench(duration, 4.0, 3.0, side=viewer.start if viewer else None, result=res)
+        runs.append((label, viewer, res))
     print(f"\nscan -> cmd_vel, {duration:g} s each (bench_latency.py's rig):")
-    if base.get("latency_ms"):
-        print(f"  no viewer:                    {summary(base['latency_ms'])}; daemon CPU {base['daemon_cpu_pct']:.1f} %")
-    if withv.get("latency_ms"):
-        print(f"  navctl foxglove + a client + navctl record: {summary(withv['latency_ms'])}; "
-              f"daemon CPU {withv['daemon_cpu_pct']:.1f} %")
-    print(f"  navctl foxglove CPU {viewer.cpu_pct:.1f} % of one core; the client got {viewer.msgs} messages, "
-          f"{viewer.bytes / 1e6 / viewer.wall * 60:.1f} MB per minute")
+    for label, viewer, res in runs:
+        if not res.get("latency_ms"):
+            print(f"  {label}: no figures (the daemon did not come up?)")
+            continue
+        line = (f"  {label:<28} {summary(res['latency_ms'])}; {res['missing']} of {res['scans']} commands missing; "
+                f"daemon CPU {res['daemon_cpu_pct']:.1f} %")
+        if viewer is not None:
+            line += (f"; navctl foxglove CPU {viewer.cpu_pct:.1f} % of one core, the client got "
+                     f"{viewer.msgs / viewer.wall:.0f} messages/s, {viewer.bytes / 1e6 / viewer.wall * 60:.1f} MB/min")
+        print(line)
     rec = tmp / "live.mcap"
     if rec.exists():
-        print(f"  navctl record (real time, 10 Hz scans): {rec.stat().st_size / 1e6 / viewer.wall * 60:.2f} MB per minute "
-              f"({rec.stat().st_size / 1e6:.2f} MB in {viewer.wall:.0f} s)")
+        wall = runs[-1][1].wall
+        print(f"  navctl record (real time, 10 Hz scans, a goal every 4 s): {rec.stat().st_size / 1e6 / wall * 60:.2f} MB "
+              f"per minute ({rec.stat().st_size / 1e6:.2f} MB in {wall:.0f} s)")
 
 
 def demo_recording(tmp: Path) -> Path:
@@ -190,7 +212,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=30.0, help="seconds measured per latency run (default 30)")
     ap.add_argument("--skip-latency", action="store_true")
+    ap.add_argument("--client", type=int, metavar="PORT", help=argparse.SUPPRESS)   # the viewer's stand-in
     a = ap.parse_args()
+    if a.client:
+        asyncio.run(client(a.client))
+        return 0
     with tempfile.TemporaryDirectory(prefix="navd-bench-fox-") as tmp:
         tmp = Path(tmp)
         if not a.skip_latency:

@@ -72,7 +72,11 @@ class Tap:
         self._prefix = f"{T.PREFIX}/{robot}/"
         self._worker = threading.Thread(target=self._work, name="foxglove-tap", daemon=True)
         self._worker.start()
-        self._sub = session.declare_subscriber(f"{T.PREFIX}/{robot}/**", self._on_sample)
+        if raw:         # a recording takes everything
+            self._subs = [session.declare_subscriber(f"{T.PREFIX}/{robot}/**", self._on_sample)]
+        else:           # the live view only what it shows: the daemon sends a viewer nothing else
+            self._subs = [session.declare_subscriber(t.key(robot), self._on_sample)
+                          for t in T.ALL if t.name not in NOT_CONVERTED]
         self._describer = None
         if describe:
             self._describer = threading.Thread(target=self._describe, name="foxglove-describe", daemon=True)
@@ -203,10 +207,11 @@ class Tap:
     def close(self, timeout: float = 5.0) -> None:
         if self._closed.is_set():
             return
-        try:
-            self._sub.undeclare()
-        except Exception:
-            pass
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:
+                pass
         self._closed.set()
         self._q.put(None)
         self._worker.join(timeout)
