@@ -120,12 +120,12 @@ async def test_live_view_channels_goal_from_foxglove_and_navctl_record(tmp_path)
     daemon, ep = start_daemon(tmp_path)
     sim = start_sim(tmp_path, ep, "--start", "1.0,1.0,0.0")
     port = free_port()
-    view = navctl("--connect", ep, "foxglove", "--port", str(port), "--duration", "120", log=tmp_path / "fox.log")
     out = tmp_path / "live.mcap"
-    recorder = None
+    recorder = view = None
     bus = await Bus.open("r1", mode="client", connect=[ep])
     try:
         await wait_alive(bus, DAEMON_NODES | {"sim"}, proc=daemon)
+        view = navctl("--connect", ep, "foxglove", "--port", str(port), "--duration", "120", log=tmp_path / "fox.log")
         goals = bus.subscribe(T.GOAL)
         states = bus.subscribe(T.STATE, latest_only=False)
         recorder = navctl("--connect", ep, "record", "--out", str(out), "--duration", "4", log=tmp_path / "rec.log")
