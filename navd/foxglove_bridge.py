@@ -343,10 +343,11 @@ def read_raw(path: str | Path, names: tuple[str, ...]) -> list[tuple[int, str, b
 
 async def replay(bus: B.Bus, robot: str, path: str | Path, speed: float = 1.0,
                  names: tuple[str, ...] = SENSOR_TOPICS, start_s: float = 0.0, end_s: float = float("inf"),
-                 on_message: Callable[[str, Any], None] | None = None) -> dict:
+                 on_message: Callable[[str, Any], None] | None = None, msgs: list | None = None) -> dict:
     """Publish the recorded topics `names` to `robot` again, at `speed` x the recorded pace (0: as
-    fast as they go). Every payload is decoded (validated) before it is sent. Returns figures."""
-    msgs = read_raw(path, names)
+    fast as they go). Every payload is decoded (validated) before it is sent. Returns figures.
+    `msgs`: read_raw(path, names) already read."""
+    msgs = read_raw(path, names) if msgs is None else msgs
     if not msgs:
         raise ValueError(f"{path}: no recorded navd topics {', '.join(names)} (not a navd recording?)")
     t0 = msgs[0][0]

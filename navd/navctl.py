@@ -304,14 +304,20 @@ async def _replay(args) -> int:
         print("navctl replay: --speed must be >= 0", file=sys.stderr)
         return 2
     names = FB.SENSOR_TOPICS + (("goal",) if args.with_goals else ())
+    try:
+        msgs = FB.read_raw(args.file, names)
+    except Exception as exc:        # not an MCAP file, a truncated one
+        print(f"navctl replay: {args.file}: not a readable MCAP recording ({type(exc).__name__}: {exc})",
+              file=sys.stderr)
+        return 1
+    if not msgs:
+        print(f"navctl replay: {args.file}: no recorded navd topics {', '.join(names)} (not a navd recording?)",
+              file=sys.stderr)
+        return 1
     bus = await _open(args)
     try:
         await asyncio.sleep(0.3)        # let the subscription routes settle
-        try:
-            fig = await FB.replay(bus, args.robot, args.file, args.speed, names, args.start, args.end)
-        except Exception as exc:        # not an MCAP file, no navd topics in it
-            print(f"navctl replay: {args.file}: {exc}", file=sys.stderr)
-            return 1
+        fig = await FB.replay(bus, args.robot, args.file, args.speed, names, args.start, args.end, msgs=msgs)
         await asyncio.sleep(0.1)
     finally:
         await bus.close()

@@ -189,5 +189,8 @@ def test_navctl_foxglove_record_replay_bad_arguments(tmp_path):
     assert r.returncode == 2 and "exists" in r.stderr
     r = run("replay", str(tmp_path / "none.mcap"))
     assert r.returncode == 2 and "no file" in r.stderr
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
+    r = run("replay", str(tmp_path / "junk.mcap"))
+    assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     r = run("foxglove", "--port", "70000")
     assert r.returncode == 2 and "not a port" in r.stderr

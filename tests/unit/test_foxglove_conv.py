@@ -220,3 +220,12 @@ def test_the_shipped_layout_uses_only_channels_the_bridge_logs():
     assert used and used <= set(FC.CHANNELS), used - set(FC.CHANNELS)
     assert layout["configById"]["3D!navd-map"]["publish"]["poseTopic"] == "/goal"
     assert "/goal" in {o.channel for o in FC.Converter().feed("goal", m.Goal(id="g", x=0, y=0))}
+
+
+def test_the_conversion_is_pure():
+    import subprocess
+    import sys
+    code = ("import sys, navd.frames, navd.foxglove_conv; "
+            "bad = [m for m in ('zenoh', 'asyncio', 'serial') if m in sys.modules]; assert not bad, bad")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
