@@ -194,3 +194,40 @@ def test_navctl_foxglove_record_replay_bad_arguments(tmp_path):
     assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1, r.stderr
     r = run("foxglove", "--port", "70000")
     assert r.returncode == 2 and "not a port" in r.stderr
+
+
+async def test_localised_run_publishes_map_to_odom_and_poses_in_map(tmp_path):
+    """REP 105 with the localiser on: odometry in odom, pose in map, and pose = (map -> odom) o odom."""
+    from navd import frames as F
+    from services.sim import scenario as S
+    sc = replace(S.load_scenario(S.SCENARIOS / "odometry_drift_localised.toml"), time_limit=6.0)
+    rec = tmp_path / "loc.mcap"
+    await S.run_scenario(sc, record=str(rec))
+    got: dict[str, list] = {"odom": [], "pose": [], "tf": [], "robot_description": []}
+    with open(rec, "rb") as f:
+        for _s, ch, msg in mcap_reader.make_reader(f).iter_messages(log_time_order=True):
+            if ch.topic.startswith("navd/r1/") and ch.topic[8:] in ("odom", "pose", "tf"):
+                got[ch.topic[8:]].append(decode(T.BY_NAME[ch.topic[8:]], msg.data))
+            elif ch.topic == "/robot_description":
+                got["robot_description"].append(json.loads(msg.data))
+    assert got["odom"] and got["pose"] and got["tf"]
+    assert all((o.frame_id, o.child_frame_id) == ("odom", "base_link") for o in got["odom"])
+    assert all((p.frame_id, p.child_frame_id) == ("map", "base_link") for p in got["pose"])
+    assert all([(t.parent, t.child) for t in x.transforms] == [("map", "odom")] for x in got["tf"])
+    assert got["robot_description"][0]["localiser"] is True
+    assert {(t["parent"], t["child"]) for t in got["robot_description"][0]["transforms"]} == {("base_link", "laser")}
+    # the drift is corrected: some correction is not the identity, and every pose is correction o odom
+    assert any(abs(x.transforms[0].x) + abs(x.transforms[0].y) + abs(x.transforms[0].theta) > 1e-4 for x in got["tf"])
+    odom_at = {o.stamp: o for o in got["odom"]}
+    corr = sorted((x.stamp, x.transforms[0]) for x in got["tf"])
+    checked = 0
+    for p in got["pose"]:
+        o = odom_at.get(p.stamp)
+        before = [t for s, t in corr if s < p.stamp]     # odometry k is corrected with the scans up to k-1
+        if o is None or not before:
+            continue
+        c = before[-1]
+        x, y, th = F.compose((c.x, c.y, c.theta), (o.x, o.y, o.theta))
+        assert (x, y) == pytest.approx((p.x, p.y), abs=1e-6) and F.wrap(th - p.theta) == pytest.approx(0, abs=1e-6)
+        checked += 1
+    assert checked > 20
