@@ -35,6 +35,7 @@ from navd import topics as T
 log = logging.getLogger("navd.foxglove")
 
 RAW_ENCODING = "msgpack"
+MAX_QUEUE = 50_000          # samples waiting for the tap's worker
 RAW_NOTE = ("navd message as sent on the zenoh key (msgpack of the Struct named by the schema, "
             "navd/messages.py); JSON-sent goals/cancels/estops re-encoded as msgpack")
 # Topics a viewer does not need live (lockstep bookkeeping, per-scan plan traffic): recorded raw only.
@@ -50,8 +51,10 @@ def _typed_channel(schema: str, topic: str, ctx):
 
 
 class Tap:
-    """Subscribe to one robot's `navd/<robot>/**`; log the Foxglove channels (and with `raw`, every
-    navd topic) into the foxglove context `ctx`. `clock()` gives the log time in nanoseconds."""
+    """Subscribe to one robot's topics (with `raw`, all of `navd/<robot>/**`); log the Foxglove
+    channels (and with `raw`, every navd topic as sent) into the foxglove context `ctx`. `clock()`
+    gives the log time in nanoseconds. At most MAX_QUEUE samples wait for the worker; beyond that
+    new ones are dropped and counted (a viewer or recorder that cannot keep up must not eat memory)."""
 
     def __init__(self, session: zenoh.Session, robot: str, ctx, *, raw: bool = False,
                  clock: Callable[[], int] | None = None, describe: bool = True, latch: bool = False):
@@ -69,6 +72,7 @@ class Tap:
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {}
         self.rejected = 0
+        self.dropped = 0
         self._prefix = f"{T.PREFIX}/{robot}/"
         self._worker = threading.Thread(target=self._work, name="foxglove-tap", daemon=True)
         self._worker.start()
@@ -84,8 +88,12 @@ class Tap:
 
     # zenoh's thread: queue only
     def _on_sample(self, s: zenoh.Sample) -> None:
-        if not self._closed.is_set():
-            self._q.put((str(s.key_expr), s.payload.to_bytes(), str(s.encoding), self.clock()))
+        if self._closed.is_set():
+            return
+        if self._q.qsize() >= MAX_QUEUE:
+            self.dropped += 1
+            return
+        self._q.put((str(s.key_expr), s.payload.to_bytes(), str(s.encoding), self.clock()))
 
     def _query(self, topic: T.Topic, timeout: float = 1.0):
         for r in self.session.get(topic.key(self.robot), timeout=timeout):

@@ -288,7 +288,8 @@ async def _record(args) -> int:
         await _until_stopped(args.duration)
         rec.close()
         n = sum(rec.tap.counts.values())
-        print(f"navctl record: {n} messages, {Path(args.out).stat().st_size / 1e6:.2f} MB -> {args.out}")
+        print(f"navctl record: {n} messages, {Path(args.out).stat().st_size / 1e6:.2f} MB -> {args.out}"
+              + (f" ({rec.tap.dropped} dropped: the recorder fell behind)" if rec.tap.dropped else ""))
         return 0 if n else 1
     finally:
         await bus.close()
