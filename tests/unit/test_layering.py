@@ -18,7 +18,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 
-NAVD_SHELL = {"navd.bus", "navd.app", "navd.cli", "navd.navctl"}
+NAVD_SHELL = {"navd.bus", "navd.app", "navd.cli", "navd.navctl", "navd.foxglove_bridge"}
 SHELL_PREFIXES = ("navd.nodes",)
 # no clock either: time comes into a core as an argument
 IO_MODULES = {"asyncio", "zenoh", "serial", "threading", "socket", "subprocess", "selectors", "termios", "tty",

@@ -22,7 +22,7 @@ SAMPLES: dict[str, m.Msg] = {
                                   goal_x=1.0, goal_y=1.0, reason=m.PlanReason.CLEAR),
     "path": m.Path(stamp=1.0, goal_id="g1", status=m.PathStatus.NO_PATH, reason="walled in",
                    nearest_free=(1.0, 2.0)),
-    "map_update": m.MapUpdate(stamp=1.0, version=2, added=[(1, 2)], removed=[(3, 4)], off_map_hits=1,
+    "map_update": m.MapUpdate(stamp=1.0, version=2, added=[(1, 2)], removed=[(3, 4)], static=[(1, 2)], off_map_hits=1,
                               off_map_box=(-1.0, -1.0, 11.0, 0.5)),
     "map_geometry": m.MapGeometry(stamp=1.0, version=1, resolution=0.05, origin_x=-1.0, origin_y=0.0,
                                   width=220, height=200, grow=(0, 20, 0, 0)),
@@ -41,6 +41,10 @@ SAMPLES: dict[str, m.Msg] = {
     "tick_done": m.TickDone(stamp=1.0, targets=4, version=1, paths=2),
     "truth": m.GroundTruth(stamp=0, x=0, y=0, theta=0),           # clearance = inf by default
     "stats": m.Stats(stamp=1.0, rejected={"goal": {"invalid": 3}}, clock_rebases={"scan": 1}),
+    "tf": m.Transforms(stamp=1.0, transforms=[m.Transform(parent="map", child="odom", x=0.1, y=-0.2, theta=0.01)]),
+    "robot_description": m.RobotDescription(stamp=1.0, transforms=[m.Transform(parent="base_link", child="laser",
+                                                                                x=0.1)],
+                                            radius=0.275, safety=0.07, laser_offset=0.1, avoid_window=0.55),
 }
 
 
