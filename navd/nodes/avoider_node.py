@@ -58,6 +58,7 @@ class AvoiderNode:
     def _follow_map(self, geometry, updates, given: list | None = None) -> None:
         """Keep the known-object filter in step with what the mapper reported (see scanfilter)."""
         kw = self.known_walls
+        assert kw is not None
         for g in geometry.drain():
             self._apply_geometry(g)
         ahead = []
@@ -78,6 +79,7 @@ class AvoiderNode:
 
     def _apply_geometry(self, g: m.MapGeometry) -> None:
         kw = self.known_walls
+        assert kw is not None
         h, w = kw.walls.shape
         b, l, t, r = g.grow
         # only a growth that leads exactly to the announced grid, one a snapshot can hold (as
@@ -171,6 +173,7 @@ class AvoiderNode:
         # the geometry those updates (and the previous tick) were on, before they are applied
         need = max([version] + [u.version for u in now])
         kw = self.known_walls
+        assert kw is not None
         try:
             async with asyncio.timeout(self.lockstep_wait_s):
                 for g in geometry.drain():
@@ -201,6 +204,6 @@ class AvoiderNode:
 
 def to_message(stamp: float, r: LocalAnswer) -> m.Avoidance:
     return m.Avoidance(stamp=stamp, v=r.v, w=r.w, active=r.active, nearest=r.nearest, v_limit=r.v_limit,
-                       controller=r.controller, ok=r.ok, reason=r.reason,
+                       controller=m.ControllerKind(r.controller), ok=r.ok, reason=m.AvoidReason(r.reason),
                        rules=[m.Rule(distance=f.distance, angle=f.angle, speed=f.speed, turn=f.turn,
                                      strength=float(f.strength)) for f in r.rules[:8]])

@@ -28,7 +28,7 @@ from navd import messages as m
 from navd import navigator as nav
 from navd import persist as P
 from navd import topics as T
-from navd.bus import Bus, finite_or_none
+from navd.bus import Bus, Publisher, finite_or_none
 from navd.clock import SourceClock
 
 log = logging.getLogger("navd.navigator")
@@ -43,13 +43,13 @@ class NavigatorNode:
         self.pose_topic = pose_topic
         self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
         self._deferred: list[m.CmdVel] | None = None   # a Tick's commands while it is being held
-        self._cmd = None                 # publishers, made by run()
+        self._cmd: Publisher[m.CmdVel] | None = None    # publishers, made by run()
         self._cmds_sent = 0
         self._targets_sent = 0
         self._paths_in = 0
         self._last_request: float | None = None       # stamp of the newest plan request sent
         self._progress: m.PlannerProgress | None = None
-        self._sync: asyncio.Event | None = None
+        self._sync = asyncio.Event()
         self._holding = False
         self.hold_timeouts = 0
         self.bus = bus
@@ -92,7 +92,7 @@ class NavigatorNode:
                 self._last_request = self._last_stamp
                 self._plan_req.put(m.PlanRequest(stamp=self._last_stamp, goal_id=eff.goal_id,
                                                  start_x=eff.start[0], start_y=eff.start[1], start_theta=eff.start[2],
-                                                 goal_x=eff.goal[0], goal_y=eff.goal[1], reason=eff.reason))
+                                                 goal_x=eff.goal[0], goal_y=eff.goal[1], reason=m.PlanReason(eff.reason)))
             elif isinstance(eff, nav.Finished):
                 o = eff.outcome
                 log.info("goal %s finished: %s%s", eff.goal_id, o.kind.value, f" ({o.reason})" if o.reason else "")
@@ -105,6 +105,7 @@ class NavigatorNode:
             self._publish_state()
 
     def _put_cmd(self, cmd: m.CmdVel) -> None:
+        assert self._cmd is not None, "run() makes the publisher before anything commands"
         self._cmd.put(cmd)
         self._cmds_sent += 1
         self.commands += 1
@@ -128,7 +129,8 @@ class NavigatorNode:
         def clip(text: str | None) -> str | None:      # within the schema, so every monitor can decode it
             return None if text is None else text[:m.MAX_REASON]
 
-        return m.State(stamp=self._last_stamp, state=d.state, goal_id=d.goal_id, outcome=d.outcome,
+        return m.State(stamp=self._last_stamp, state=m.NavStateName(d.state), goal_id=d.goal_id,
+                       outcome=None if d.outcome is None else m.OutcomeName(d.outcome),
                        reason=clip(d.reason), distance_remaining=finite_or_none(d.distance_remaining),
                        elapsed=finite_or_none(d.elapsed), eta=finite_or_none(d.eta), replans=d.replans,
                        avoidance_episodes=d.avoidance_episodes, x=x, y=y, theta=theta, target=d.target,
@@ -317,7 +319,8 @@ class NavigatorNode:
             resent = silent
             self._apply(nav.Fault(stamp=self._stamp(stamp), reason=f"no laser scan for {silent:.1f} s"))
             # The state machine commands zero on a fault; say it again for a base that missed it.
-            self._cmd.put(m.CmdVel(stamp=self._cmd_stamp, v=0.0, w=0.0))
+            if self._cmd is not None:        # (not counted: a repeat of the fault's own command)
+                self._cmd.put(m.CmdVel(stamp=self._cmd_stamp, v=0.0, w=0.0))
 
     async def _state_timer(self):
         while True:
@@ -329,6 +332,8 @@ class NavigatorNode:
         if not nav.is_active(self.s):
             return None
         g = self.s.goal
+        if g is None:
+            return None
         return P.GoalRecord(goal_id=g.goal_id, x=g.x, y=g.y, theta=g.theta, tolerance=g.tolerance,
                             state=self.s.state.value, stamp=g.stamp)
 
@@ -366,7 +371,6 @@ class NavigatorNode:
         b = self.bus
         self._cmd = b.publisher(T.CMD_VEL)
         self._tick_done = b.publisher(T.TICK_DONE)
-        self._sync = asyncio.Event()
         self._plan_req = b.publisher(T.PLAN_REQUEST)
         self._state_pub = b.publisher(T.STATE)
         self._targ = b.publisher(T.TARGET)
