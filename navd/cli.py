@@ -60,7 +60,26 @@ def cmd_check(args: argparse.Namespace) -> int:
         print(f"navd: {exc}", file=sys.stderr)
         return EXIT_USAGE
     print(f"{args.config}: ok (robot {cfg.robot_name}, map {g.width}x{g.height} at {g.resolution} m)")
+    _print_access(cfg)
     return 0
+
+
+def _print_access(cfg) -> None:
+    """One line on who may connect and what they may do; a warning for placeholder passwords."""
+    from navd import acl
+    a = cfg.bus.acl
+    if cfg.bus.auth.users_file:
+        users, _ = acl.parse_users(cfg.path(cfg.bus.auth.users_file).read_text(encoding="utf-8"))
+        weak = sorted(u for u, p in users.items() if p.upper().startswith("CHANGE-ME"))
+        if weak:
+            print(f"navd: warning: {cfg.bus.auth.users_file}: placeholder passwords for {', '.join(weak)} "
+                  "(scripts/install.sh writes fresh ones)", file=sys.stderr)
+    if a.enabled:
+        roles = "; ".join(f"{r}: {', '.join(getattr(a, r) + getattr(a, r + '_cn')) or '-'}" for r in acl.ROLES)
+        print(f"access control on ({roles}); auth {'usrpwd' if cfg.bus.auth.users_file else ''}"
+              f"{' + mTLS' if cfg.bus.tls.enable_mtls else ''}")
+    else:
+        print("access control off: whoever reaches " + (", ".join(cfg.bus.listen) or "-") + " may command the robot")
 
 
 # -- plan --------------------------------------------------------------------------------------

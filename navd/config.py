@@ -51,12 +51,32 @@ class TlsSection(Section, frozen=True, kw_only=True):
     connect_private_key: str = ""
 
 
+class AuthSection(Section, frozen=True, kw_only=True):
+    """zenoh usrpwd at the daemon's endpoint: a client without a valid user and password does not connect."""
+    users_file: str = ""               # one user:password per line (relative to the config file); "" = off
+
+
+class AclSection(Section, frozen=True, kw_only=True):
+    """Roles at the daemon (navd/acl.py): user names (usrpwd) or, in *_cn, mTLS certificate common names."""
+    enabled: bool = False
+    operators: list[str] = []          # goal, cancel, estop; read everything
+    estop: list[str] = []              # estop only; read everything
+    viewers: list[str] = []            # read only (subscribe, query, liveliness)
+    devices: list[str] = []            # put scan, odom, device, truth; read cmd_vel (the simulator, remote drivers)
+    operators_cn: list[str] = []
+    estop_cn: list[str] = []
+    viewers_cn: list[str] = []
+    devices_cn: list[str] = []
+
+
 class BusSection(Section, frozen=True, kw_only=True):
     mode: str = "peer"                 # peer | client | router
     listen: list[str] = msgspec.field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     connect: list[str] = []
     multicast_scouting: bool = False   # zenoh's default is on; navd turns it off unless asked
     tls: TlsSection = TlsSection()
+    auth: AuthSection = AuthSection()
+    acl: AclSection = AclSection()
 
 
 class MapSection(Section, frozen=True, kw_only=True):
@@ -188,7 +208,16 @@ class Config(Section, frozen=True, kw_only=True):
                                                  ("connect_private_key", t.connect_private_key)) if v}
         if t.enable_mtls:
             tls["enable_mtls"] = True
-        return {"transport": {"link": {"tls": tls}}} if tls else {}
+        extra: dict = {"transport": {"link": {"tls": tls}}} if tls else {}
+        if self.bus.auth.users_file:
+            extra.setdefault("transport", {})["auth"] = {
+                "usrpwd": {"dictionary_file": str(self.path(self.bus.auth.users_file))}}
+        if self.bus.acl.enabled:
+            from navd import acl
+            a = self.bus.acl
+            extra["access_control"] = acl.access_control(
+                self.robot_name, {r: getattr(a, r) for r in acl.ROLES}, {r: getattr(a, f"{r}_cn") for r in acl.ROLES})
+        return extra
 
 
 def _fields_of(tp: Any) -> dict[str, Any] | None:
@@ -341,6 +370,7 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("bus.tls", "listen_certificate and listen_private_key for a tls/ listen endpoint", "none")
     if bool(t.listen_certificate) != bool(t.listen_private_key):
         raise bad("bus.tls", "both listen_certificate and listen_private_key, or neither", "one of them")
+    _check_access(cfg, file, bad)
     if cfg.planner.connectivity not in (4, 8):
         raise bad("planner.connectivity", "4 or 8", cfg.planner.connectivity)
     if not (0 < cfg.planner.hysteresis <= 1):
@@ -359,6 +389,52 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("log.level", "DEBUG, INFO, WARNING or ERROR", cfg.log.level)
     if not cfg.robot_name or "/" in cfg.robot_name or "*" in cfg.robot_name:
         raise bad("robot_name", "a non-empty name without '/' or '*'", cfg.robot_name)
+
+
+def _check_access(cfg: Config, file: str, bad) -> None:
+    """[bus.auth] and [bus.acl]: the users file reads, every role's user is in it, the daemon is the
+    meeting point (the ACL acts only on traffic that crosses the daemon's session)."""
+    from navd import acl
+    au, a = cfg.bus.auth, cfg.bus.acl
+    users: dict[str, str] = {}
+    if au.users_file:
+        path = cfg.path(au.users_file)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise bad("bus.auth.users_file", "a readable file of user:password lines",
+                      f"{au.users_file} ({getattr(exc, 'strerror', None) or exc})") from None
+        users, problems = acl.parse_users(text)
+        if problems:
+            raise bad("bus.auth.users_file", "one user:password per line (no comments)",
+                      f"{au.users_file}: {problems[0]}")
+        if not users:
+            raise bad("bus.auth.users_file", "at least one user:password line", au.users_file)
+    for role in acl.ROLES:
+        for key in (role, f"{role}_cn"):
+            for name in getattr(a, key):
+                if not isinstance(name, str) or not name or any(c in name for c in ":\n"):
+                    raise bad(f"bus.acl.{key}", "non-empty names without ':'", name)
+    if not a.enabled:
+        return
+    if cfg.bus.mode == "client":
+        raise bad("bus.mode", "peer or router when bus.acl is enabled (clients must meet at the daemon, "
+                  "where the ACL is)", cfg.bus.mode)
+    named = [n for r in acl.ROLES for n in getattr(a, r)]
+    cns = [n for r in acl.ROLES for n in getattr(a, f"{r}_cn")]
+    if not named and not cns:
+        raise bad("bus.acl", "at least one user in operators, estop, viewers, devices (or their *_cn)", "none")
+    if named and not au.users_file:
+        raise bad("bus.auth.users_file", "a users file when bus.acl names users (else anyone connects unnamed)",
+                  "none")
+    for role in acl.ROLES:
+        for name in getattr(a, role):
+            if name not in users:
+                raise bad(f"bus.acl.{role}", f"users of {au.users_file}", name)
+    if cns and not cfg.bus.tls.enable_mtls:
+        raise bad("bus.tls.enable_mtls", "true when bus.acl names certificate common names (*_cn)", False)
+    if cfg.bus.listen and not au.users_file and not cfg.bus.tls.enable_mtls:
+        raise bad("bus.auth.users_file", "usrpwd or mTLS with bus.acl on", "neither")
 
 
 def from_dict(data: dict, file: str = "<config>", base_dir: str = ".") -> Config:

@@ -5,7 +5,10 @@ Theory of operation
 Every key is ``navd/<robot>/<name>``. A topic is either a *stream* (sensors, monitoring: a consumer
 that falls behind keeps only the newest sample, publishers use CongestionControl.DROP) or
 *reliable* (commands, goals, plan traffic: never dropped, publishers use CongestionControl.BLOCK,
-consumers queue). ``json`` marks the topics a person may send from a generic tool.
+consumers queue). ``json`` marks the topics a person may send from a generic tool. ``writers`` names the roles of
+``[bus.acl]`` (besides the daemon itself) that may put a topic from outside the daemon's process;
+empty means the daemon's own: with the ACL on, nobody else's put of it crosses the daemon
+(navd/acl.py builds zenoh's access_control from this column).
 """
 
 from __future__ import annotations
@@ -24,18 +27,24 @@ class Topic:
     reliable: bool
     json: bool = False
     doc: str = ""
+    writers: frozenset[str] = frozenset()     # roles that may put it from outside; empty = the daemon's own
 
     def key(self, robot: str) -> str:
         return f"{PREFIX}/{robot}/{self.name}"
 
 
-SCAN = Topic("scan", m.Scan, reliable=False, doc="laser scan (driver or simulator)")
-ODOM = Topic("odom", m.Odom, reliable=False, doc="base pose and velocities")
+# roles of [bus.acl] (the daemon's own process may put every topic)
+DEVICES = frozenset({"device"})            # the simulator, remote drivers
+OPERATORS = frozenset({"operator"})
+ESTOPPERS = frozenset({"operator", "estop"})
+
+SCAN = Topic("scan", m.Scan, reliable=False, writers=DEVICES, doc="laser scan (driver or simulator)")
+ODOM = Topic("odom", m.Odom, reliable=False, writers=DEVICES, doc="base pose and velocities")
 POSE = Topic("pose", m.Odom, reliable=False, doc="map-frame pose: odometry corrected by the localiser")
 CMD_VEL = Topic("cmd_vel", m.CmdVel, reliable=True, doc="velocity command, one per scan")
-GOAL = Topic("goal", m.Goal, reliable=True, json=True, doc="operator goal")
-CANCEL = Topic("cancel", m.Cancel, reliable=True, json=True, doc="cancel a goal")
-ESTOP = Topic("estop", m.Estop, reliable=True, json=True, doc="engage / release the emergency stop")
+GOAL = Topic("goal", m.Goal, reliable=True, json=True, writers=OPERATORS, doc="operator goal")
+CANCEL = Topic("cancel", m.Cancel, reliable=True, json=True, writers=OPERATORS, doc="cancel a goal")
+ESTOP = Topic("estop", m.Estop, reliable=True, json=True, writers=ESTOPPERS, doc="engage / release the emergency stop")
 PLAN_REQUEST = Topic("plan_request", m.PlanRequest, reliable=True, doc="navigator -> planner")
 PATH = Topic("path", m.Path, reliable=True, doc="planned path or typed planning failure")
 MAP_UPDATE = Topic("map_update", m.MapUpdate, reliable=True, doc="mapper -> planner: object cells changed")
@@ -44,13 +53,13 @@ MAP = Topic("map", m.MapSnapshot, reliable=False, doc="learned grid, on change, 
 AVOIDANCE = Topic("avoidance", m.Avoidance, reliable=True, doc="avoider output and the rules that fired, per scan")
 TARGET = Topic("target", m.Target, reliable=True, doc="navigator -> avoider: current waypoint")
 STATE = Topic("state", m.State, reliable=False, doc="navigator state, >= 2 Hz and on transitions; also a queryable")
-DEVICE = Topic("device", m.DeviceStatus, reliable=True, doc="driver / simulator health")
+DEVICE = Topic("device", m.DeviceStatus, reliable=True, writers=DEVICES, doc="driver / simulator health")
 ERRORS = Topic("errors", m.Error, reliable=True, doc="rejected input and why")
 PLANNER_PROGRESS = Topic("planner_progress", m.PlannerProgress, reliable=True,
                          doc="planner -> navigator: inputs handled so far (the lockstep's barrier)")
 TICK_DONE = Topic("tick_done", m.TickDone, reliable=True,
                   doc="navigator -> avoider, mapper: a scan's command is out (the lockstep's barrier)")
-TRUTH = Topic("truth", m.GroundTruth, reliable=False, doc="simulator ground truth")
+TRUTH = Topic("truth", m.GroundTruth, reliable=False, writers=DEVICES, doc="simulator ground truth")
 STATS = Topic("stats", m.Stats, reliable=False, doc="queryable: rejected input per source and kind, clock re-bases")
 
 ALL: tuple[Topic, ...] = (SCAN, ODOM, POSE, CMD_VEL, GOAL, CANCEL, ESTOP, PLAN_REQUEST, PATH, MAP_UPDATE, MAP_GEOMETRY, MAP,
