@@ -203,7 +203,7 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
                 log.info("node %s started", node.name)
             sd_notify("READY=1")
             log.info("navd ready: robot %s, listening on %s", cfg.robot_name, ", ".join(cfg.bus.listen) or "-")
-            tg.create_task(_watchdog_pinger(), name="sd-watchdog")
+            tg.create_task(_watchdog_pinger(ScanPulse(bus, cfg.monitor.scan_timeout_s)), name="sd-watchdog")
             if daemon.keeper is not None:
                 tg.create_task(daemon.keeper.run(asyncio.Event()), name="state-keeper")
             await stop.wait()
@@ -304,11 +304,46 @@ class _Stop(Exception):
     pass
 
 
-async def _watchdog_pinger() -> None:
+WATCHDOG_START_GRACE_S = 60.0   # from READY to the first scan (the laser's baud switch, a simulator starting)
+
+
+class ScanPulse:
+    """Whether scans flow: a raw subscriber (no decode) notes when the newest scan arrived."""
+
+    def __init__(self, bus: Bus, scan_timeout_s: float, start_grace_s: float = WATCHDOG_START_GRACE_S):
+        self.stale_s = max(2.0, 2 * scan_timeout_s)
+        self.start = time.monotonic()
+        self.start_grace_s = start_grace_s
+        self.last: float | None = None
+        self.count = 0
+        bus._others.append(bus.session.declare_subscriber(T.SCAN.key(bus.robot), self._on_scan))
+
+    def _on_scan(self, _sample) -> None:     # zenoh thread; a float store is atomic
+        self.last = time.monotonic()
+        self.count += 1
+
+    def fresh(self, now: float | None = None) -> bool:
+        now = time.monotonic() if now is None else now
+        if self.last is None:
+            return now - self.start <= self.start_grace_s
+        return now - self.last <= self.stale_s
+
+
+async def _watchdog_pinger(pulse: ScanPulse) -> None:
+    """WATCHDOG=1 only while the loop runs this task (a wedged loop pings nothing) and scans flow:
+    systemd restarts a daemon whose sensor stream has stopped for WatchdogSec as well."""
     usec = os.environ.get("WATCHDOG_USEC")
     if not usec:
         return
     period = max(0.05, int(usec) / 2e6)
+    silent = False
     while True:
-        sd_notify("WATCHDOG=1")
+        if pulse.fresh():
+            sd_notify("WATCHDOG=1")
+            if silent:
+                log.info("scans flow again: pinging the watchdog")
+            silent = False
+        elif not silent:
+            silent = True
+            log.error("no scan for %.1f s: not pinging the systemd watchdog (it restarts navd)", pulse.stale_s)
         await asyncio.sleep(period)

@@ -114,7 +114,7 @@ def decode(topic: T.Topic, payload: bytes, encoding: str = MSGPACK) -> Any:
 class Subscription:
     """Samples of one topic, decoded on the asyncio loop. Iterate with ``async for``."""
 
-    def __init__(self, bus: Bus, topic: T.Topic, robot: str, maxlen: int | None):
+    def __init__(self, bus: Bus, topic: T.Topic, robot: str, maxlen: int | None, local: bool = False):
         self.bus, self.topic, self.robot = bus, topic, robot
         self._loop = bus.loop
         self._inbox: collections.deque = collections.deque(maxlen=maxlen)
@@ -125,14 +125,22 @@ class Subscription:
         self.overflowed = 0
         self._overflow_seen = 0
         self._last: Any | None = None
-        self._sub = bus.session.declare_subscriber(topic.key(robot), self._on_sample)
+        if local:
+            # Fed only by this Bus's own Publisher of the key, never by zenoh: what no other process can put.
+            self._sub = None
+            bus._local.setdefault(topic.key(robot), []).append(self)
+        else:
+            self._sub = bus.session.declare_subscriber(topic.key(robot), self._on_sample)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:  # zenoh thread
+        self._push(sample.payload.to_bytes(), str(sample.encoding))
+
+    def _push(self, payload: bytes, encoding: str) -> None:
         if self._closed:
             return
         if self._inbox.maxlen is not None and self._inbox.maxlen > 1 and len(self._inbox) >= self._inbox.maxlen:
             self.overflowed += 1       # the oldest goes: a flood must not grow memory without bound
-        self._inbox.append((sample.payload.to_bytes(), str(sample.encoding)))
+        self._inbox.append((payload, encoding))
         if len(self._inbox) == 1:
             try:
                 self._loop.call_soon_threadsafe(self._event.set)
@@ -228,7 +236,8 @@ class Subscription:
             self._closed = True
             self._event.set()
             try:
-                self._sub.undeclare()
+                if self._sub is not None:
+                    self._sub.undeclare()
             except Exception:  # session already closed
                 pass
 
@@ -240,12 +249,16 @@ class Publisher:
         self._pub = bus.session.declare_publisher(topic.key(robot), encoding=zenoh.Encoding(MSGPACK),
                                                   congestion_control=cc)
         self.sent = 0
+        self._locals = bus._local.setdefault(topic.key(robot), [])     # subscribe(local=True) of this Bus
 
     def put(self, msg: msgspec.Struct) -> None:
         if not isinstance(msg, self.topic.type):
             raise TypeError(f"topic {self.topic.name} carries {self.topic.type.__name__}, not {type(msg).__name__}")
-        self._pub.put(_encoder.encode(msg))
+        payload = _encoder.encode(msg)
+        self._pub.put(payload)
         self.sent += 1
+        for sub in self._locals:
+            sub._push(payload, MSGPACK)
 
     def matching(self) -> bool:
         return bool(self._pub.matching_status.matching)
@@ -267,6 +280,7 @@ class Bus:
         self._subs: list[Subscription] = []
         self._pubs: dict[tuple[str, str], Publisher] = {}
         self._others: list[Any] = []
+        self._local: dict[str, list[Subscription]] = {}
         self._tasks: set[asyncio.Task] = set()
         self.errors: collections.Counter = collections.Counter()
         self.clock_rebases: collections.Counter = collections.Counter()
@@ -291,10 +305,14 @@ class Bus:
     def publish(self, topic: T.Topic, msg: msgspec.Struct) -> None:
         self.publisher(topic).put(msg)
 
-    def subscribe(self, topic: T.Topic, robot: str | None = None, latest_only: bool | None = None) -> Subscription:
+    def subscribe(self, topic: T.Topic, robot: str | None = None, latest_only: bool | None = None,
+                  local: bool = False) -> Subscription:
+        """`local`: only what this process's own publisher of the topic puts (e.g. the in-process base
+        driver's cmd_vel: no sample from another session, whatever the ACL, can move the base)."""
         if latest_only is None:
             latest_only = not topic.reliable
-        sub = Subscription(self, topic, robot or self.robot, maxlen=1 if latest_only else RELIABLE_INBOX)
+        sub = Subscription(self, topic, robot or self.robot, maxlen=1 if latest_only else RELIABLE_INBOX,
+                           local=local)
         self._subs.append(sub)
         return sub
 
@@ -463,3 +481,55 @@ def loopback_endpoint() -> str:
 
 def finite_or_none(v: float | None) -> float | None:
     return None if v is None or not math.isfinite(v) else float(v)
+
+
+def merge_config(a: dict, b: dict) -> dict:
+    """`a` with `b` merged in, table by table (zenoh config parts)."""
+    out = json.loads(json.dumps(a))
+    _merge(out, b)
+    return out
+
+
+class CredentialError(ValueError):
+    """A --user / --password-file that cannot be used (said in one line)."""
+
+
+def client_auth(user: str | None, password_file: str | None) -> dict:
+    """The zenoh config part that logs a client in with usrpwd (the password read from a file, so it
+    never shows in a process list); {} without a user. Raises CredentialError saying why."""
+    if not user:
+        if password_file:
+            raise CredentialError("--password-file needs --user")
+        return {}
+    if not password_file:
+        raise CredentialError(f"--user {user} needs --password-file FILE")
+    try:
+        with open(password_file, encoding="utf-8") as f:
+            password = f.readline().strip()
+    except OSError as exc:
+        raise CredentialError(f"cannot read password file {password_file} ({exc.strerror})") from None
+    if not password:
+        raise CredentialError(f"password file {password_file} is empty")
+    return {"transport": {"auth": {"usrpwd": {"user": user, "password": password}}}}
+
+
+def refusal(endpoint: str, user: str | None = None, tls: bool = False) -> str:
+    """Why a client's open of `endpoint` failed, in one line: zenoh says only "Unable to connect",
+    so look whether anything listens there at all."""
+    import socket
+    proto, _, addr = endpoint.partition("/")
+    host, _, port = addr.rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        return f"cannot open a session at {endpoint}"
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=1.0):
+            pass
+    except OSError:
+        return f"nothing listens at {endpoint}: is the daemon running and listening there?"
+    if user:
+        why = f"wrong user or password for {user!r}"
+    else:
+        why = "it requires a user and password (--user NAME --password-file FILE)"
+    if proto == "tls" or tls:
+        why += ", or the TLS handshake failed (--tls-ca, and --tls-cert/--tls-key for mTLS)"
+    return f"the daemon at {endpoint} refused the session: {why}"

@@ -15,8 +15,39 @@ EXIT_USAGE = 2
 
 
 def _setup_logging(level: str = "INFO") -> None:
-    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    setup_logging(level)
+
+
+def _stderr_is_journal() -> bool:
+    """systemd sets JOURNAL_STREAM=DEV:INODE when stderr is a journal stream (sd-daemon(3))."""
+    import os
+    js = os.environ.get("JOURNAL_STREAM", "")
+    try:
+        dev, ino = (int(v) for v in js.split(":"))
+        st = os.fstat(sys.stderr.fileno())
+    except (ValueError, OSError):
+        return False
+    return (st.st_dev, st.st_ino) == (dev, ino)
+
+
+class JournalFormatter(logging.Formatter):
+    """Each line prefixed with its syslog priority (<3> error, <4> warning, <6> info, <7> debug), which
+    journald reads off a stream, so `journalctl -p warning -u navd` filters; no timestamp (journald's)."""
+    PRIORITY = {logging.CRITICAL: 2, logging.ERROR: 3, logging.WARNING: 4, logging.INFO: 6, logging.DEBUG: 7}
+
+    def format(self, record: logging.LogRecord) -> str:
+        pri = self.PRIORITY.get(record.levelno, 6 if record.levelno < logging.WARNING else 3)
+        return "\n".join(f"<{pri}>{line}" for line in super().format(record).splitlines() or [""])
+
+
+def setup_logging(level: str = "INFO", journal: bool | None = None) -> None:
+    """Log to stderr; with journald priorities when stderr is the journal."""
+    handler = logging.StreamHandler(sys.stderr)
+    if _stderr_is_journal() if journal is None else journal:
+        handler.setFormatter(JournalFormatter("%(name)s %(levelname)s %(message)s"))
+    else:
+        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO), handlers=[handler])
 
 
 # -- run ---------------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ import zenoh
 
 from navd import messages as m
 from navd import topics as T
-from navd.bus import Bus
+from navd.bus import Bus, CredentialError, client_auth, merge_config, refusal
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
@@ -48,7 +48,22 @@ async def _open(args) -> Bus:
         if args.tls_cert:
             tls.update(enable_mtls=True, connect_certificate=args.tls_cert, connect_private_key=args.tls_key)
         extra["transport"] = {"link": {"tls": tls}}
+    extra = merge_config(extra, client_auth(args.user, args.password_file))
     return await Bus.open(args.robot, mode="client", connect=[args.connect], extra=extra)
+
+
+async def _may_put(bus: Bus, topic: T.Topic, args) -> bool:
+    """Whether the daemon takes `topic` from this session: with [bus.acl] on, it shows its
+    subscriber only to the roles that may put it, so a viewer learns at once instead of waiting."""
+    pub = bus.publisher(topic)
+    for _ in range(20):
+        if pub.matching():
+            return True
+        await asyncio.sleep(0.05)
+    who = f"user {args.user!r}" if args.user else "an anonymous client"
+    print(f"navctl: robot {args.robot} takes no {topic.name} from {who} (access control: not a role that "
+          f"may put {topic.name}, or the daemon is not running)", file=sys.stderr)
+    return False
 
 
 async def _goal(args) -> int:
@@ -64,6 +79,8 @@ async def _goal(args) -> int:
         states = bus.subscribe(T.STATE, latest_only=False)
         errors = bus.subscribe(T.ERRORS)
         await asyncio.sleep(0.3)
+        if not await _may_put(bus, T.GOAL, args):
+            return 1
         bus.publish(T.GOAL, goal)
         deadline = time.monotonic() + (args.timeout if args.wait else 10.0)
         accepted = False
@@ -97,6 +114,8 @@ async def _publish(args, topic, msg) -> int:
     bus = await _open(args)
     try:
         await asyncio.sleep(0.3)        # let the subscription routes settle
+        if not await _may_put(bus, topic, args):
+            return 1
         bus.publish(topic, msg)
         await asyncio.sleep(0.1)
     finally:
@@ -186,6 +205,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tls-ca", help="CA certificate, for a tls/ endpoint")
     p.add_argument("--tls-cert", help="client certificate, when the daemon requires mTLS")
     p.add_argument("--tls-key", help="the client certificate's key")
+    p.add_argument("--user", help="user name, when the daemon requires a login ([bus.auth])")
+    p.add_argument("--password-file", help="file whose first line is that user's password")
     sub = p.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("goal", help="send a goal (metres, map frame)")
     g.add_argument("x", type=float)
@@ -219,9 +240,12 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     try:
         return _dispatch(args)
-    except zenoh.ZError as exc:
-        print(f"navctl: cannot reach robot {args.robot} at {args.connect} ({str(exc).split(' at ')[0]}); "
-              "is the daemon running and listening there?", file=sys.stderr)
+    except CredentialError as exc:
+        print(f"navctl: {exc}", file=sys.stderr)
+        return 2
+    except zenoh.ZError:
+        print(f"navctl: cannot reach robot {args.robot}: "
+              f"{refusal(args.connect, args.user, bool(args.tls_ca))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         return 130

@@ -61,7 +61,10 @@ class P2OSNode:
         self._pub = self.bus.publisher(T.ODOM)
         self._dev = self.bus.publisher(T.DEVICE)
         self._err = self.bus.publisher(T.ERRORS)
-        cmds = self.bus.subscribe(T.CMD_VEL)
+        # The navigator's commands, in process: a cmd_vel put by any other session never reaches the
+        # base (the bus ACL keeps foreign ones off the daemon as well). The estop comes over the bus,
+        # where only operators and the estop role may put it.
+        cmds = self.bus.subscribe(T.CMD_VEL, local=True)
         estops = self.bus.subscribe(T.ESTOP)
         self.bus.declare_alive(self.name)
 

@@ -15,11 +15,19 @@ def cmd_serve(args) -> int:
     from services.sim import scenario as S
     from services.sim.service import SimService, WorldSpec, build_world
     from services.sim.world import LaserSpec, OdomNoise
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from navd.cli import setup_logging
+    setup_logging("INFO")            # journald priorities under systemd
     try:
         sc = S.apply_flags(S.load_scenario(args.file), args)
         g = S.load_world(sc)
     except (S.ScenarioError, MapError) as exc:
+        print(f"navd-sim serve: {exc}", file=sys.stderr)
+        return 2
+
+    from navd.bus import CredentialError, client_auth, merge_config, refusal
+    try:
+        extra = merge_config(_tls_extra(args), client_auth(args.user, args.password_file))
+    except CredentialError as exc:
         print(f"navd-sim serve: {exc}", file=sys.stderr)
         return 2
 
@@ -34,7 +42,7 @@ def cmd_serve(args) -> int:
                                       odom_noise=OdomNoise(**sc.odom), walker_speed=sc.walker_speed,
                                       robot=S.robot_spec(sc)))
         bus = await Bus.open(args.robot, mode="client" if args.connect else "peer",
-                             connect=args.connect or [], listen=args.listen or [])
+                             connect=args.connect or [], listen=args.listen or [], extra=extra)
         sim = SimService(bus, world, robot=args.robot, scan_period=sc.scan_period, lockstep=not args.realtime,
                          speedup=args.speed_up, range_max=S.world_laser_max(sc))
         logging.getLogger("navd.sim").info("simulating %s for robot %s (%s)", sc.name, args.robot,
@@ -49,9 +57,21 @@ def cmd_serve(args) -> int:
     try:
         return asyncio.run(main())
     except zenoh.ZError as exc:
-        print(f"navd-sim serve: cannot reach the daemon at {', '.join(args.connect or args.listen or [])} "
-              f"({str(exc).split(' at ')[0]})", file=sys.stderr)
+        if args.connect:
+            print(f"navd-sim serve: {refusal(args.connect[0], args.user, bool(args.tls_ca))}", file=sys.stderr)
+        else:
+            print(f"navd-sim serve: cannot listen at {', '.join(args.listen or [])} "
+                  f"({str(exc).split(' at ')[0]})", file=sys.stderr)
         return 1
+
+
+def _tls_extra(args) -> dict:
+    if not args.tls_ca:
+        return {}
+    tls = {"root_ca_certificate": args.tls_ca}
+    if args.tls_cert:
+        tls.update(enable_mtls=True, connect_certificate=args.tls_cert, connect_private_key=args.tls_key)
+    return {"transport": {"link": {"tls": tls}}}
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -100,7 +120,13 @@ def build_parser() -> argparse.ArgumentParser:
     _common(sv)
     sv.add_argument("--robot", default="r1")
     sv.add_argument("--connect", action="append", help="zenoh endpoint of the daemon (tcp/127.0.0.1:7447)")
-    sv.add_argument("--listen", action="append", help="listen here instead of connecting")
+    sv.add_argument("--listen", action="append", help="listen here instead of connecting (not with the "
+                    "daemon's [bus.acl] on: the ACL holds only for traffic that crosses the daemon)")
+    sv.add_argument("--user", help="user name, when the daemon requires a login ([bus.auth]; a devices role)")
+    sv.add_argument("--password-file", help="file whose first line is that user's password")
+    sv.add_argument("--tls-ca", help="CA certificate, for a tls/ endpoint")
+    sv.add_argument("--tls-cert", help="client certificate, when the daemon requires mTLS")
+    sv.add_argument("--tls-key", help="the client certificate's key")
     return p
 
 

@@ -35,6 +35,7 @@ class Recording:
     path_length: float = 0.0
     steps: int = 0
     missed_commands: int = 0
+    refused_commands: int = 0      # stamped after the newest scan: no daemon answers a scan not yet sent
 
 
 def record_step(w: World, robot: str, rec: Recording) -> None:
@@ -67,6 +68,7 @@ class SimService:
         self.rec = Recording()
         self._cmd = (0.0, 0.0)
         self._cmd_stamp = -math.inf
+        self._sensed = -math.inf       # stamp of the newest scan out
         self._angles = world.laser_angles(robot)
         self.range_max = float(range_max)
         self._started = False
@@ -83,6 +85,7 @@ class SimService:
     def publish_sensors(self) -> float:
         w = self.world
         t = w.time
+        self._sensed = t
         pose, v, om = w.odom(self.robot)
         self._odom_pub.put(m.Odom(stamp=t, x=pose.x, y=pose.y, theta=pose.theta, v=v, w=om))
         ranges = w.scan(self.robot)
@@ -117,6 +120,14 @@ class SimService:
             self._take(c)
 
     def _take(self, c: m.CmdVel) -> None:
+        # The daemon stamps each command with the scan it answers, so a stamp beyond the newest scan
+        # is not its (e.g. one stamped 1e9 would otherwise outrank every later real command).
+        if c.stamp > self._sensed + 1e-9:
+            self.rec.refused_commands += 1
+            if self.rec.refused_commands == 1:
+                log.warning("cmd_vel stamped %.3f, after the newest scan (%.3f): not the daemon's; ignored",
+                            c.stamp, self._sensed)
+            return
         if c.stamp >= self._cmd_stamp:
             self._cmd = (c.v, c.w)
             self._cmd_stamp = c.stamp
