@@ -61,7 +61,10 @@ def pct(xs: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
 
 
-async def bench(duration: float, goal_every: float, warmup: float, daemon_src: str | None = None) -> int:
+async def bench(duration: float, goal_every: float, warmup: float, daemon_src: str | None = None,
+                prepare=None) -> int:
+    """`prepare(tmp) -> (daemon config overrides, the drivers' zenoh config extra)`: e.g. a users
+    file and [bus.auth] + [bus.acl] (benchmarks/bench_auth.py)."""
     endpoint = loopback_endpoint()
     with tempfile.TemporaryDirectory(prefix="navd-bench-") as tmp:
         cfg = {"robot_name": "r1",
@@ -70,6 +73,8 @@ async def bench(duration: float, goal_every: float, warmup: float, daemon_src: s
                "mapper": {"threshold": 7.0, "ageing": 0.14},
                "monitor": {"scan_timeout_s": 2.0},
                "log": {"level": "INFO"}}
+        overrides, client_extra = prepare(Path(tmp)) if prepare else ({}, None)
+        cfg = C.deep_merge(cfg, overrides)
         (Path(tmp) / "navd.toml").write_text(C.to_toml(cfg))
         log_path = Path(os.environ.get("BENCH_DAEMON_LOG") or Path(tmp) / "navd.log")
         with open(log_path, "w") as logf:
@@ -77,7 +82,8 @@ async def bench(duration: float, goal_every: float, warmup: float, daemon_src: s
                                     stdout=logf, stderr=subprocess.STDOUT, cwd=tmp,
                                     env=_env(daemon_src))
             try:
-                return await _drive(endpoint, proc, log_path, duration, goal_every, warmup, daemon_src)
+                return await _drive(endpoint, proc, log_path, duration, goal_every, warmup, daemon_src,
+                                    client_extra)
             finally:
                 proc.terminate()
                 try:
@@ -88,12 +94,16 @@ async def bench(duration: float, goal_every: float, warmup: float, daemon_src: s
 
 
 async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_every: float, warmup: float,
-                 daemon_src: str | None) -> int:
+                 daemon_src: str | None, client_extra: dict | None = None) -> int:
     grid = load_map_yaml(MAP)
     world = build_world(WorldSpec(occupied=grid.occupied(), resolution=grid.resolution, origin=grid.origin,
                                   start=(1.0, 1.5, 0.0), seed=1))
     angles = world.laser_angles("r1")
-    bus = await Bus.open("r1", mode="peer", connect=[endpoint])
+    bus = await _open_retrying(endpoint, client_extra, proc) if client_extra else \
+        await Bus.open("r1", mode="peer", connect=[endpoint])
+    if bus is None:
+        print("the daemon did not come up:\n" + log_path.read_text()[-2000:], file=sys.stderr)
+        return 1
     try:
         alive: set[str] = set()
         bus.watch_alive(lambda node, up: (alive.add if up else alive.discard)(node))
@@ -179,6 +189,18 @@ async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_ever
     print(f"  daemon CPU {100 * cpu / wall:.1f} % of one core"
           + (f"  (daemon from {daemon_src})" if daemon_src else ""))
     return 0
+
+
+async def _open_retrying(endpoint: str, extra: dict, proc) -> Bus | None:
+    """A client with credentials: its open fails at once until the daemon listens (after its warm-up)."""
+    import zenoh
+    end = time.monotonic() + 180
+    while time.monotonic() < end and proc.poll() is None:
+        try:
+            return await Bus.open("r1", mode="client", connect=[endpoint], extra=extra)
+        except zenoh.ZError:
+            await asyncio.sleep(0.2)
+    return None
 
 
 def main() -> int:

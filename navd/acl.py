@@ -88,13 +88,13 @@ def access_control(robot: str, names: dict[str, list[str]], cns: dict[str, list[
 
 
 def parse_users(text: str) -> tuple[dict[str, str], list[str]]:
-    """A zenoh usrpwd dictionary (one ``user:password`` per line; blank lines and ``#`` comments
-    allowed) -> ({user: password}, [problems, each naming its line])."""
+    """A zenoh usrpwd dictionary (one ``user:password`` per line, blank lines allowed; zenoh refuses
+    the whole file for any other line, comments too) -> ({user: password}, [problems, each naming its line])."""
     users: dict[str, str] = {}
     problems: list[str] = []
     for n, line in enumerate(text.splitlines(), 1):
         s = line.strip()
-        if not s or s.startswith("#"):
+        if not s:
             continue
         user, sep, pwd = s.partition(":")
         if not sep or not user or not pwd:

@@ -1,0 +1,53 @@
+"""What authentication + access control cost on scan -> cmd_vel latency.
+
+benchmarks/bench_latency.py's run (the daemon as a real process replanning on the 500^2 office,
+scans at 10 Hz real time, a new goal every 4 s), twice: without [bus.auth]/[bus.acl], then with a
+users file and the roles on (the drivers' stand-in logs in as a devices user and its goals come
+through the same login, which holds both the devices and the operators role). Prints each run's
+median / p99 / max latency; the ACL is checked by zenoh on every sample that crosses the daemon.
+
+    .venv/bin/python benchmarks/bench_auth.py [--duration 30] [--goal-every 4]
+
+Figures are indicative: the machine's CPU is shared; compare the two lines of one run.
+"""
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import bench_latency  # noqa: E402
+
+from navd.bus import client_auth  # noqa: E402
+
+
+def with_auth(tmp: Path) -> tuple[dict, dict]:
+    (tmp / "users.txt").write_text("bench:bench-secret\nviewer:viewer-secret\n")
+    (tmp / "bench.pw").write_text("bench-secret\n")
+    overrides = {"bus": {"auth": {"users_file": "users.txt"},
+                         "acl": {"enabled": True, "operators": ["bench"], "devices": ["bench"],
+                                 "viewers": ["viewer"]}}}
+    return overrides, client_auth("bench", str(tmp / "bench.pw"))
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=30.0, help="seconds measured per run (default 30)")
+    ap.add_argument("--goal-every", type=float, default=4.0, help="seconds between goals (default 4)")
+    ap.add_argument("--warmup", type=float, default=3.0, help="seconds of scans before measuring (default 3)")
+    a = ap.parse_args()
+    if not (0 < a.duration <= 600 and a.goal_every > 0 and a.warmup >= 0):
+        ap.error("need 0 < duration <= 600, goal-every > 0, warmup >= 0")
+    for label, prepare in (("without auth + ACL", None), ("with usrpwd + ACL", with_auth)):
+        print(f"== {label}", flush=True)
+        status = asyncio.run(bench_latency.bench(a.duration, a.goal_every, a.warmup, prepare=prepare))
+        if status:
+            return status
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
