@@ -307,6 +307,57 @@ async def test_local_subscription_takes_only_this_process(tmp_path):
     finally:
         await other.close()
         await daemon.close()
-    from navd.nodes import driver_nodes
-    import inspect
-    assert "subscribe(T.CMD_VEL, local=True)" in inspect.getsource(driver_nodes.P2OSNode.run)
+
+
+async def test_p2os_driver_obeys_only_its_daemon(tmp_path):
+    """The real P2OS driver in the daemon, on the simulator's byte-level Pioneer (a pty), with no ACL
+    at all: N foreign cmd_vels on the bus (stamped 1e9, v 0.5) never become a motion command on the
+    wire; the driver takes the navigator's in-process commands only."""
+    from drivers.p2os.packets import Cmd
+    from services.sim.serial_rig import SerialRig
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sc = S.load_scenario(None)
+    g = S.load_world(sc)
+    world = build_world(WorldSpec(occupied=g.occupied(), resolution=g.resolution, origin=g.origin,
+                                  start=(1.0, 1.5, 0.0), seed=1, robot=S.robot_spec(sc)))
+    rig = SerialRig()
+    overrides = await rig.start(world)
+    (tmp_path / "navd.toml").write_text(C.to_toml(C.deep_merge({
+        "bus": {"listen": [ep]}, "map": {"file": str(ROOT / "configs" / "maps" / "demo_world.yaml")}}, overrides)))
+    stop = asyncio.Event()
+    daemon = asyncio.create_task(app.run(C.load(tmp_path / "navd.toml"), stop))
+    watch = attacker = None
+    try:
+        for _ in range(300):
+            try:
+                watch = await Bus.open("r1", mode="client", connect=[ep], extra={"connect": {"timeout_ms": 500}})
+                break
+            except zenoh.ZError:
+                assert not daemon.done(), daemon.result()
+                await asyncio.sleep(0.2)
+        attacker = await Bus.open("r1", mode="client", connect=[ep])
+        rig.attach(watch)
+        await rig.ready()
+        for _ in range(5):
+            await rig.step_once()
+        pose0 = world.true_pose("r1")
+        first = len(rig.pioneer.stats.commands)
+        for i in range(N):
+            attacker.publish(T.CMD_VEL, m.CmdVel(stamp=1e9 + i, v=0.5, w=0.5))
+            if i % 10 == 0:
+                await rig.step_once()
+        for _ in range(10):
+            await rig.step_once()
+        wire = [c for _, c in list(rig.pioneer.stats.commands)[first:]]
+        moving = [c for c in wire if c.cmd in (Cmd.VEL, Cmd.RVEL, Cmd.VEL2) and c.arg not in (0, None)]
+        assert any(c.cmd in (Cmd.VEL, Cmd.RVEL, Cmd.VEL2) for c in wire), "the driver sent no velocity at all"
+        assert moving == [], f"foreign cmd_vel reached the base: {moving[:5]}"
+        p = world.true_pose("r1")
+        assert math.hypot(p.x - pose0.x, p.y - pose0.y) < 1e-6
+    finally:
+        for b in (watch, attacker):
+            if b is not None:
+                await b.close()
+        stop.set()
+        assert await asyncio.wait_for(daemon, 30) == 0
+        await rig.stop()
