@@ -203,7 +203,7 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
                 log.info("node %s started", node.name)
             sd_notify("READY=1")
             log.info("navd ready: robot %s, listening on %s", cfg.robot_name, ", ".join(cfg.bus.listen) or "-")
-            tg.create_task(_watchdog_pinger(ScanPulse(bus, cfg.monitor.scan_timeout_s)), name="sd-watchdog")
+            tg.create_task(_watchdog_pinger(lambda: ScanPulse(bus, cfg.monitor.scan_timeout_s)), name="sd-watchdog")
             if daemon.keeper is not None:
                 tg.create_task(daemon.keeper.run(asyncio.Event()), name="state-keeper")
             await stop.wait()
@@ -310,10 +310,10 @@ WATCHDOG_START_GRACE_S = 60.0   # from READY to the first scan (the laser's baud
 class ScanPulse:
     """Whether scans flow: a raw subscriber (no decode) notes when the newest scan arrived."""
 
-    def __init__(self, bus: Bus, scan_timeout_s: float, start_grace_s: float = WATCHDOG_START_GRACE_S):
+    def __init__(self, bus: Bus, scan_timeout_s: float, start_grace_s: float | None = None):
         self.stale_s = max(2.0, 2 * scan_timeout_s)
         self.start = time.monotonic()
-        self.start_grace_s = start_grace_s
+        self.start_grace_s = WATCHDOG_START_GRACE_S if start_grace_s is None else start_grace_s
         self.last: float | None = None
         self.count = 0
         bus._others.append(bus.session.declare_subscriber(T.SCAN.key(bus.robot), self._on_scan))
@@ -329,12 +329,13 @@ class ScanPulse:
         return now - self.last <= self.stale_s
 
 
-async def _watchdog_pinger(pulse: ScanPulse) -> None:
+async def _watchdog_pinger(make_pulse) -> None:
     """WATCHDOG=1 only while the loop runs this task (a wedged loop pings nothing) and scans flow:
     systemd restarts a daemon whose sensor stream has stopped for WatchdogSec as well."""
     usec = os.environ.get("WATCHDOG_USEC")
     if not usec:
         return
+    pulse = make_pulse()
     period = max(0.05, int(usec) / 2e6)
     silent = False
     while True:
