@@ -6,7 +6,7 @@ users file and the roles on (the drivers' stand-in logs in as a devices user and
 through the same login, which holds both the devices and the operators role). Prints each run's
 median / p99 / max latency; the ACL is checked by zenoh on every sample that crosses the daemon.
 
-    .venv/bin/python benchmarks/bench_auth.py [--duration 30] [--goal-every 4]
+    .venv/bin/python benchmarks/bench_auth.py [--duration 30] [--goal-every 4] [--rounds 1]
 
 Figures are indicative: the machine's CPU is shared; compare the two lines of one run.
 """
@@ -38,11 +38,14 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=30.0, help="seconds measured per run (default 30)")
     ap.add_argument("--goal-every", type=float, default=4.0, help="seconds between goals (default 4)")
     ap.add_argument("--warmup", type=float, default=3.0, help="seconds of scans before measuring (default 3)")
+    ap.add_argument("--rounds", type=int, default=1, help="alternate off/on this many times (the shared CPU drifts)")
     a = ap.parse_args()
     if not (0 < a.duration <= 600 and a.goal_every > 0 and a.warmup >= 0):
         ap.error("need 0 < duration <= 600, goal-every > 0, warmup >= 0")
-    for label, prepare in (("without auth + ACL", None), ("with usrpwd + ACL", with_auth)):
-        print(f"== {label}", flush=True)
+    runs = [(r, label, prepare) for r in range(max(1, a.rounds))
+            for label, prepare in (("without auth + ACL", None), ("with usrpwd + ACL", with_auth))]
+    for r, label, prepare in runs:
+        print(f"== round {r + 1}: {label}", flush=True)
         status = asyncio.run(bench_latency.bench(a.duration, a.goal_every, a.warmup, prepare=prepare))
         if status:
             return status

@@ -13,7 +13,6 @@ import math
 import subprocess
 import sys
 
-import msgspec
 import pytest
 import zenoh
 
@@ -21,7 +20,7 @@ from navd import acl, app
 from navd import config as C
 from navd import messages as m
 from navd import topics as T
-from navd.bus import Bus, client_auth, decode, encode
+from navd.bus import Bus, client_auth, decode
 from services.sim import scenario as S
 from services.sim.service import SimService, WorldSpec, build_world
 from tests.conftest import ROOT, free_port
