@@ -433,8 +433,6 @@ def _check_access(cfg: Config, file: str, bad) -> None:
                 raise bad(f"bus.acl.{role}", f"users of {au.users_file}", name)
     if cns and not cfg.bus.tls.enable_mtls:
         raise bad("bus.tls.enable_mtls", "true when bus.acl names certificate common names (*_cn)", False)
-    if cfg.bus.listen and not au.users_file and not cfg.bus.tls.enable_mtls:
-        raise bad("bus.auth.users_file", "usrpwd or mTLS with bus.acl on", "neither")
 
 
 def from_dict(data: dict, file: str = "<config>", base_dir: str = ".") -> Config:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import shutil
 import subprocess
 import sys
 
@@ -360,3 +361,47 @@ async def test_p2os_driver_obeys_only_its_daemon(tmp_path):
         stop.set()
         assert await asyncio.wait_for(daemon, 30) == 0
         await rig.stop()
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is not installed")
+async def test_roles_by_certificate_common_name(tmp_path):
+    """mTLS names the user: the operator's certificate may engage the estop, a viewer's may not."""
+    from tests.integration.test_tls import _certs
+    _certs(tmp_path)
+    for cn in ("op-cert", "viewer-cert"):
+        for args in (["req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes", "-subj", f"/CN={cn}",
+                      "-keyout", f"{cn}.key", "-out", f"{cn}.csr"],
+                     ["x509", "-req", "-in", f"{cn}.csr", "-CA", "ca.crt", "-CAkey", "ca.key", "-CAcreateserial",
+                      "-days", "2", "-extfile", "client.ext", "-out", f"{cn}.crt"]):
+            (tmp_path / "client.ext").write_text("extendedKeyUsage=clientAuth\n")
+            subprocess.run(["openssl", *args], cwd=tmp_path, check=True, capture_output=True)
+    ep = f"tls/127.0.0.1:{free_port()}"
+    (tmp_path / "navd.toml").write_text(C.to_toml({
+        "bus": {"listen": [ep], "tls": {"listen_certificate": "server.crt", "listen_private_key": "server.key",
+                                        "root_ca_certificate": "ca.crt", "enable_mtls": True},
+                "acl": {"enabled": True, "operators_cn": ["op-cert"], "viewers_cn": ["viewer-cert"]}},
+        "map": {"file": str(ROOT / "configs" / "maps" / "open_room.yaml")}}))
+    stop = asyncio.Event()
+    daemon = asyncio.create_task(app.run(C.load(tmp_path / "navd.toml"), stop))
+
+    def navctl(cn: str, *args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "navd.navctl", "--connect", ep, "--tls-ca", str(tmp_path / "ca.crt"),
+                               "--tls-cert", str(tmp_path / f"{cn}.crt"), "--tls-key", str(tmp_path / f"{cn}.key"),
+                               *args], capture_output=True, text=True, timeout=60, cwd=str(ROOT))
+    try:
+        for _ in range(300):
+            out = await asyncio.to_thread(navctl, "viewer-cert", "status", "--json")
+            if out.returncode == 0:
+                break
+            assert not daemon.done(), daemon.result()
+            await asyncio.sleep(0.3)
+        assert out.returncode == 0 and '"estop":false' in out.stdout.replace(" ", ""), out.stderr
+        out = await asyncio.to_thread(navctl, "viewer-cert", "estop")
+        assert out.returncode == 1 and "takes no estop" in out.stderr, out.stderr
+        out = await asyncio.to_thread(navctl, "op-cert", "estop")
+        assert out.returncode == 0, out.stderr
+        out = await asyncio.to_thread(navctl, "viewer-cert", "status", "--json")
+        assert out.returncode == 0 and '"estop":true' in out.stdout.replace(" ", ""), out.stdout + out.stderr
+    finally:
+        stop.set()
+        assert await asyncio.wait_for(daemon, 30) == 0
