@@ -3,7 +3,8 @@
 benchmarks/bench_latency.py's run (the daemon as a real process replanning on the 500^2 office,
 scans at 10 Hz real time, a new goal every 4 s), twice: without [bus.auth]/[bus.acl], then with a
 users file and the roles on (the drivers' stand-in logs in as a devices user and its goals come
-through the same login, which holds both the devices and the operators role). Prints each run's
+through the same login, which holds both the devices and the operators role). In both runs the
+stand-in is a zenoh client of the daemon (bench_latency.py alone uses a peer). Prints each run's
 median / p99 / max latency; the ACL is checked by zenoh on every sample that crosses the daemon.
 
     .venv/bin/python benchmarks/bench_auth.py [--duration 30] [--goal-every 4] [--rounds 1]
@@ -33,6 +34,10 @@ def with_auth(tmp: Path) -> tuple[dict, dict]:
     return overrides, client_auth("bench", str(tmp / "bench.pw"))
 
 
+def without_auth(tmp: Path) -> tuple[dict, dict]:
+    return {}, {}        # the same client session as with auth, without a login
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=30.0, help="seconds measured per run (default 30)")
@@ -43,7 +48,7 @@ def main() -> int:
     if not (0 < a.duration <= 600 and a.goal_every > 0 and a.warmup >= 0):
         ap.error("need 0 < duration <= 600, goal-every > 0, warmup >= 0")
     runs = [(r, label, prepare) for r in range(max(1, a.rounds))
-            for label, prepare in (("without auth + ACL", None), ("with usrpwd + ACL", with_auth))]
+            for label, prepare in (("without auth + ACL", without_auth), ("with usrpwd + ACL", with_auth))]
     for r, label, prepare in runs:
         print(f"== round {r + 1}: {label}", flush=True)
         status = asyncio.run(bench_latency.bench(a.duration, a.goal_every, a.warmup, prepare=prepare))

@@ -99,7 +99,7 @@ async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_ever
     world = build_world(WorldSpec(occupied=grid.occupied(), resolution=grid.resolution, origin=grid.origin,
                                   start=(1.0, 1.5, 0.0), seed=1))
     angles = world.laser_angles("r1")
-    bus = await _open_retrying(endpoint, client_extra, proc) if client_extra else \
+    bus = await _open_retrying(endpoint, client_extra, proc) if client_extra is not None else \
         await Bus.open("r1", mode="peer", connect=[endpoint])
     if bus is None:
         print("the daemon did not come up:\n" + log_path.read_text()[-2000:], file=sys.stderr)
