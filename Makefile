@@ -5,7 +5,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench venv clean
+.PHONY: demo test bench venv clean install
 
 $(STAMP): pyproject.toml
 	@echo "creating $(VENV) and installing navd (log: $(VENV)/install.log)..."
@@ -24,6 +24,11 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
+
+# The robot install (user, groups, /etc/navd, users file, hardened unit, check-config, start):
+# `sudo make install`; `make install ARGS="--root DIR"` into a staging root.
+install:
+	sh scripts/install.sh $(ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info
