@@ -15,8 +15,39 @@ EXIT_USAGE = 2
 
 
 def _setup_logging(level: str = "INFO") -> None:
-    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    setup_logging(level)
+
+
+def _stderr_is_journal() -> bool:
+    """systemd sets JOURNAL_STREAM=DEV:INODE when stderr is a journal stream (sd-daemon(3))."""
+    import os
+    js = os.environ.get("JOURNAL_STREAM", "")
+    try:
+        dev, ino = (int(v) for v in js.split(":"))
+        st = os.fstat(sys.stderr.fileno())
+    except (ValueError, OSError):
+        return False
+    return (st.st_dev, st.st_ino) == (dev, ino)
+
+
+class JournalFormatter(logging.Formatter):
+    """Each line prefixed with its syslog priority (<3> error, <4> warning, <6> info, <7> debug), which
+    journald reads off a stream, so `journalctl -p warning -u navd` filters; no timestamp (journald's)."""
+    PRIORITY = {logging.CRITICAL: 2, logging.ERROR: 3, logging.WARNING: 4, logging.INFO: 6, logging.DEBUG: 7}
+
+    def format(self, record: logging.LogRecord) -> str:
+        pri = self.PRIORITY.get(record.levelno, 6 if record.levelno < logging.WARNING else 3)
+        return "\n".join(f"<{pri}>{line}" for line in super().format(record).splitlines() or [""])
+
+
+def setup_logging(level: str = "INFO", journal: bool | None = None) -> None:
+    """Log to stderr; with journald priorities when stderr is the journal."""
+    handler = logging.StreamHandler(sys.stderr)
+    if _stderr_is_journal() if journal is None else journal:
+        handler.setFormatter(JournalFormatter("%(name)s %(levelname)s %(message)s"))
+    else:
+        handler.setFormatter(logging.Formatter("%(asctime)s %(name)s %(levelname)s %(message)s"))
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO), handlers=[handler])
 
 
 # -- run ---------------------------------------------------------------------------------------
@@ -60,7 +91,26 @@ def cmd_check(args: argparse.Namespace) -> int:
         print(f"navd: {exc}", file=sys.stderr)
         return EXIT_USAGE
     print(f"{args.config}: ok (robot {cfg.robot_name}, map {g.width}x{g.height} at {g.resolution} m)")
+    _print_access(cfg)
     return 0
+
+
+def _print_access(cfg) -> None:
+    """One line on who may connect and what they may do; a warning for placeholder passwords."""
+    from navd import acl
+    a = cfg.bus.acl
+    if cfg.bus.auth.users_file:
+        users, _ = acl.parse_users(cfg.path(cfg.bus.auth.users_file).read_text(encoding="utf-8"))
+        weak = sorted(u for u, p in users.items() if p.upper().startswith("CHANGE-ME"))
+        if weak:
+            print(f"navd: warning: {cfg.bus.auth.users_file}: placeholder passwords for {', '.join(weak)} "
+                  "(scripts/install.sh writes fresh ones)", file=sys.stderr)
+    if a.enabled:
+        roles = "; ".join(f"{r}: {', '.join(getattr(a, r) + getattr(a, r + '_cn')) or '-'}" for r in acl.ROLES)
+        print(f"access control on ({roles}); auth {'usrpwd' if cfg.bus.auth.users_file else ''}"
+              f"{' + mTLS' if cfg.bus.tls.enable_mtls else ''}")
+    else:
+        print("access control off: whoever reaches " + (", ".join(cfg.bus.listen) or "-") + " may command the robot")
 
 
 # -- plan --------------------------------------------------------------------------------------

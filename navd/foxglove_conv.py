@@ -42,6 +42,7 @@ import numpy as np
 
 from navd import frames as F
 from navd import messages as m
+from navd.errors import NavdValueError
 
 # Snapshot layer codes (navd.messages.MapSnapshot) and the two the viewer adds.
 FREE, WALL, WALL_ZONE, OBJECT, OBJECT_ZONE, STATIC, UNKNOWN, AGED = range(8)
@@ -352,7 +353,7 @@ class Converter:
 # -- goals from Foxglove -------------------------------------------------------------------------
 
 
-class GoalInputError(ValueError):
+class GoalInputError(NavdValueError):
     pass
 
 
