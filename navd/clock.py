@@ -92,6 +92,13 @@ class SourceClock:
         self._cand, self._cand_n = None, 0
         return Mapped(mapped, True, event)
 
+    def continue_from(self, t: float) -> None:
+        """The daemon's timeline went on without this source (its silence was carried on the wall
+        clock up to `t`): its stamps map from now on so that the newest continues from `t`."""
+        if self.last_stamp is not None and t > self.last_mapped:
+            self.offset += t - self.last_mapped
+            self.last_mapped = t
+
     def _accept(self, stamp: float, received: float, mapped: float) -> None:
         self.offset = mapped - stamp
         self.last_stamp = stamp

@@ -24,6 +24,7 @@ receive clock.
 
 from __future__ import annotations
 
+import enum
 import math
 from typing import Annotated, Literal
 
@@ -65,7 +66,21 @@ Cell = tuple[Cells, Cells]
 
 PathStatus = Literal["ok", "start_off_map", "goal_off_map", "start_blocked", "goal_blocked", "no_path"]
 NavState = Literal["initialise", "prepare_map", "plan_path", "follow_path", "avoid_obstacles", "recovery", "stop"]
-OutcomeName = Literal["reached", "unreachable", "timeout", "cancelled", "fault", "stuck", "aborted"]
+OutcomeName = Literal["reached", "unreachable", "timeout", "cancelled", "fault", "stuck", "aborted",
+                      "refused", "preempted"]
+
+
+class GoalOutcome(str, enum.Enum):
+    """How a goal ended (GoalResult.outcome); msgspec encodes it as its string."""
+    REACHED = "reached"           # within tolerance (and at theta, if given)
+    REFUSED = "refused"           # never pursued: inside an obstacle, off or too far beyond the map, invalid
+    UNREACHABLE = "unreachable"   # no path, or too many replans
+    TIMEOUT = "timeout"           # not reached by the deadline derived from the path length
+    STUCK = "stuck"               # no progress, the recoveries used up
+    CANCELLED = "cancelled"       # a cancel for it (or for whatever was active)
+    PREEMPTED = "preempted"       # another goal replaced it
+    FAULT = "fault"               # a device or sensor fault outlasted the grace period
+    ABORTED = "aborted"           # it was active when the daemon stopped (reported after the restart)
 
 
 class Msg(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -315,6 +330,20 @@ class Stats(Msg, frozen=True, kw_only=True):
     stamp: Stamp
     rejected: dict[Id, dict[Label, Count]] = {}
     clock_rebases: dict[Id, Count] = {}      # per stamp source: restarts and jumps re-based
+
+
+class GoalResult(Msg, frozen=True, kw_only=True):
+    """How a goal ended: exactly one per goal the daemon received (like an action's result).
+
+    reason says why in words (empty for reached); nearest_free (refused / unreachable inside an
+    obstacle) is the closest free point the planner found; x, y is the robot's pose at the end."""
+    stamp: Stamp
+    goal_id: Id
+    outcome: GoalOutcome
+    reason: Reason = ""
+    nearest_free: Point | None = None
+    x: float | None = None
+    y: float | None = None
 
 
 class GroundTruth(Msg, frozen=True, kw_only=True):

@@ -124,6 +124,8 @@ class OutcomeKind(enum.Enum):
     FAULT = "fault"
     STUCK = "stuck"           # no progress, recoveries used up
     ABORTED = "aborted"       # the goal was active when the daemon died; set by the node at restart
+    PREEMPTED = "preempted"   # another goal replaced it
+    REFUSED = "refused"       # its first plan failed because of the goal itself (in an obstacle, off the map)
 
 
 @dataclass(frozen=True)
@@ -660,7 +662,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig):
         assert g is not None
         if (g.goal_id, g.x, g.y, g.theta, g.tolerance) == (gid, x, y, theta, tol):
             return None     # the same goal sent again: keep going
-        s, effects = _finish(s, now, OutcomeKind.CANCELLED, "preempted")
+        s, effects = _finish(s, now, OutcomeKind.PREEMPTED, f"preempted by goal {gid}")
     s2 = _evolve(s, state=State.PREPARE_MAP, goal=goal, waypoints=(), tails=(), wp_index=0,
                  path_cost=None, started=now, deadline=None, deadline_cap=None, replans=0,
                  avoidance_episodes=0, outcome=None, finished_at=None, settle_count=0, aligning=False,
@@ -758,8 +760,13 @@ def _on_plan_failed(s: NavState, ev: PlanFailed, now: float, cfg: NavigatorConfi
     g = s.goal
     if not is_active(s) or g is None or gid != g.goal_id or ev.stamp < g.stamp:
         return None
-    return _finish(_evolve(s, last_stamp=now), now, OutcomeKind.UNREACHABLE,
+    # The goal's own fault, found before it ever had a path: it is refused, not pursued and failed.
+    refused = not s.waypoints and kind in _REFUSING
+    return _finish(_evolve(s, last_stamp=now), now, OutcomeKind.REFUSED if refused else OutcomeKind.UNREACHABLE,
                    f"{kind}: {reason}" if reason else kind)
+
+
+_REFUSING = ("goal_blocked", "goal_off_map")
 
 
 def _request(s: NavState, pose: tuple[float, float, float], now: float,

@@ -46,6 +46,8 @@ TARGET = Topic("target", m.Target, reliable=True, doc="navigator -> avoider: cur
 STATE = Topic("state", m.State, reliable=False, doc="navigator state, >= 2 Hz and on transitions; also a queryable")
 DEVICE = Topic("device", m.DeviceStatus, reliable=True, doc="driver / simulator health")
 ERRORS = Topic("errors", m.Error, reliable=True, doc="rejected input and why")
+GOAL_RESULT = Topic("goal_result", m.GoalResult, reliable=True,
+                    doc="how each goal ended, exactly once per goal received; also a queryable (?id=GOAL)")
 PLANNER_PROGRESS = Topic("planner_progress", m.PlannerProgress, reliable=True,
                          doc="planner -> navigator: inputs handled so far (the lockstep's barrier)")
 TICK_DONE = Topic("tick_done", m.TickDone, reliable=True,
@@ -54,7 +56,8 @@ TRUTH = Topic("truth", m.GroundTruth, reliable=False, doc="simulator ground trut
 STATS = Topic("stats", m.Stats, reliable=False, doc="queryable: rejected input per source and kind, clock re-bases")
 
 ALL: tuple[Topic, ...] = (SCAN, ODOM, POSE, CMD_VEL, GOAL, CANCEL, ESTOP, PLAN_REQUEST, PATH, MAP_UPDATE, MAP_GEOMETRY, MAP,
-                          AVOIDANCE, TARGET, STATE, DEVICE, ERRORS, PLANNER_PROGRESS, TICK_DONE, TRUTH, STATS)
+                          AVOIDANCE, TARGET, STATE, DEVICE, ERRORS, PLANNER_PROGRESS, TICK_DONE, TRUTH, STATS,
+                          GOAL_RESULT)
 BY_NAME = {t.name: t for t in ALL}
 
 
@@ -65,3 +68,20 @@ def alive_key(robot: str, node: str) -> str:
 
 def alive_pattern(robot: str) -> str:
     return f"{PREFIX}/{robot}/alive/**"
+
+
+# The low-rate topics the daemon also publishes as JSON (application/json) under
+# navd/<robot>/json/<name>, for zenoh-cli and any other generic zenoh client; each is also a
+# JSON queryable there (the newest value).
+JSON_MIRRORED: tuple[Topic, ...] = (STATE, GOAL_RESULT, ERRORS, DEVICE)
+
+
+def json_key(robot: str, topic: Topic) -> str:
+    """Key of a topic's JSON mirror."""
+    return f"{PREFIX}/{robot}/json/{topic.name}"
+
+
+def ready_key(robot: str) -> str:
+    """Liveliness token the daemon declares once every node has started (with READY=1 to systemd)
+    and drops when it stops: a driver or operator may wait for it before sending."""
+    return f"{PREFIX}/{robot}/ready"

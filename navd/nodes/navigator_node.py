@@ -16,10 +16,11 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import itertools
+import collections
 import logging
 import math
 import time
+import uuid
 
 import numpy as np
 
@@ -31,6 +32,13 @@ from navd.bus import Bus, finite_or_none
 from navd.clock import SourceClock
 
 log = logging.getLogger("navd.navigator")
+
+RESULTS_KEPT = 64          # goal results the goal_result queryable can still answer
+
+
+def new_goal_id() -> str:
+    """A fresh goal id for a goal sent without one: unique, unlike a counter that restarts."""
+    return f"g-{uuid.uuid4().hex[:8]}"
 
 
 class NavigatorNode:
@@ -55,7 +63,9 @@ class NavigatorNode:
         self.s = nav.initial_state()
         self.state_period = 1.0 / state_rate_hz
         self.scan_timeout_s = scan_timeout_s
-        self._ids = itertools.count(1)
+        self._results: collections.OrderedDict[str, m.GoalResult] = collections.OrderedDict()   # newest last
+        self._mute = False               # no cmd_vel: no scan has come yet, so none can be answered
+        self._nearest_free: tuple[str, tuple[float, float]] | None = None   # (goal id, point) of the last failed plan
         self._last_stamp = 0.0           # the daemon's timeline (navd.clock): what the core sees
         self._scan_stamp = 0.0
         self._cmd_stamp = 0.0            # the scan's own stamp: commands answer the scan they were made for
@@ -77,8 +87,12 @@ class NavigatorNode:
         except nav.InvalidEvent as exc:
             self.bus.report_error(self.name, "invalid", str(exc))
             effects = exc.effects          # a bad Tick still gets its one (zero) command
+            if isinstance(ev, nav.GoalReceived) and isinstance(ev.goal_id, str):
+                self._publish_result(ev.goal_id, m.GoalOutcome.REFUSED, str(exc))
         for eff in effects:
             if isinstance(eff, nav.Command):
+                if self._mute:
+                    continue
                 if log.isEnabledFor(logging.DEBUG):
                     log.debug("cmd v=%.3f w=%.3f", eff.v, eff.w)
                 cmd = m.CmdVel(stamp=self._cmd_stamp, v=float(eff.v), w=float(eff.w))
@@ -94,13 +108,40 @@ class NavigatorNode:
             elif isinstance(eff, nav.Finished):
                 o = eff.outcome
                 log.info("goal %s finished: %s%s", eff.goal_id, o.kind.value, f" ({o.reason})" if o.reason else "")
-                if o.kind in (nav.OutcomeKind.UNREACHABLE, nav.OutcomeKind.TIMEOUT, nav.OutcomeKind.FAULT):
+                if o.kind in (nav.OutcomeKind.UNREACHABLE, nav.OutcomeKind.TIMEOUT, nav.OutcomeKind.FAULT,
+                              nav.OutcomeKind.REFUSED):
                     # the operator who sent the goal learns why it failed, on the errors topic too
                     self.bus.report_error(self.name, o.kind.value, o.reason or o.kind.value, goal_id=eff.goal_id)
+                nf = None
+                if self._nearest_free is not None and self._nearest_free[0] == eff.goal_id and \
+                        o.kind in (nav.OutcomeKind.REFUSED, nav.OutcomeKind.UNREACHABLE):
+                    nf = self._nearest_free[1]
+                self._publish_result(eff.goal_id, m.GoalOutcome(o.kind.value), o.reason or "", nf)
         self._publish_target()
         if (self.s.state, self.s.outcome) != before:
             log.info("state %s", self.s.state.value)
             self._publish_state()
+
+    def _publish_result(self, goal_id: str, outcome: m.GoalOutcome, reason: str,
+                        nearest_free: tuple[float, float] | None = None) -> None:
+        """The goal's one result (goal_result topic; kept for the goal_result queryable)."""
+        pose = self._pose
+        r = m.GoalResult(stamp=self._last_stamp, goal_id=goal_id[:m.MAX_ID], outcome=outcome,
+                         reason=reason[:m.MAX_REASON], nearest_free=nearest_free,
+                         x=None if pose is None else float(pose[0]), y=None if pose is None else float(pose[1]))
+        log.info("goal %s result: %s%s", goal_id, outcome.value, f" ({reason})" if reason else "")
+        self._results.pop(r.goal_id, None)
+        self._results[r.goal_id] = r
+        while len(self._results) > RESULTS_KEPT:
+            self._results.popitem(last=False)
+        self._result_pub.put(r)
+
+    def result_answer(self, params: dict) -> m.GoalResult | None:
+        """The goal_result queryable: the result of goal ?id=..., or the newest one."""
+        gid = params.get("id")
+        if gid:
+            return self._results.get(gid)
+        return next(reversed(self._results.values()), None)
 
     def _put_cmd(self, cmd: m.CmdVel) -> None:
         self._cmd.put(cmd)
@@ -159,7 +200,7 @@ class NavigatorNode:
     async def _goals(self, sub):
         async for g in sub:
             with self.bus.boundary(T.GOAL.name, self.name):
-                gid = g.id or f"g{next(self._ids)}"
+                gid = g.id or new_goal_id()
                 log.info("goal %s: (%.2f, %.2f)", gid, g.x, g.y)
                 self._apply(nav.GoalReceived(stamp=self._stamp(), goal_id=gid, x=g.x, y=g.y, theta=g.theta,
                                              tolerance=g.tolerance))
@@ -167,7 +208,14 @@ class NavigatorNode:
     async def _cancels(self, sub):
         async for c in sub:
             with self.bus.boundary(T.CANCEL.name, self.name):
+                active = self.s.goal.goal_id if nav.is_active(self.s) and self.s.goal is not None else None
                 self._apply(nav.Cancel(stamp=self._stamp(), goal_id=c.id or None))
+                if active is None or nav.is_active(self.s):
+                    # Nothing matched: say so to whoever cancelled (a matched cancel is answered by
+                    # the goal's result, outcome cancelled).
+                    what = f"no goal {c.id!r} is active" if c.id else "no goal is active"
+                    self.bus.report_error(self.name, "cancel_unmatched",
+                                          what + (f" (active: {active})" if active else ""), goal_id=c.id or None)
 
     async def _estops(self, sub):
         async for e in sub:
@@ -183,6 +231,8 @@ class NavigatorNode:
             self._sync.set()
 
     def _path(self, p: m.Path) -> None:
+        if p.status != "ok" and p.nearest_free is not None:
+            self._nearest_free = (p.goal_id, (float(p.nearest_free[0]), float(p.nearest_free[1])))
         if p.status == "ok":
             self._apply(nav.PlanReady(stamp=self._stamp(), goal_id=p.goal_id,
                                       waypoints=np.asarray(p.waypoints, dtype=np.float64).reshape(-1, 2),
@@ -267,6 +317,11 @@ class NavigatorNode:
             return
         self._pose = (odom.x, odom.y, odom.theta)
         now, accepted = self._map_scan_stamp(a.stamp)
+        if self._watchdog_fault and now < self._last_stamp:
+            # The silence was carried on the wall clock (below): the scans go on from there, so the
+            # timeline neither stands still until their stamps catch up nor runs ahead of them.
+            self._clock.continue_from(self._last_stamp)
+            now = self._last_stamp
         # The command answers this scan in the scan's own clock (a lockstep simulator waits for it),
         # but never with a stamp from the future: a poisoned one would make a base or simulator
         # ignore every later command as older.
@@ -296,18 +351,27 @@ class NavigatorNode:
                 # A lockstep simulator sends its first scan when its run starts: silence until then is
                 # not a fault, and a fault would carry wall time into the run's message time.
                 continue
-            # With no scans, message time stands still; let the wall clock carry it so that the
-            # navigator's fault grace can run out and end the goal.
-            stamp = self._scan_stamp + silent
+            # With no scans, message time stands still; in real time let the wall clock carry it so
+            # that the navigator's fault grace can run out and end the goal. In lockstep time is the
+            # simulator's: a paused simulator pauses it (and the planner pairs requests by stamp
+            # with the scans' map updates, which a carried stamp would never meet).
+            stamp = self._last_stamp if self.lockstep else self._scan_stamp + silent
             if not self._watchdog_fault:
                 self._watchdog_fault = True
                 log.warning("no laser scan for %.1f s: stopping", silent)
             elif silent - resent < 0.5:
                 continue
             resent = silent
-            self._apply(nav.Fault(stamp=self._stamp(stamp), reason=f"no laser scan for {silent:.1f} s"))
-            # The state machine commands zero on a fault; say it again for a base that missed it.
-            self._cmd.put(m.CmdVel(stamp=self._cmd_stamp, v=0.0, w=0.0))
+            # Before the first scan there is no scan to answer (and navd has commanded nothing):
+            # the fault shows in the state, but no cmd_vel goes out with a stamp no scan had.
+            self._mute = self._clock.last_stamp is None
+            try:
+                self._apply(nav.Fault(stamp=self._stamp(stamp), reason=f"no laser scan for {silent:.1f} s"))
+            finally:
+                muted, self._mute = self._mute, False
+            if not muted:
+                # The state machine commands zero on a fault; say it again for a base that missed it.
+                self._cmd.put(m.CmdVel(stamp=self._cmd_stamp, v=0.0, w=0.0))
 
     async def _state_timer(self):
         while True:
@@ -321,6 +385,14 @@ class NavigatorNode:
         g = self.s.goal
         return P.GoalRecord(goal_id=g.goal_id, x=g.x, y=g.y, theta=g.theta, tolerance=g.tolerance,
                             state=self.s.state.value, stamp=g.stamp)
+
+    async def _publish_abort_result(self, rec: P.GoalRecord) -> None:
+        # As for errors below: wait (bounded) for a listener, so the result is not put into the void.
+        for _ in range(100):
+            if self._result_pub.matching():
+                break
+            await asyncio.sleep(0.1)
+        self._publish_result(rec.goal_id, m.GoalOutcome.ABORTED, P.ABORT_REASON)
 
     def _abort_restored(self, rec: P.GoalRecord) -> None:
         """The goal the previous run died on ends as `aborted` and is not resumed: the robot may have
@@ -358,10 +430,12 @@ class NavigatorNode:
         self._plan_req = b.publisher(T.PLAN_REQUEST)
         self._state_pub = b.publisher(T.STATE)
         self._targ = b.publisher(T.TARGET)
+        self._result_pub = b.publisher(T.GOAL_RESULT)
         subs = dict(goal=b.subscribe(T.GOAL), cancel=b.subscribe(T.CANCEL), estop=b.subscribe(T.ESTOP),
                     path=b.subscribe(T.PATH), avoid=b.subscribe(T.AVOIDANCE), odom=b.subscribe(self.pose_topic),
                     device=b.subscribe(T.DEVICE), progress=b.subscribe(T.PLANNER_PROGRESS))
         b.queryable(T.STATE, lambda params: self.state_message())
+        b.queryable(T.GOAL_RESULT, self.result_answer)
         b.serve_stats()
         b.declare_alive(self.name)
         self._last_scan_wall = time.monotonic()
@@ -373,6 +447,7 @@ class NavigatorNode:
         async with asyncio.TaskGroup() as tg:
             if rec is not None:
                 tg.create_task(self._report_abort(rec))
+                tg.create_task(self._publish_abort_result(rec))
             tg.create_task(self._goals(subs["goal"]))
             tg.create_task(self._cancels(subs["cancel"]))
             tg.create_task(self._estops(subs["estop"]))

@@ -36,7 +36,8 @@ log = logging.getLogger("navd.scenario")
 
 REPO = Path(__file__).resolve().parents[2]
 SCENARIOS = REPO / "configs" / "scenarios"
-OUTCOMES = ("reached", "unreachable", "timeout", "cancelled", "fault", "collision", "stuck", "aborted")
+OUTCOMES = ("reached", "unreachable", "timeout", "cancelled", "fault", "collision", "stuck", "aborted",
+            "refused", "preempted")
 # A scenario's [robot] table: the simulated body and the daemon's geometry and limits together.
 ROBOT_KEYS = ("radius", "v_max", "w_max", "a_max", "alpha_max")
 

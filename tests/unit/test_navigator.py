@@ -130,8 +130,11 @@ def test_plans_for_other_or_stale_goal_ids_are_ignored():
 
 def test_plan_failed_is_unreachable_with_reason():
     s, _ = run(initial_state(), [MapReady(0), GoalReceived(1, "g", 3, 0), Tick(1.1, (0, 0, 0))])
+    s1, eff = step(s, PlanFailed(1.2, "g", "no_path", "walled in"), CFG)
+    assert eff == (ZERO, Finished("g", Outcome(OutcomeKind.UNREACHABLE, "no_path: walled in")))
+    # the goal's own fault before any path: refused
     s, eff = step(s, PlanFailed(1.2, "g", "goal_blocked", "goal inside an obstacle"), CFG)
-    assert eff == (ZERO, Finished("g", Outcome(OutcomeKind.UNREACHABLE,
+    assert eff == (ZERO, Finished("g", Outcome(OutcomeKind.REFUSED,
                                                "goal_blocked: goal inside an obstacle")))
     assert s.state is State.STOP and not is_active(s)
     s, eff = step(s, Tick(1.3, (0, 0, 0)), CFG)
@@ -447,7 +450,7 @@ def test_estop_and_fault_both_must_clear():
 def test_new_goal_preempts_and_old_plans_are_ignored():
     s = following()
     s, eff = run(s, [GoalReceived(3.0, "g2", -1.0, 2.0)])
-    assert eff == [ZERO, Finished("g1", Outcome(OutcomeKind.CANCELLED, "preempted"))]
+    assert eff == [ZERO, Finished("g1", Outcome(OutcomeKind.PREEMPTED, "preempted by goal g2"))]
     assert s.state is State.PREPARE_MAP and s.goal.goal_id == "g2" and s.waypoints == ()
     assert s.replans == 0 and s.avoidance_episodes == 0 and s.deadline is None
     s, eff = run(s, [Tick(3.1, (1, 0, 0), QUIET)])
@@ -459,7 +462,7 @@ def test_new_goal_preempts_and_old_plans_are_ignored():
     assert s3 is s and eff == ()
     # the same id with another target is a new goal
     s4, eff = step(s, GoalReceived(3.3, "g2", -1.0, 2.5), CFG)
-    assert only(eff, Finished).outcome.reason == "preempted" and s4.goal.y == 2.5
+    assert only(eff, Finished).outcome.kind is OutcomeKind.PREEMPTED and s4.goal.y == 2.5
 
 
 def test_new_goal_after_outcome_resets():
