@@ -129,7 +129,8 @@ class Daemon:
                                  clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep)
         planner_node = PlannerNode(bus, core, cfg.monitor.map_rate_hz, static_mask=om.static_mask, pose_topic=pose,
                                    grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells,
-                                   clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep)
+                                   clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep,
+                                   max_goal_outside=cfg.planner.max_goal_outside)
         if cfg.state.dir:
             self.keeper = StateKeeper(cfg.path(cfg.state.dir), cfg.state.save_period_s, prior, mapper_node,
                                       planner_node, self.navigator)

@@ -153,7 +153,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
         res = wavefront.plan(blocked, s, g, connectivity=args.connectivity)
         ms = 1e3 * (time.perf_counter() - t0)
         if isinstance(res, wavefront.PlanFailure):
-            row = {"cost": None, "cells": 0, "ms": round(ms, 3), "reason": f"{res.kind.value}: {res.reason}"}
+            row = {"cost": None, "cells": 0, "ms": round(ms, 3), "reason": _failure_text(res, q, grid, cells_mode)}
         else:
             row = {"cost": float(res.cost) * scale, "cells": int(len(res.cells)), "ms": round(ms, 3), "reason": None}
         if args.json:
@@ -168,6 +168,80 @@ def cmd_plan(args: argparse.Namespace) -> int:
     return 0
 
 
+def _failure_text(res, q, grid, cells_mode: bool) -> str:
+    """A planning failure in the input's frame and units (the core speaks (row, col) cells)."""
+    kind = res.kind.value
+    unit = "" if cells_mode else " m"
+    start, goal = f"start ({q[0]:g}, {q[1]:g}){unit}", f"goal ({q[2]:g}, {q[3]:g}){unit}"
+    nf = ""
+    if res.nearest_free is not None:
+        iy, ix = res.nearest_free
+        if cells_mode:
+            nf = f"; nearest free cell ({ix}, {grid.height - 1 - iy})"
+        else:
+            x, y = grid.cell_to_world(iy, ix)
+            nf = f"; nearest free point ({x:.3f}, {y:.3f}) m"
+    text = {"start_blocked": f"{start} is inside an obstacle{nf}",
+            "goal_blocked": f"{goal} is inside an obstacle{nf}",
+            "no_path": f"{goal} is not reachable from {start}",
+            "start_off_map": f"{start} is off the map",
+            "goal_off_map": f"{goal} is off the map"}.get(kind, res.reason)
+    return f"{kind}: {text}"
+
+
+def join_negative_values(argv: list[str], options: tuple[str, ...]) -> list[str]:
+    """`--start -1.5,1.5` as written: argparse takes "-1.5,1.5" for an option (it only knows plain
+    negative numbers), so join such a value to its option as `--start=-1.5,1.5`."""
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        a = argv[i]
+        if a in options and i + 1 < len(argv) and len(argv[i + 1]) > 1 and argv[i + 1][0] == "-" \
+                and (argv[i + 1][1].isdigit() or argv[i + 1][1] == "."):
+            out.append(f"{a}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(a)
+        i += 1
+    return out
+
+
+# -- schema ------------------------------------------------------------------------------------
+
+
+def cmd_schema(args: argparse.Namespace) -> int:
+    """JSON Schema (msgspec-generated) of every topic's message, or of one topic's."""
+    import msgspec
+
+    from navd import topics as T
+    if args.topic:
+        topic = T.BY_NAME.get(args.topic)
+        if topic is None:
+            print(f"navd schema: no topic {args.topic!r} (one of {', '.join(sorted(T.BY_NAME))})", file=sys.stderr)
+            return EXIT_USAGE
+        print(json.dumps(msgspec.json.schema(topic.type), indent=2))
+        return 0
+    types = sorted({t.type for t in T.ALL}, key=lambda t: t.__name__)
+    schemas, components = msgspec.json.schema_components(types, ref_template="#/$defs/{name}")
+    doc = {"$schema": "https://json-schema.org/draft/2020-12/schema",
+           "title": "navd messages (msgpack on the wire; the same fields in JSON)",
+           "topics": {t.name: {"key": f"{T.PREFIX}/<robot>/{t.name}", "message": t.type.__name__,
+                               "delivery": "reliable" if t.reliable else "latest", "json_accepted": t.json,
+                               "doc": t.doc, "schema": {"$ref": f"#/$defs/{t.type.__name__}"}}
+                      for t in T.ALL},
+           "$defs": components}
+    print(json.dumps(doc, indent=2))
+    return 0
+
+
+def package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("navd")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 # -- demo --------------------------------------------------------------------------------------
 
 
@@ -178,6 +252,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="navd", description="navd: wavefront + fuzzy navigation daemon")
+    p.add_argument("--version", action="version", version=f"navd {package_version()}")
     sub = p.add_subparsers(dest="cmd", required=True)
 
     r = sub.add_parser("run", help="run the daemon")
@@ -199,6 +274,10 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--json", action="store_true", help="one JSON object per query")
     pl.set_defaults(func=cmd_plan)
 
+    sc = sub.add_parser("schema", help="print the JSON Schema of every message (or of one topic's)")
+    sc.add_argument("topic", nargs="?", help="a topic name (scan, odom, cmd_vel, goal, goal_result, state, ...)")
+    sc.set_defaults(func=cmd_schema)
+
     d = sub.add_parser("demo", help="simulator + daemon + a goal on the built-in world; writes a PNG")
     d.add_argument("--out", default="out/demo.png", help="where to write the picture")
     d.add_argument("--speed-up", type=float, default=5.0, help="simulated seconds per wall second")
@@ -209,6 +288,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = join_negative_values(list(sys.argv[1:] if argv is None else argv), ("--start", "--goal"))
     try:
         args = parser.parse_args(argv)
     except SystemExit as exc:

@@ -91,6 +91,7 @@ class PlannerSection(Section, frozen=True, kw_only=True):
     narrow_retry: bool = True          # before "no_path", retry with the safety margin cut to narrow_safety
     narrow_safety: float = 0.01        # m beyond the robot radius for that retry (the true body and a hair)
     lockstep: bool = False             # the simulator waits for each command: make the run a function of the scans
+    max_goal_outside: float = 10.0     # m: a goal farther than this beyond the known map is refused (within it the map grows)
 
 
 class ScanFilterSection(Section, frozen=True, kw_only=True):
@@ -347,6 +348,8 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("planner.hysteresis", "a fraction in (0, 1]", cfg.planner.hysteresis)
     if not (math.isfinite(cfg.planner.narrow_safety) and 0 <= cfg.planner.narrow_safety <= cfg.robot.safety):
         raise bad("planner.narrow_safety", "a number of metres in [0, robot.safety]", cfg.planner.narrow_safety)
+    if not (math.isfinite(cfg.planner.max_goal_outside) and 0 <= cfg.planner.max_goal_outside <= 1e4):
+        raise bad("planner.max_goal_outside", "a number of metres in [0, 1e4]", cfg.planner.max_goal_outside)
     if not (cfg.planner.min_step >= 0):
         raise bad("planner.min_step", "a number of metres >= 0", cfg.planner.min_step)
     if cfg.drivers.enabled and cfg.drivers.p2os is None and cfg.drivers.lms200 is None:

@@ -241,7 +241,7 @@ class TickDone(Msg, frozen=True, kw_only=True):
 
 class MapSnapshot(Msg, frozen=True, kw_only=True):
     """The learned grid. layers: one byte per cell, rows from the bottom (iy = 0) up:
-    0 free, 1 wall, 2 wall thickening, 3 object, 4 object thickening, 5 static object."""
+    0 free, 1 wall, 2 wall thickening, 3 object, 4 object thickening, 5 static object, 6 unknown."""
     stamp: Stamp
     resolution: Resolution
     origin_x: Coord

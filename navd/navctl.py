@@ -5,11 +5,11 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import signal
 import sys
 import time
 import uuid
 
-import numpy as np
 import zenoh
 
 from navd import messages as m
@@ -17,6 +17,15 @@ from navd import topics as T
 from navd.bus import Bus
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+def package_version() -> str:
+    """navd's version, from the installed package's metadata (pyproject.toml)."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("navd")
+    except PackageNotFoundError:
+        return "unknown (not installed)"
 
 
 def _fmt_state(st: m.State) -> str:
@@ -51,6 +60,28 @@ async def _open(args) -> Bus:
     return await Bus.open(args.robot, mode="client", connect=[args.connect], extra=extra)
 
 
+# Exit codes of `navctl goal` (and of the client's outcomes): 0 only for reached.
+EXIT_REACHED, EXIT_FAILED, EXIT_USAGE, EXIT_CANCELLED, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+def exit_code(outcome: str) -> int:
+    """0 reached; 3 cancelled or preempted; 1 every other end (refused, unreachable, timeout, ...)."""
+    if outcome == m.GoalOutcome.REACHED:
+        return EXIT_REACHED
+    if outcome in (m.GoalOutcome.CANCELLED, m.GoalOutcome.PREEMPTED):
+        return EXIT_CANCELLED
+    return EXIT_FAILED
+
+
+def _fmt_result(r: m.GoalResult) -> str:
+    text = f"goal {r.goal_id}: {r.outcome.value}"
+    if r.reason:
+        text += f" ({r.reason})"
+    if r.nearest_free is not None and "nearest free" not in r.reason:
+        text += f"; nearest free point ({r.nearest_free[0]:.2f}, {r.nearest_free[1]:.2f})"
+    return text
+
+
 async def _goal(args) -> int:
     gid = args.id or f"op-{uuid.uuid4().hex[:8]}"
     goal = m.Goal(id=gid, x=args.x, y=args.y, theta=args.theta, tolerance=args.tolerance)
@@ -58,37 +89,129 @@ async def _goal(args) -> int:
         goal.validate()
     except ValueError as exc:
         print(f"navctl: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_USAGE
+    loop = asyncio.get_running_loop()
+    interrupted = asyncio.Event()
+    try:
+        loop.add_signal_handler(signal.SIGINT, interrupted.set)
+    except (NotImplementedError, RuntimeError):   # not the main thread
+        pass
     bus = await _open(args)
     try:
+        results = bus.subscribe(T.GOAL_RESULT)
         states = bus.subscribe(T.STATE, latest_only=False)
-        errors = bus.subscribe(T.ERRORS)
         await asyncio.sleep(0.3)
         bus.publish(T.GOAL, goal)
         deadline = time.monotonic() + (args.timeout if args.wait else 10.0)
         accepted = False
         while time.monotonic() < deadline:
-            for e in errors.drain():
-                if e.goal_id == gid:
-                    print(f"goal {gid} refused: {e.detail}", file=sys.stderr)
-                    return 1
+            if interrupted.is_set():
+                return await _interrupted(bus, args, gid, results)
+            for r in results.drain():
+                if r.goal_id == gid:
+                    ok = r.outcome == m.GoalOutcome.REACHED
+                    print(_fmt_result(r), file=sys.stdout if ok else sys.stderr)
+                    return exit_code(r.outcome)
             for st in states.drain():
                 if st.goal_id != gid:
                     continue
-                if st.outcome is not None:
-                    print(f"goal {gid}: {st.outcome}" + (f" ({st.reason})" if st.reason else ""))
-                    return 0 if st.outcome == "reached" else 1
-                if not accepted and st.state in ("follow_path", "avoid_obstacles"):
+                if not accepted and st.state in ("follow_path", "avoid_obstacles", "recovery"):
                     accepted = True
-                    print(f"goal {gid} accepted: {_fmt_state(st)}")
+                    print(f"goal {gid} accepted: {_fmt_state(st)}", flush=True)
                     if not args.wait:
-                        return 0
+                        return EXIT_REACHED
                 elif args.wait and args.verbose:
-                    print(_fmt_state(st))
+                    print(_fmt_state(st), flush=True)
             await asyncio.sleep(0.05)
-        print(f"navctl: no answer for goal {gid} within the time limit" if not accepted
-              else f"goal {gid}: still under way", file=sys.stderr)
-        return 1 if not accepted else 0
+        if not accepted:
+            print(f"navctl: no answer for goal {gid} within {10.0 if not args.wait else args.timeout:g} s "
+                  f"(is robot {args.robot} running at {args.connect}?)", file=sys.stderr)
+        else:
+            print(f"navctl: goal {gid}: no result within --timeout {args.timeout:g} s; it is still under way "
+                  f"(navctl cancel --id {gid} stops it)", file=sys.stderr)
+        return EXIT_FAILED
+    finally:
+        try:
+            loop.remove_signal_handler(signal.SIGINT)
+        except (NotImplementedError, RuntimeError):
+            pass
+        await bus.close()
+
+
+async def _interrupted(bus: Bus, args, gid: str, results) -> int:
+    """Ctrl-C while waiting: cancel the goal this command sent (unless --detach), then exit 130."""
+    if args.detach:
+        print(f"navctl: interrupted; goal {gid} keeps going (--detach)", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    bus.publish(T.CANCEL, m.Cancel(id=gid))
+    end = time.monotonic() + 3.0
+    while time.monotonic() < end:
+        try:
+            r = await results.next(timeout=max(0.05, end - time.monotonic()))
+        except TimeoutError:
+            break
+        if r is not None and r.goal_id == gid:
+            print(f"navctl: interrupted; {_fmt_result(r)}", file=sys.stderr)
+            return EXIT_INTERRUPTED
+    print(f"navctl: interrupted; cancel sent for goal {gid}, no answer within 3 s", file=sys.stderr)
+    return EXIT_INTERRUPTED
+
+
+async def _cancel(args) -> int:
+    """Cancel, and say what the daemon cancelled: the goal's result (cancelled), or its
+    cancel_unmatched error when no goal matched (exit 1)."""
+    bus = await _open(args)
+    try:
+        results = bus.subscribe(T.GOAL_RESULT)
+        errors = bus.subscribe(T.ERRORS)
+        await asyncio.sleep(0.3)
+        bus.publish(T.CANCEL, m.Cancel(id=args.id))
+        end = time.monotonic() + args.timeout
+        while time.monotonic() < end:
+            for r in results.drain():
+                if args.id in (None, "", r.goal_id):
+                    if r.outcome == m.GoalOutcome.CANCELLED:
+                        print(f"cancelled goal {r.goal_id}" + (f" at ({r.x:.2f}, {r.y:.2f})" if r.x is not None else ""))
+                        return 0
+                    print(f"goal {r.goal_id} had already ended: {_fmt_result(r)}", file=sys.stderr)
+                    return 1
+            for e in errors.drain():
+                if e.kind == "cancel_unmatched" and e.goal_id == (args.id or None):
+                    print(f"navctl: nothing cancelled: {e.detail}", file=sys.stderr)
+                    return 1
+            await asyncio.sleep(0.05)
+        print(f"navctl: no answer to the cancel from robot {args.robot} at {args.connect} within "
+              f"{args.timeout:g} s", file=sys.stderr)
+        return 1
+    finally:
+        await bus.close()
+
+
+async def _estop(args) -> int:
+    """Engage / release, and say what the daemon reports (its state's estop flag)."""
+    engage = not args.release
+    bus = await _open(args)
+    try:
+        states = bus.subscribe(T.STATE, latest_only=False)
+        await asyncio.sleep(0.3)
+        bus.publish(T.ESTOP, m.Estop(engage=engage))
+        end = time.monotonic() + args.timeout
+        while time.monotonic() < end:
+            try:
+                st = await states.next(timeout=max(0.05, end - time.monotonic()))
+            except TimeoutError:
+                break
+            if st is not None and st.estop == engage:
+                if engage:
+                    held = f"; goal {st.goal_id} held (it resumes on release)" if st.goal_id and st.outcome is None else ""
+                    print(f"estop ENGAGED on robot {args.robot}: commanding zero velocity{held}")
+                else:
+                    print(f"estop released on robot {args.robot}: state {st.state}"
+                          + (f", goal {st.goal_id} resumes" if st.goal_id and st.outcome is None else ""))
+                return 0
+        print(f"navctl: estop {'engage' if engage else 'release'} sent, but robot {args.robot} at {args.connect} "
+              f"did not confirm within {args.timeout:g} s", file=sys.stderr)
+        return 1
     finally:
         await bus.close()
 
@@ -158,28 +281,67 @@ async def _watch(args) -> int:
     return 0
 
 
-PALETTE = np.array([[255, 255, 255], [0, 0, 0], [200, 210, 235], [210, 40, 40], [250, 200, 200], [240, 150, 40]],
-                   dtype=np.uint8)
+def _writable(out: str) -> str | None:
+    """Why `out` cannot be written (one line), or None."""
+    import os
+    from pathlib import Path
+    p = Path(out)
+    folder = p.parent if str(p.parent) else Path(".")
+    if not folder.is_dir():
+        return f"cannot write {out}: the folder {folder} does not exist"
+    if p.is_dir():
+        return f"cannot write {out}: it is a folder"
+    if not os.access(folder, os.W_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        return f"cannot write {out}: permission denied"
+    if p.suffix.lower() not in (".png", ".yaml", ".yml"):
+        return f"cannot write {out}: give a .png picture or a .yaml map (map_server YAML + PGM)"
+    return None
 
 
 async def _map(args) -> int:
-    snap = await _ask(args, T.MAP)
-    if snap is None:
+    from pathlib import Path
+    from navd import mapimage
+    out = args.out or "map.png"
+    why = _writable(out)
+    if why is not None:
+        print(f"navctl: {why}", file=sys.stderr)
         return 1
-    layers = np.frombuffer(snap.layers, dtype=np.uint8).reshape(snap.height, snap.width)
-    if args.out.endswith((".yaml", ".yml")):
-        from navd.grid import FREE, OCCUPIED, Grid, save_map_yaml
-        data = np.where((layers == 1) | (layers == 3) | (layers == 5), OCCUPIED, FREE).astype(np.int8)
-        save_map_yaml(Grid(data, snap.resolution, (snap.origin_x, snap.origin_y)), args.out)
-    else:
-        from PIL import Image
-        Image.fromarray(np.ascontiguousarray(PALETTE[np.clip(layers, 0, 5)][::-1])).save(args.out)
-    print(f"map {snap.width}x{snap.height} at {snap.resolution} m, {snap.objects} object cells -> {args.out}")
+    bus = await _open(args)
+    try:
+        await asyncio.sleep(0.2)
+        snap = await bus.query(T.MAP, timeout=args.timeout)
+        st = await bus.query(T.STATE, timeout=args.timeout) if snap is not None else None
+        path = await bus.query(T.PATH, timeout=args.timeout) if snap is not None else None
+    finally:
+        await bus.close()
+    if snap is None:
+        print(f"navctl: no {T.MAP.name} from robot {args.robot} at {args.connect}", file=sys.stderr)
+        return 1
+    try:
+        if out.lower().endswith((".yaml", ".yml")):
+            from navd.grid import save_map_yaml
+            written = f"{out} + {Path(out).with_suffix('.pgm').name}"
+            save_map_yaml(mapimage.to_grid(snap), out)
+        else:
+            pose = (st.x, st.y, st.theta) if st is not None and st.x is not None else None
+            points = None
+            if path is not None and (st is None or st.goal_id is None or path.goal_id == st.goal_id):
+                points = path.points or path.waypoints
+            title = f"robot {args.robot}" + (f", goal {st.goal_id} ({st.state})" if st is not None and st.goal_id else "")
+            mapimage.render(snap, pose=pose, path=points, target=st.target if st is not None else None,
+                            title=title).save(out)
+            written = out
+    except (OSError, ValueError) as exc:
+        print(f"navctl: cannot write {out}: {getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
+        return 1
+    where = "" if args.out else f" (no --out given: {Path(out).resolve()})"
+    print(f"map {snap.width}x{snap.height} at {snap.resolution} m, {snap.objects} object cells -> {written}{where}")
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="navctl", description="operate a navd robot over zenoh")
+    p.add_argument("--version", action="version", version=f"navctl {package_version()}")
     p.add_argument("--robot", default="r1")
     p.add_argument("--connect", default=DEFAULT_CONNECT, help=f"zenoh endpoint of the daemon ({DEFAULT_CONNECT})")
     p.add_argument("--connect-timeout", type=float, default=3.0, help="seconds to wait for the daemon")
@@ -193,13 +355,18 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--theta", type=float, help="final heading (rad)")
     g.add_argument("--tolerance", type=float, help="metres")
     g.add_argument("--id", help="goal id (default: a fresh one)")
-    g.add_argument("--wait", action="store_true", help="wait for the outcome")
-    g.add_argument("--timeout", type=float, default=600.0, help="with --wait: give up after this many seconds")
+    g.add_argument("--wait", action="store_true",
+                   help="wait for the goal's result: exit 0 reached, 3 cancelled/preempted, 1 any other end, "
+                        "130 on Ctrl-C (which cancels the goal unless --detach)")
+    g.add_argument("--detach", action="store_true", help="with --wait: Ctrl-C leaves the goal running")
+    g.add_argument("--timeout", type=float, default=600.0, help="with --wait: give up after this many seconds (exit 1)")
     g.add_argument("-v", "--verbose", action="store_true")
-    c = sub.add_parser("cancel", help="cancel the active goal (or --id)")
+    c = sub.add_parser("cancel", help="cancel the active goal (or --id); exit 1 when nothing matched")
     c.add_argument("--id")
+    c.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the daemon's answer")
     e = sub.add_parser("estop", help="engage the emergency stop (or --release)")
     e.add_argument("--release", action="store_true")
+    e.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the daemon's confirmation")
     s = sub.add_parser("status", help="one line of state (or --json)")
     s.add_argument("--json", action="store_true")
     s.add_argument("--timeout", type=float, default=2.0)
@@ -207,7 +374,8 @@ def build_parser() -> argparse.ArgumentParser:
     w.add_argument("--count", type=int, default=0, help="stop after this many (0 = no limit)")
     w.add_argument("--duration", type=float, default=3600.0, help="stop after this many seconds")
     mp = sub.add_parser("map", help="save the learned map snapshot (.png or .yaml)")
-    mp.add_argument("--out", default="map.png")
+    mp.add_argument("--out", help="a .png picture (legend, robot, path, objects) or a .yaml map_server map "
+                                   "(unknown kept as 205); default ./map.png")
     mp.add_argument("--timeout", type=float, default=3.0)
     return p
 
@@ -231,9 +399,9 @@ def _dispatch(args) -> int:
     if args.cmd == "goal":
         return asyncio.run(_goal(args))
     if args.cmd == "cancel":
-        return asyncio.run(_publish(args, T.CANCEL, m.Cancel(id=args.id)))
+        return asyncio.run(_cancel(args))
     if args.cmd == "estop":
-        return asyncio.run(_publish(args, T.ESTOP, m.Estop(engage=not args.release)))
+        return asyncio.run(_estop(args))
     if args.cmd == "status":
         return asyncio.run(_status(args))
     if args.cmd == "watch":

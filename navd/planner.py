@@ -257,6 +257,17 @@ class PathPlanner:
         w = self.grid.width + pads[1] + pads[3]
         return pads if h * w <= max_cells else None
 
+    def distance_outside(self, x: float, y: float) -> float:
+        """Metres from (x, y) to the map's rectangle (0 on the map; inf for a non-finite point)."""
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return math.inf
+        g = self.grid
+        x0, y0 = g.origin
+        w, h = g.size_m
+        dx = max(x0 - x, 0.0, x - (x0 + w))
+        dy = max(y0 - y, 0.0, y - (y0 + h))
+        return math.hypot(dx, dy)
+
     def grow(self, bottom: int, left: int, top: int, right: int) -> None:
         """Grow the map by whole cells (the paper's "grow the map when the robot leaves it"). The
         new cells are unknown; learned objects keep their world positions; the field is rebuilt

@@ -23,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import logging
+import math
 import time
 from concurrent.futures import ThreadPoolExecutor
 
@@ -56,11 +57,13 @@ class PlannerNode:
     def __init__(self, bus: Bus, core: PathPlanner, map_rate_hz: float = 1.0, static_mask=None,
                  pose_topic: T.Topic = T.ODOM, grow: bool = True, grow_margin: float = 2.0,
                  max_cells: int = 4_000_000, clear_radius: float = 1.0, lockstep: bool = False,
+                 max_goal_outside: float = math.inf,
                  lockstep_wait_s: float = 1.0):
         self.clear_radius = clear_radius
         self.pose_topic = pose_topic
         self.grow, self.grow_margin, self.max_cells = grow, grow_margin, max_cells
         self.lockstep = lockstep
+        self.max_goal_outside = max_goal_outside   # m beyond the known map a goal may lie (the map grows for it)
         self.lockstep_wait_s = lockstep_wait_s   # how long a request waits for its scan's map update
 
         self.bus = bus
@@ -82,6 +85,7 @@ class PlannerNode:
         self.paths = 0
         self.version = core.version
         self.superseded = 0
+        self.last_path: m.Path | None = None
         self.dropped = 0
 
     # -- in the worker thread ------------------------------------------------------------------
@@ -113,6 +117,16 @@ class PlannerNode:
 
     def _work_request(self, req: m.PlanRequest):
         t0 = time.perf_counter()
+        out = self.core.distance_outside(req.goal_x, req.goal_y)
+        if out > self.max_goal_outside:
+            # A typo (50, 5) for (5, 5) must not grow the map for good: refuse it, say why.
+            g = self.core.grid
+            x0, y0 = g.origin
+            res = PlanError(req.goal_id, "goal_off_map",
+                            f"goal ({req.goal_x:.2f}, {req.goal_y:.2f}) lies {out:.1f} m beyond the known map "
+                            f"(x {x0:.2f}..{x0 + g.size_m[0]:.2f} m, y {y0:.2f}..{y0 + g.size_m[1]:.2f} m); "
+                            f"the limit is [planner] max_goal_outside = {self.max_goal_outside:g} m")
+            return None, res, 1e3 * (time.perf_counter() - t0), self.core.version
         geometry = self._grow_for(req.stamp, [(req.start_x, req.start_y), (req.goal_x, req.goal_y)])
         if req.reason == "clear":     # the navigator's recovery; the mapper forgets the same cells
             if self.core.clear_objects_near((req.start_x, req.start_y), self.clear_radius):
@@ -126,6 +140,8 @@ class PlannerNode:
         layers = self.core.cspace.layers().copy()
         if static is not None and static.shape == layers.shape:   # (the mapper may not have grown yet)
             layers[static & (layers == 3)] = 5
+        # unknown (the prior's, or grown): 6, unless a wall, an object or a thickening lies there
+        layers[g.unknown() & ((layers == 0) | ((layers == 1) & ~g.occupied()))] = 6
         return m.MapSnapshot(stamp=self._stamp if stamp is None else stamp, resolution=g.resolution,
                              origin_x=g.origin[0], origin_y=g.origin[1], width=g.width, height=g.height,
                              layers=layers.astype(np.uint8).tobytes(),
@@ -149,7 +165,10 @@ class PlannerNode:
                                                  pending=self.pending(), version=self.version))
 
     def _publish_path(self, stamp: float, res: PlanOk | PlanError) -> None:
-        self._path_pub.put(path_message(stamp, res))
+        msg = path_message(stamp, res)
+        if msg.status == "ok":
+            self.last_path = msg       # for the path queryable (navctl map draws it)
+        self._path_pub.put(msg)
         self.paths += 1
 
     def _announce(self, geometry: m.MapGeometry | None) -> None:
@@ -257,6 +276,7 @@ class PlannerNode:
         self._wake = asyncio.Event()
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navd-planner")
         self.bus.queryable(T.MAP, lambda params: self.snapshot_async())
+        self.bus.queryable(T.PATH, lambda params: self.last_path)
         self.bus.declare_alive(self.name)
 
         async def take_requests():

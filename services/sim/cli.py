@@ -73,13 +73,17 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from navd.cli import package_version
     p = argparse.ArgumentParser(prog="navd-sim", description="navd's simulated-driver service")
+    p.add_argument("--version", action="version", version=f"navd-sim {package_version()}")
     sub = p.add_subparsers(dest="cmd", required=True)
     sc = sub.add_parser("scenario", help="run one scenario end to end and print its outcome")
     _common(sc)
     sc.add_argument("--png", help="write a picture of the run here")
     sc.add_argument("--json", action="store_true", help="print one JSON object")
     sc.add_argument("--daemon-log", metavar="FILE", help="keep the daemon's log here (else it goes with the run's temp dir)")
+    sc.add_argument("--keep", metavar="DIR", help="keep the run's files here: the daemon's log and config, its state, "
+                                                  "the picture (run.png), result.json and whatever else the run wrote")
     b = sub.add_parser("bench", help="the navigation benchmark: generated office worlds or the BARN worlds")
     b.add_argument("suite", choices=("office", "barn"))
     b.add_argument("--jobs", type=int, default=1, help="runs in parallel (worker processes)")
@@ -105,6 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from navd.cli import join_negative_values
+    argv = join_negative_values(list(sys.argv[1:] if argv is None else argv), ("--start", "--goal"))
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:

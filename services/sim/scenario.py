@@ -467,6 +467,7 @@ def draw(png: str, sc: Scenario, world, world_grid: Grid, snapshot: m.MapSnapsho
             aged[iy[ok], ix[ok]] = True
         aged &= ~recent
         layers[layers == 5] = 3
+        layers[layers == 6] = 0          # unknown: the picture shows the true world there
         grid_res, grid_origin = snapshot.resolution, (snapshot.origin_x, snapshot.origin_y)
     prior = None
     if not sc.empty_map:
