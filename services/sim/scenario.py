@@ -8,10 +8,12 @@ goal as an operator would, waits for the outcome, then draws the run and prints 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -227,14 +229,27 @@ class Result:
 
 async def run_scenario(sc: Scenario, png: str | None = None, lockstep: bool = True, speedup: float = 5.0,
                        progress=None, daemon_log: Path | None = None, draw_if=None,
-                       keep_trajectory: bool = False) -> Result:
+                       keep_trajectory: bool = False, keep: Path | None = None) -> Result:
     """One run. ``draw_if(outcome)`` (when given) decides whether ``png`` is drawn at all, so a
-    benchmark can picture only its failures; ``keep_trajectory`` returns the true track."""
+    benchmark can picture only its failures; ``keep_trajectory`` returns the true track.
+
+    ``keep``: the run's folder instead of a temporary one, kept after the run (failed or not):
+    the daemon's config (navd.toml), log (navd.log) and state, the picture (run.png unless ``png``
+    says otherwise), and whatever else the run writes into its folder (a recording, say)."""
     check(sc)
     t_wall = time.monotonic()
     world_grid = load_world(sc)
-    with tempfile.TemporaryDirectory(prefix="navd-scenario-") as tmp:
-        workdir = Path(tmp)
+    if keep is not None:
+        try:
+            Path(keep).mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ScenarioError(f"--keep {keep}: cannot create the folder ({exc.strerror or exc})") from None
+        png = png or str(Path(keep) / "run.png")
+        # a folder kept before is overwritten: its learned state must not seed this run
+        shutil.rmtree(Path(keep) / "state", ignore_errors=True)
+    with (contextlib.nullcontext(str(keep)) if keep is not None
+          else tempfile.TemporaryDirectory(prefix="navd-scenario-")) as tmp:
+        workdir = Path(tmp).resolve()
         endpoint = loopback_endpoint()
         # Over the byte-level devices the drivers stamp with their own clocks: no stamp-paired lockstep.
         cfg = daemon_config(sc, world_grid, endpoint, workdir, lockstep=lockstep and sc.devices == "topics")
@@ -468,6 +483,7 @@ def draw(png: str, sc: Scenario, world, world_grid: Grid, snapshot: m.MapSnapsho
         aged &= ~recent
         layers[layers == 5] = 3
         layers[layers == 6] = 0          # unknown: the picture shows the true world there
+        layers[layers == 6] = 0          # unknown: the picture shows the true world there
         grid_res, grid_origin = snapshot.resolution, (snapshot.origin_x, snapshot.origin_y)
     prior = None
     if not sc.empty_map:
@@ -577,13 +593,18 @@ def main_scenario(args) -> int:
     except (ScenarioError, MapError) as exc:
         print(f"navd-sim scenario: {exc}", file=sys.stderr)
         return 2
+    keep = Path(args.keep) if getattr(args, "keep", None) else None
     try:
         log_file = Path(args.daemon_log) if getattr(args, "daemon_log", None) else None
         res = asyncio.run(run_scenario(sc, png=args.png, lockstep=not args.realtime, speedup=args.speed_up,
-                                       daemon_log=log_file))
+                                       daemon_log=log_file, keep=keep))
     except (ScenarioError, MapError, C.ConfigError) as exc:
         print(f"navd-sim scenario: {exc}", file=sys.stderr)
+        if keep is not None and keep.is_dir():
+            print(f"navd-sim scenario: the run's files (navd.log, navd.toml, ...) are in {keep}", file=sys.stderr)
         return 2
+    if keep is not None:
+        (keep / "result.json").write_text(json.dumps(res.as_dict()) + "\n")
     if args.json:
         print(json.dumps(res.as_dict()))
     else:
