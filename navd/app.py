@@ -35,6 +35,7 @@ from navd.grid import Grid, MapError, empty, load_any
 from navd import topics as T
 from navd.localiser import Localiser
 from navd.nodes.avoider_node import AvoiderNode
+from navd.nodes.json_mirror_node import JsonMirrorNode
 from navd.nodes.localiser_node import LocaliserNode
 from navd.nodes.mapper_node import MapperNode
 from navd.nodes.navigator_node import NavigatorNode
@@ -145,7 +146,7 @@ class Daemon:
         self.nodes = [*self.drivers, *loc_nodes, mapper_node, planner_node,
                       AvoiderNode(bus, fuzzy.Avoider(cfg.avoider), known, cfg.guard, cfg.robot.radius, pose,
                                   cfg.robot.laser_offset, controller=make_controller(cfg), lockstep=lockstep),
-                      self.navigator]
+                      self.navigator, JsonMirrorNode(bus)]
 
 
 def make_controller(cfg: C.Config) -> dwa.TrajectoryController | None:
@@ -203,6 +204,8 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
                     break            # the TaskGroup re-raises the node's error
                 log.info("node %s started", node.name)
             sd_notify("READY=1")
+            # the same on the bus, for drivers and operators: a liveliness token while the daemon runs
+            ready = bus.session.liveliness().declare_token(T.ready_key(cfg.robot_name))
             log.info("navd ready: robot %s, listening on %s", cfg.robot_name, ", ".join(cfg.bus.listen) or "-")
             tg.create_task(_watchdog_pinger(), name="sd-watchdog")
             if daemon.keeper is not None:
