@@ -256,6 +256,8 @@ async def test_navctl_map_files_keep_unknown_and_bad_paths_are_one_line(tmp_path
         bus.publish(T.GOAL, m.Goal(id="out", x=7.0, y=1.5))
         r = await results.next(timeout=120)
         assert r.goal_id == "out" and r.outcome == "reached", r
+        sim.stop()                      # the map stands still from here
+        await asyncio.sleep(1.5)
         snap = await bus.query(T.MAP, timeout=5)
         layers = np.frombuffer(snap.layers, np.uint8).reshape(snap.height, snap.width)
         assert snap.width > 100 and (layers == 6).any()
