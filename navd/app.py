@@ -146,7 +146,7 @@ class Daemon:
         self.nodes = [*self.drivers, *loc_nodes, mapper_node, planner_node,
                       AvoiderNode(bus, fuzzy.Avoider(cfg.avoider), known, cfg.guard, cfg.robot.radius, pose,
                                   cfg.robot.laser_offset, controller=make_controller(cfg), lockstep=lockstep),
-                      self.navigator, JsonMirrorNode(bus)]
+                      self.navigator, JsonMirrorNode(bus, hold=self.navigator.restore_reported)]
 
 
 def make_controller(cfg: C.Config) -> dwa.TrajectoryController | None:

@@ -25,9 +25,10 @@ log = logging.getLogger("navd.json")
 class JsonMirrorNode:
     name = "json_mirror"
 
-    def __init__(self, bus: Bus, topics: tuple[T.Topic, ...] = T.JSON_MIRRORED):
+    def __init__(self, bus: Bus, topics: tuple[T.Topic, ...] = T.JSON_MIRRORED, hold: asyncio.Event | None = None):
         self.bus = bus
         self.topics = topics
+        self.hold = hold        # topics but state wait for it (the navigator's restore reports, see there)
         self.latest: dict[str, bytes] = {}
         self.sent = 0
         self._decl: list = []
@@ -52,6 +53,8 @@ class JsonMirrorNode:
         pub = self.bus.session.declare_publisher(key, encoding=zenoh.Encoding(JSON), congestion_control=cc)
         self._decl.append(pub)
         self._queryable(topic, key)
+        if self.hold is not None and topic is not T.STATE:
+            await self.hold.wait()
         sub = self.bus.subscribe(topic, latest_only=False)
         async for msg in sub:
             payload = msgspec.json.encode(msg)

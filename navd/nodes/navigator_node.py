@@ -78,6 +78,10 @@ class NavigatorNode:
         self._target: tuple[float, float] | None = None
         self.commands = 0
         self.restored_goal: P.GoalRecord | None = None   # set before run: the goal the last run died on
+        # Set once the restored goal's result and error are out (at once when there is none): the
+        # JSON mirror subscribes to errors and goal_result only then, or its own subscription
+        # would count as the listener those reports wait for.
+        self.restore_reported = asyncio.Event()
 
     # -- plumbing ------------------------------------------------------------------------------
     def _apply(self, ev) -> None:
@@ -446,8 +450,12 @@ class NavigatorNode:
         started.set()
         async with asyncio.TaskGroup() as tg:
             if rec is not None:
-                tg.create_task(self._report_abort(rec))
-                tg.create_task(self._publish_abort_result(rec))
+                async def report(rec=rec):
+                    await asyncio.gather(self._report_abort(rec), self._publish_abort_result(rec))
+                    self.restore_reported.set()
+                tg.create_task(report())
+            else:
+                self.restore_reported.set()
             tg.create_task(self._goals(subs["goal"]))
             tg.create_task(self._cancels(subs["cancel"]))
             tg.create_task(self._estops(subs["estop"]))

@@ -35,6 +35,7 @@ class Round:
     moved_m: float          # how far the simulated robot moved after the restart
     save_ms: str            # the daemon's own log line about its first save
     next_goal_state: str    # a new goal after the restart: the state it reached ("follow_path")
+    aborted_result: m.GoalResult | None = None   # the goal_result of the goal the daemon died on
 
     @property
     def fraction(self) -> float:
@@ -115,6 +116,7 @@ async def kill9_round(tmp: Path, min_cells: int = 20, save_period_s: float = 0.5
     bus = await _client(ep, daemon2)
     try:
         errors = bus.subscribe(T.ERRORS)
+        results = bus.subscribe(T.GOAL_RESULT)
         await wait_alive(bus, DAEMON_NODES, proc=daemon2)
         after = await bus.query(T.MAP, timeout=2.0)
         assert (after.width, after.height, after.origin_x, after.origin_y) == \
@@ -130,6 +132,10 @@ async def kill9_round(tmp: Path, min_cells: int = 20, save_period_s: float = 0.5
                 break
             if e.kind == "aborted":
                 err = e
+        try:
+            result = await results.next(timeout=10)
+        except TimeoutError:
+            result = None
         # the simulator comes back where the robot was left: nothing may move it
         truth = bus.subscribe(T.TRUTH)
         cmds = bus.subscribe(T.CMD_VEL, latest_only=False)
@@ -148,7 +154,7 @@ async def kill9_round(tmp: Path, min_cells: int = 20, save_period_s: float = 0.5
                                30, "the next goal")
         return Round(learned=len(learned), restored=len(learned & back), state_after=state_after,
                      aborted_error=err, commands_after=commands, moved_m=moved, save_ms=line,
-                     next_goal_state=nxt.state if nxt.outcome is None else nxt.outcome)
+                     next_goal_state=nxt.state if nxt.outcome is None else nxt.outcome, aborted_result=result)
     finally:
         await bus.close()
         for p in reversed(procs):

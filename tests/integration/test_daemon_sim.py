@@ -54,7 +54,7 @@ async def test_json_goal_from_plain_zenoh_and_goal_in_wall_refused(rig):
         plain.put("navd/r1/goal", json.dumps({"id": "wall", "x": 5.0, "y": 5.0}),
                   encoding=zenoh.Encoding.APPLICATION_JSON)
         st = await wait_state(states, lambda s: s.goal_id == "wall" and s.outcome is not None, 30)
-        assert st.outcome == "unreachable" and "goal" in st.reason and "nearest free" in st.reason
+        assert st.outcome == "refused" and "goal" in st.reason and "nearest free" in st.reason
         err = await errors.next(timeout=5)
         assert err.goal_id == "wall"
         # garbage on the goal topic: counted and reported, the daemon keeps going

@@ -19,6 +19,8 @@ async def test_kill9_restores_learned_objects_and_aborts_the_goal(tmp_path):
     assert st.state == "stop"
     assert r.aborted_error is not None and r.aborted_error.goal_id == "g-persist"
     assert r.aborted_error.detail == P.ABORT_REASON
+    res = r.aborted_result
+    assert res is not None and (res.goal_id, res.outcome, res.reason) == ("g-persist", "aborted", P.ABORT_REASON)
     assert r.commands_after and all(c.v == 0.0 and c.w == 0.0 for c in r.commands_after)
     assert r.moved_m < 1e-6
     assert r.next_goal_state in ("follow_path", "reached")
