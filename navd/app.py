@@ -226,6 +226,7 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
         sd_notify("STOPPING=1")
         if daemon.navigator is not None and hasattr(daemon.navigator, "_cmd"):
             daemon.navigator.stop_motion()
+            daemon.navigator.end_on_stop(persisted=daemon.keeper is not None)
         if daemon.keeper is not None:
             daemon.keeper.save_now()          # after a crash too: what was learned is still good
         await close_drivers(daemon.drivers, DRIVER_CLOSE_S)

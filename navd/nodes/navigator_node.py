@@ -419,6 +419,16 @@ class NavigatorNode:
             await asyncio.sleep(0.1)
         self.bus.report_error(self.name, nav.OutcomeKind.ABORTED.value, P.ABORT_REASON, goal_id=rec.goal_id)
 
+    def end_on_stop(self, persisted: bool) -> None:
+        """Called by the app on the way out: a goal still active ends as aborted now, unless the
+        state keeper saved it (then the restarted daemon reports it, once)."""
+        if persisted or not nav.is_active(self.s) or self.s.goal is None:
+            return
+        try:
+            self._publish_result(self.s.goal.goal_id, m.GoalOutcome.ABORTED, "the daemon stopped")
+        except Exception as exc:
+            log.warning("could not publish the goal's result: %s", exc)
+
     def stop_motion(self) -> None:
         """Called by the app on the way out: command zero velocity."""
         try:

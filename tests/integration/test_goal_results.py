@@ -319,3 +319,27 @@ def test_scenario_keep_keeps_log_config_and_picture(tmp_path):
     assert "robot_name" in (keep / "navd.toml").read_text()
     assert (keep / "run.png").stat().st_size > 1000 and res["png"] == str(keep / "run.png")
     assert json.loads((keep / "result.json").read_text())["outcome"] == "reached"
+
+
+async def test_a_goal_running_at_a_clean_stop_ends_aborted(tmp_path):
+    """Without [state] dir nothing brings the goal back: its result is published at the stop."""
+    daemon, ep = start_daemon(tmp_path)
+    bus = await Bus.open("r1", mode="peer", connect=[ep])
+    sim = None
+    try:
+        await wait_alive(bus, DAEMON_NODES, proc=daemon)
+        sim = start_sim(tmp_path, ep, "--start", "1.0,1.0,0.0", "--realtime", "--speed-up", "1")
+        await wait_alive(bus, {"sim"})
+        results = bus.subscribe(T.GOAL_RESULT)
+        states = bus.subscribe(T.STATE, latest_only=False)
+        await asyncio.sleep(0.3)
+        bus.publish(T.GOAL, m.Goal(id="long", x=9.0, y=1.0))
+        await wait_state(states, lambda s: s.goal_id == "long" and s.state == "follow_path", 60)
+        daemon.p.send_signal(signal.SIGTERM)
+        r = await results.next(timeout=20)
+        assert (r.goal_id, r.outcome, r.reason) == ("long", "aborted", "the daemon stopped")
+    finally:
+        await bus.close()
+        if sim is not None:
+            sim.stop()
+        daemon.stop()
