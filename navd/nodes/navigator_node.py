@@ -28,12 +28,29 @@ from navd import messages as m
 from navd import navigator as nav
 from navd import persist as P
 from navd import topics as T
-from navd.bus import Bus, finite_or_none
+from navd.bus import Bus, DecodeError, decode, finite_or_none
 from navd.clock import SourceClock
 
 log = logging.getLogger("navd.navigator")
 
 RESULTS_KEPT = 64          # goal results the goal_result queryable can still answer
+
+
+def goal_id_of(payload: bytes) -> str | None:
+    """The id in a goal payload that did not decode as a Goal (JSON or msgpack map), if any."""
+    import json
+
+    import msgspec
+    obj = None
+    try:
+        obj = json.loads(payload)
+    except (ValueError, UnicodeDecodeError):
+        try:
+            obj = msgspec.msgpack.decode(payload)
+        except (msgspec.DecodeError, ValueError):
+            return None
+    gid = obj.get("id") if isinstance(obj, dict) else None
+    return gid if isinstance(gid, str) and 0 < len(gid) <= m.MAX_ID else None
 
 
 def new_goal_id() -> str:
@@ -208,6 +225,29 @@ class NavigatorNode:
                 log.info("goal %s: (%.2f, %.2f)", gid, g.x, g.y)
                 self._apply(nav.GoalReceived(stamp=self._stamp(), goal_id=gid, x=g.x, y=g.y, theta=g.theta,
                                              tolerance=g.tolerance))
+
+    def _watch_bad_goals(self) -> None:
+        """A goal that does not decode (a value out of bounds, a wrong type) is answered on errors by
+        the bus; if it names an id, its sender also gets that goal's result: refused, and why."""
+        loop = self.bus.loop
+
+        def on_sample(sample) -> None:       # zenoh thread: hand the bytes to the loop
+            try:
+                loop.call_soon_threadsafe(self._bad_goal, sample.payload.to_bytes(), str(sample.encoding))
+            except RuntimeError:             # the loop has closed: the process is ending
+                pass
+
+        self._raw_goals = self.bus.session.declare_subscriber(T.GOAL.key(self.bus.robot), on_sample)
+
+    def _bad_goal(self, payload: bytes, encoding: str) -> None:
+        try:
+            decode(T.GOAL, payload, encoding)
+            return                           # a good goal: the goal task serves it
+        except DecodeError as exc:
+            detail = exc.detail
+        gid = goal_id_of(payload)
+        if gid is not None:
+            self._publish_result(gid, m.GoalOutcome.REFUSED, detail)
 
     async def _cancels(self, sub):
         async for c in sub:
@@ -450,6 +490,7 @@ class NavigatorNode:
                     device=b.subscribe(T.DEVICE), progress=b.subscribe(T.PLANNER_PROGRESS))
         b.queryable(T.STATE, lambda params: self.state_message())
         b.queryable(T.GOAL_RESULT, self.result_answer)
+        self._watch_bad_goals()
         b.serve_stats()
         b.declare_alive(self.name)
         self._last_scan_wall = time.monotonic()

@@ -90,6 +90,14 @@ async def test_every_goal_gets_one_result_and_navctl_says_what_happened(rig):
         after = await bus.query(T.MAP, timeout=5)
         assert (after.width, after.height, after.version) == (before.width, before.height, before.version)
 
+        # a JSON goal that does not decode (out of bounds) but names its id: refused, and why
+        earlier = results.drain()
+        plain.put(T.GOAL.key("r1"), json.dumps({"id": "huge", "x": 1e9, "y": 0.0}),
+                  encoding=zenoh.Encoding.APPLICATION_JSON)
+        r = await results.next(timeout=10)
+        assert (r.goal_id, r.outcome) == ("huge", "refused") and "goal" in r.reason and "x" in r.reason, r
+        earlier.append(r)
+
         # a JSON goal without an id gets a unique one; a goal sent after it preempts it
         plain.put(T.GOAL.key("r1"), json.dumps({"x": 8.5, "y": 1.5}), encoding=zenoh.Encoding.APPLICATION_JSON)
         st = await wait_state(states, lambda s: s.goal_id is not None and s.goal_id.startswith("g-")
@@ -139,11 +147,12 @@ async def test_every_goal_gets_one_result_and_navctl_says_what_happened(rig):
 
         got = collections.Counter()
         outcome = {}
-        for res in results.drain():
+        for res in earlier + results.drain():
             got[res.goal_id] += 1
             outcome[res.goal_id] = res.outcome
-        assert got == {k: 1 for k in ("wall", "typo", unnamed, "near", "ctrlc", "detached", "first", "second")}, got
-        assert outcome == {"wall": "refused", "typo": "refused", unnamed: "preempted", "near": "reached",
+        assert got == {k: 1 for k in ("wall", "typo", "huge", unnamed, "near", "ctrlc", "detached", "first",
+                                      "second")}, got
+        assert outcome == {"wall": "refused", "typo": "refused", "huge": "refused", unnamed: "preempted", "near": "reached",
                            "ctrlc": "cancelled", "detached": "cancelled", "first": "preempted", "second": "reached"}
         assert any(e.kind == "cancel_unmatched" and e.goal_id == "nope" for e in errors.drain())
         # the stored result is a query away
