@@ -35,6 +35,7 @@ from navd.grid import Grid, MapError, empty, load_any
 from navd import topics as T
 from navd.localiser import Localiser
 from navd.nodes.avoider_node import AvoiderNode
+from navd.nodes.json_mirror_node import JsonMirrorNode
 from navd.nodes.localiser_node import LocaliserNode
 from navd.nodes.mapper_node import MapperNode
 from navd.nodes.navigator_node import NavigatorNode
@@ -134,7 +135,8 @@ class Daemon:
                                  clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep)
         planner_node = PlannerNode(bus, core, cfg.monitor.map_rate_hz, pose_topic=pose,
                                    grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells,
-                                   clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep)
+                                   clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep,
+                                   max_goal_outside=cfg.planner.max_goal_outside)
         if cfg.state.dir:
             self.keeper = StateKeeper(cfg.path(cfg.state.dir), cfg.state.save_period_s, prior, mapper_node,
                                       planner_node, self.navigator)
@@ -152,7 +154,7 @@ class Daemon:
                       AvoiderNode(bus, LocalControl(fuzzy.Avoider(cfg.avoider, rb), rb, guard_cfg=cfg.guard,
                                                     known_walls=known, controller=make_controller(cfg, rb)),
                                   pose, lockstep=lockstep, sink=self.navigator.on_avoidance),
-                      mapper_node]
+                      mapper_node, JsonMirrorNode(bus, hold=self.navigator.restore_reported)]
 
 
 def make_controller(cfg: C.Config, geometry: RobotGeometry | None = None) -> dwa.TrajectoryController | None:
@@ -217,6 +219,8 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
             gc.collect()
             gc.freeze()
             sd_notify("READY=1")
+            # the same on the bus, for drivers and operators: a liveliness token while the daemon runs
+            _ready = bus.session.liveliness().declare_token(T.ready_key(cfg.robot_name))   # held while running
             log.info("navd ready: robot %s, listening on %s", cfg.robot_name, ", ".join(cfg.bus.listen) or "-")
             tg.create_task(_watchdog_pinger(lambda: ScanPulse(bus, cfg.monitor.scan_timeout_s)), name="sd-watchdog")
             if daemon.keeper is not None:
@@ -237,6 +241,7 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
         sd_notify("STOPPING=1")
         if daemon.navigator is not None:
             daemon.navigator.stop_motion()
+            daemon.navigator.end_on_stop(persisted=daemon.keeper is not None)
         if daemon.keeper is not None:
             daemon.keeper.save_now()          # after a crash too: what was learned is still good
         await close_drivers(daemon.drivers, DRIVER_CLOSE_S)

@@ -114,14 +114,19 @@ class NavStateName(StrEnum):
 
 
 class OutcomeName(StrEnum):
-    """State.outcome: how a goal ended (navd.navigator.OutcomeKind's values)."""
-    REACHED = "reached"
-    UNREACHABLE = "unreachable"
-    TIMEOUT = "timeout"
-    CANCELLED = "cancelled"
-    FAULT = "fault"
-    STUCK = "stuck"
-    ABORTED = "aborted"
+    """How a goal ended: State.outcome and GoalResult.outcome (navd.navigator.OutcomeKind's values)."""
+    REACHED = "reached"           # within tolerance (and at theta, if given)
+    REFUSED = "refused"           # never pursued: inside an obstacle, off or too far beyond the map, invalid
+    UNREACHABLE = "unreachable"   # no path, or too many replans
+    TIMEOUT = "timeout"           # not reached by the deadline derived from the path length
+    STUCK = "stuck"               # no progress, the recoveries used up
+    CANCELLED = "cancelled"       # a cancel for it (or for whatever was active)
+    PREEMPTED = "preempted"       # another goal replaced it
+    FAULT = "fault"               # a device or sensor fault outlasted the grace period
+    ABORTED = "aborted"           # it was active when the daemon stopped (reported after the restart)
+
+
+GoalOutcome = OutcomeName         # the name goal results use; one enum
 
 
 class ControllerKind(StrEnum):
@@ -315,7 +320,7 @@ class TickDone(Msg, frozen=True, kw_only=True):
 
 class MapSnapshot(Msg, frozen=True, kw_only=True):
     """The learned grid. layers: one byte per cell, rows from the bottom (iy = 0) up:
-    0 free, 1 wall, 2 wall thickening, 3 object, 4 object thickening, 5 static object."""
+    0 free, 1 wall, 2 wall thickening, 3 object, 4 object thickening, 5 static object, 6 unknown."""
     stamp: Stamp
     resolution: Resolution
     origin_x: Coord
@@ -407,6 +412,20 @@ class Stats(Msg, frozen=True, kw_only=True):
     stamp: Stamp
     rejected: dict[Id, dict[Label, Count]] = {}
     clock_rebases: dict[Id, Count] = {}      # per stamp source: restarts and jumps re-based
+
+
+class GoalResult(Msg, frozen=True, kw_only=True):
+    """How a goal ended: exactly one per goal the daemon received (like an action's result).
+
+    reason says why in words (empty for reached); nearest_free (refused / unreachable inside an
+    obstacle) is the closest free point the planner found; x, y is the robot's pose at the end."""
+    stamp: Stamp
+    goal_id: Id
+    outcome: GoalOutcome
+    reason: Reason = ""
+    nearest_free: Point | None = None
+    x: float | None = None
+    y: float | None = None
 
 
 class GroundTruth(Msg, frozen=True, kw_only=True):

@@ -17,10 +17,11 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
-import itertools
+import collections
 import logging
 import math
 import time
+import uuid
 
 import numpy as np
 
@@ -28,10 +29,34 @@ from navd import messages as m
 from navd import navigator as nav
 from navd import persist as P
 from navd import topics as T
-from navd.bus import Bus, Publisher, finite_or_none
+from navd.bus import Bus, DecodeError, Publisher, decode, finite_or_none
 from navd.clock import SourceClock
 
 log = logging.getLogger("navd.navigator")
+
+RESULTS_KEPT = 64          # goal results the goal_result queryable can still answer
+
+
+def goal_id_of(payload: bytes) -> str | None:
+    """The id in a goal payload that did not decode as a Goal (JSON or msgpack map), if any."""
+    import json
+
+    import msgspec
+    obj = None
+    try:
+        obj = json.loads(payload)
+    except (ValueError, UnicodeDecodeError):
+        try:
+            obj = msgspec.msgpack.decode(payload)
+        except (msgspec.DecodeError, ValueError):
+            return None
+    gid = obj.get("id") if isinstance(obj, dict) else None
+    return gid if isinstance(gid, str) and 0 < len(gid) <= m.MAX_ID else None
+
+
+def new_goal_id() -> str:
+    """A fresh goal id for a goal sent without one: unique, unlike a counter that restarts."""
+    return f"g-{uuid.uuid4().hex[:8]}"
 
 
 class NavigatorNode:
@@ -57,7 +82,9 @@ class NavigatorNode:
         self.s = nav.initial_state()
         self.state_period = 1.0 / state_rate_hz
         self.scan_timeout_s = scan_timeout_s
-        self._ids = itertools.count(1)
+        self._results: collections.OrderedDict[str, m.GoalResult] = collections.OrderedDict()   # newest last
+        self._mute = False               # no cmd_vel: no scan has come yet, so none can be answered
+        self._nearest_free: tuple[str, tuple[float, float]] | None = None   # (goal id, point) of the last failed plan
         self._last_stamp = 0.0           # the daemon's timeline (navd.clock): what the core sees
         self._scan_stamp = 0.0
         self._cmd_stamp = 0.0            # the scan's own stamp: commands answer the scan they were made for
@@ -70,6 +97,10 @@ class NavigatorNode:
         self._target: tuple[float, float] | None = None
         self.commands = 0
         self.restored_goal: P.GoalRecord | None = None   # set before run: the goal the last run died on
+        # Set once the restored goal's result and error are out (at once when there is none): the
+        # JSON mirror subscribes to errors and goal_result only then, or its own subscription
+        # would count as the listener those reports wait for.
+        self.restore_reported = asyncio.Event()
 
     # -- plumbing ------------------------------------------------------------------------------
     def _apply(self, ev) -> None:
@@ -79,8 +110,12 @@ class NavigatorNode:
         except nav.InvalidEvent as exc:
             self.bus.report_error(self.name, "invalid", str(exc))
             effects = exc.effects          # a bad Tick still gets its one (zero) command
+            if isinstance(ev, nav.GoalReceived) and isinstance(ev.goal_id, str):
+                self._publish_result(ev.goal_id, m.GoalOutcome.REFUSED, str(exc))
         for eff in effects:
             if isinstance(eff, nav.Command):
+                if self._mute:
+                    continue
                 if log.isEnabledFor(logging.DEBUG):
                     log.debug("cmd v=%.3f w=%.3f", eff.v, eff.w)
                 cmd = m.CmdVel(stamp=self._cmd_stamp, v=float(eff.v), w=float(eff.w))
@@ -96,13 +131,40 @@ class NavigatorNode:
             elif isinstance(eff, nav.Finished):
                 o = eff.outcome
                 log.info("goal %s finished: %s%s", eff.goal_id, o.kind.value, f" ({o.reason})" if o.reason else "")
-                if o.kind in (nav.OutcomeKind.UNREACHABLE, nav.OutcomeKind.TIMEOUT, nav.OutcomeKind.FAULT):
+                if o.kind in (nav.OutcomeKind.UNREACHABLE, nav.OutcomeKind.TIMEOUT, nav.OutcomeKind.FAULT,
+                              nav.OutcomeKind.REFUSED):
                     # the operator who sent the goal learns why it failed, on the errors topic too
                     self.bus.report_error(self.name, o.kind.value, o.reason or o.kind.value, goal_id=eff.goal_id)
+                nf = None
+                if self._nearest_free is not None and self._nearest_free[0] == eff.goal_id and \
+                        o.kind in (nav.OutcomeKind.REFUSED, nav.OutcomeKind.UNREACHABLE):
+                    nf = self._nearest_free[1]
+                self._publish_result(eff.goal_id, m.GoalOutcome(o.kind.value), o.reason or "", nf)
         self._publish_target()
         if (self.s.state, self.s.outcome) != before:
             log.info("state %s", self.s.state.value)
             self._publish_state()
+
+    def _publish_result(self, goal_id: str, outcome: m.GoalOutcome, reason: str,
+                        nearest_free: tuple[float, float] | None = None) -> None:
+        """The goal's one result (goal_result topic; kept for the goal_result queryable)."""
+        pose = self._pose
+        r = m.GoalResult(stamp=self._last_stamp, goal_id=goal_id[:m.MAX_ID], outcome=outcome,
+                         reason=reason[:m.MAX_REASON], nearest_free=nearest_free,
+                         x=None if pose is None else float(pose[0]), y=None if pose is None else float(pose[1]))
+        log.info("goal %s result: %s%s", goal_id, outcome.value, f" ({reason})" if reason else "")
+        self._results.pop(r.goal_id, None)
+        self._results[r.goal_id] = r
+        while len(self._results) > RESULTS_KEPT:
+            self._results.popitem(last=False)
+        self._result_pub.put(r)
+
+    def result_answer(self, params: dict) -> m.GoalResult | None:
+        """The goal_result queryable: the result of goal ?id=..., or the newest one."""
+        gid = params.get("id")
+        if gid:
+            return self._results.get(gid)
+        return next(reversed(self._results.values()), None)
 
     def _put_cmd(self, cmd: m.CmdVel) -> None:
         assert self._cmd is not None, "run() makes the publisher before anything commands"
@@ -164,15 +226,45 @@ class NavigatorNode:
     async def _goals(self, sub):
         async for g in sub:
             with self.bus.boundary(T.GOAL.name, self.name):
-                gid = g.id or f"g{next(self._ids)}"
+                gid = g.id or new_goal_id()
                 log.info("goal %s: (%.2f, %.2f)", gid, g.x, g.y)
                 self._apply(nav.GoalReceived(stamp=self._stamp(), goal_id=gid, x=g.x, y=g.y, theta=g.theta,
                                              tolerance=g.tolerance))
 
+    def _watch_bad_goals(self) -> None:
+        """A goal that does not decode (a value out of bounds, a wrong type) is answered on errors by
+        the bus; if it names an id, its sender also gets that goal's result: refused, and why."""
+        loop = self.bus.loop
+
+        def on_sample(sample) -> None:       # zenoh thread: hand the bytes to the loop
+            try:
+                loop.call_soon_threadsafe(self._bad_goal, sample.payload.to_bytes(), str(sample.encoding))
+            except RuntimeError:             # the loop has closed: the process is ending
+                pass
+
+        self._raw_goals = self.bus.session.declare_subscriber(T.GOAL.key(self.bus.robot), on_sample)
+
+    def _bad_goal(self, payload: bytes, encoding: str) -> None:
+        try:
+            decode(T.GOAL, payload, encoding)
+            return                           # a good goal: the goal task serves it
+        except DecodeError as exc:
+            detail = exc.detail
+        gid = goal_id_of(payload)
+        if gid is not None:
+            self._publish_result(gid, m.GoalOutcome.REFUSED, detail)
+
     async def _cancels(self, sub):
         async for c in sub:
             with self.bus.boundary(T.CANCEL.name, self.name):
+                active = self.s.goal.goal_id if nav.is_active(self.s) and self.s.goal is not None else None
                 self._apply(nav.CancelReceived(stamp=self._stamp(), goal_id=c.id or None))
+                if active is None or nav.is_active(self.s):
+                    # Nothing matched: say so to whoever cancelled (a matched cancel is answered by
+                    # the goal's result, outcome cancelled).
+                    what = f"no goal {c.id!r} is active" if c.id else "no goal is active"
+                    self.bus.report_error(self.name, "cancel_unmatched",
+                                          what + (f" (active: {active})" if active else ""), goal_id=c.id or None)
 
     async def _estops(self, sub):
         async for e in sub:
@@ -188,6 +280,8 @@ class NavigatorNode:
             self._sync.set()
 
     def _path(self, p: m.Path) -> None:
+        if p.status != "ok" and p.nearest_free is not None:
+            self._nearest_free = (p.goal_id, (float(p.nearest_free[0]), float(p.nearest_free[1])))
         if p.status == "ok":
             self._apply(nav.PlanReady(stamp=self._stamp(), goal_id=p.goal_id,
                                       waypoints=np.asarray(p.waypoints, dtype=np.float64).reshape(-1, 2),
@@ -279,6 +373,11 @@ class NavigatorNode:
             return
         self._pose = (odom.x, odom.y, odom.theta)
         now, accepted = self._map_scan_stamp(a.stamp)
+        if self._watchdog_fault and now < self._last_stamp:
+            # The silence was carried on the wall clock (below): the scans go on from there, so the
+            # timeline neither stands still until their stamps catch up nor runs ahead of them.
+            self._clock.continue_from(self._last_stamp)
+            now = self._last_stamp
         # The command answers this scan in the scan's own clock (a lockstep simulator waits for it),
         # but never with a stamp from the future: a poisoned one would make a base or simulator
         # ignore every later command as older.
@@ -308,18 +407,27 @@ class NavigatorNode:
                 # A lockstep simulator sends its first scan when its run starts: silence until then is
                 # not a fault, and a fault would carry wall time into the run's message time.
                 continue
-            # With no scans, message time stands still; let the wall clock carry it so that the
-            # navigator's fault grace can run out and end the goal.
-            stamp = self._scan_stamp + silent
+            # With no scans, message time stands still; in real time let the wall clock carry it so
+            # that the navigator's fault grace can run out and end the goal. In lockstep time is the
+            # simulator's: a paused simulator pauses it (and the planner pairs requests by stamp
+            # with the scans' map updates, which a carried stamp would never meet).
+            stamp = self._last_stamp if self.lockstep else self._scan_stamp + silent
             if not self._watchdog_fault:
                 self._watchdog_fault = True
                 log.warning("no laser scan for %.1f s: stopping", silent)
             elif silent - resent < 0.5:
                 continue
             resent = silent
-            self._apply(nav.Fault(stamp=self._stamp(stamp), reason=f"no laser scan for {silent:.1f} s"))
-            # The state machine commands zero on a fault; say it again for a base that missed it.
-            if self._cmd is not None:        # (not counted: a repeat of the fault's own command)
+            # Before the first scan there is no scan to answer (and navd has commanded nothing):
+            # the fault shows in the state, but no cmd_vel goes out with a stamp no scan had.
+            self._mute = self._clock.last_stamp is None
+            try:
+                self._apply(nav.Fault(stamp=self._stamp(stamp), reason=f"no laser scan for {silent:.1f} s"))
+            finally:
+                muted, self._mute = self._mute, False
+            if not muted and self._cmd is not None:
+                # The state machine commands zero on a fault; say it again for a base that missed it
+                # (not counted: a repeat of the fault's own command).
                 self._cmd.put(m.CmdVel(stamp=self._cmd_stamp, v=0.0, w=0.0))
 
     async def _state_timer(self):
@@ -336,6 +444,14 @@ class NavigatorNode:
             return None
         return P.GoalRecord(goal_id=g.goal_id, x=g.x, y=g.y, theta=g.theta, tolerance=g.tolerance,
                             state=self.s.state.value, stamp=g.stamp)
+
+    async def _publish_abort_result(self, rec: P.GoalRecord) -> None:
+        # As for errors below: wait (bounded) for a listener, so the result is not put into the void.
+        for _ in range(100):
+            if self._result_pub.matching():
+                break
+            await asyncio.sleep(0.1)
+        self._publish_result(rec.goal_id, m.GoalOutcome.ABORTED, P.ABORT_REASON)
 
     def _abort_restored(self, rec: P.GoalRecord) -> None:
         """The goal the previous run died on ends as `aborted` and is not resumed: the robot may have
@@ -358,6 +474,16 @@ class NavigatorNode:
             await asyncio.sleep(0.1)
         self.bus.report_error(self.name, nav.OutcomeKind.ABORTED.value, P.ABORT_REASON, goal_id=rec.goal_id)
 
+    def end_on_stop(self, persisted: bool) -> None:
+        """Called by the app on the way out: a goal still active ends as aborted now, unless the
+        state keeper saved it (then the restarted daemon reports it, once)."""
+        if persisted or not nav.is_active(self.s) or self.s.goal is None:
+            return
+        try:
+            self._publish_result(self.s.goal.goal_id, m.GoalOutcome.ABORTED, "the daemon stopped")
+        except Exception as exc:
+            log.warning("could not publish the goal's result: %s", exc)
+
     def stop_motion(self) -> None:
         """Called by the app on the way out: command zero velocity (a no-op before run() started)."""
         if self._cmd is None:
@@ -374,10 +500,13 @@ class NavigatorNode:
         self._plan_req = b.publisher(T.PLAN_REQUEST)
         self._state_pub = b.publisher(T.STATE)
         self._targ = b.publisher(T.TARGET)
+        self._result_pub = b.publisher(T.GOAL_RESULT)
         subs = dict(goal=b.subscribe(T.GOAL), cancel=b.subscribe(T.CANCEL), estop=b.subscribe(T.ESTOP),
                     path=b.subscribe(T.PATH),
                     device=b.subscribe(T.DEVICE), progress=b.subscribe(T.PLANNER_PROGRESS))
         b.queryable(T.STATE, lambda params: self.state_message())
+        b.queryable(T.GOAL_RESULT, self.result_answer)
+        self._watch_bad_goals()
         b.serve_stats()
         b.declare_alive(self.name)
         self._last_scan_wall = time.monotonic()
@@ -388,7 +517,12 @@ class NavigatorNode:
         started.set()
         async with asyncio.TaskGroup() as tg:
             if rec is not None:
-                tg.create_task(self._report_abort(rec))
+                async def report(rec=rec):
+                    await asyncio.gather(self._report_abort(rec), self._publish_abort_result(rec))
+                    self.restore_reported.set()
+                tg.create_task(report())
+            else:
+                self.restore_reported.set()
             tg.create_task(self._goals(subs["goal"]))
             tg.create_task(self._cancels(subs["cancel"]))
             tg.create_task(self._estops(subs["estop"]))

@@ -41,6 +41,8 @@ SAMPLES: dict[str, m.Msg] = {
     "tick_done": m.TickDone(stamp=1.0, targets=4, version=1, paths=2),
     "truth": m.GroundTruth(stamp=0, x=0, y=0, theta=0),           # clearance = inf by default
     "stats": m.Stats(stamp=1.0, rejected={"goal": {"invalid": 3}}, clock_rebases={"scan": 1}),
+    "goal_result": m.GoalResult(stamp=1.0, goal_id="g1", outcome=m.GoalOutcome.REFUSED, reason="inside a wall",
+                                nearest_free=(1.0, 2.0), x=0.5, y=0.5),
     "tf": m.Transforms(stamp=1.0, transforms=[m.Transform(parent="map", child="odom", x=0.1, y=-0.2, theta=0.01)]),
     "robot_description": m.RobotDescription(stamp=1.0, transforms=[m.Transform(parent="base_link", child="laser",
                                                                                 x=0.1)],
