@@ -125,8 +125,17 @@ class Daemon:
         if cfg.localiser.enabled:
             loc_nodes = [LocaliserNode(bus, Localiser(prior.occupied(), prior.resolution, prior.origin, cfg.localiser),
                                        lockstep=lockstep)]
+        fleet_view, fleet_nodes = None, []
+        if cfg.fleet.enabled:
+            from navd.fleet import FleetView, PassageWidth
+            from navd.nodes.fleet_node import FleetNode
+            fleet_view = FleetView(cfg.robot_name, cfg.robot.radius, cfg.fleet,
+                                   PassageWidth(prior.occupied(), prior.resolution, prior.origin,
+                                                reach=cfg.fleet.narrow_width))
+            fleet_nodes = [FleetNode(bus, fleet_view, pose)]
         mapper_node = MapperNode(bus, om, pose, cfg.robot.laser_offset,
-                                 clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep)
+                                 clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep,
+                                 fleet=fleet_view)
         planner_node = PlannerNode(bus, core, cfg.monitor.map_rate_hz, static_mask=om.static_mask, pose_topic=pose,
                                    grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells,
                                    clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep)
@@ -143,8 +152,9 @@ class Daemon:
             known.update_objects(np.argwhere(core.cspace.objects), np.zeros((0, 2), np.int64), core.version)
         self.nodes = [*self.drivers, *loc_nodes, mapper_node, planner_node,
                       AvoiderNode(bus, fuzzy.Avoider(cfg.avoider), known, cfg.guard, cfg.robot.radius, pose,
-                                  cfg.robot.laser_offset, controller=make_controller(cfg), lockstep=lockstep),
-                      self.navigator]
+                                  cfg.robot.laser_offset, controller=make_controller(cfg), lockstep=lockstep,
+                                  fleet=fleet_view),
+                      *fleet_nodes, self.navigator]
 
 
 def make_controller(cfg: C.Config) -> dwa.TrajectoryController | None:

@@ -1,4 +1,5 @@
-"""`navd` sub-commands: run (the daemon), plan (batch planning), demo (the newcomer's first command)."""
+"""`navd` sub-commands: run (the daemon), plan (batch planning), demo (the newcomer's first command),
+router (a fleet's zenoh router)."""
 
 from __future__ import annotations
 
@@ -176,6 +177,81 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return scenario.demo(out=args.out, speedup=args.speed_up, lockstep=args.lockstep)
 
 
+# -- router ------------------------------------------------------------------------------------
+
+
+def router_config(listen: list[str], config_file: str | None = None):
+    """The router's zenoh config: ``config_file`` (zenoh JSON5: TLS, users, access control) if
+    given, then router mode, the ``listen`` endpoints and no multicast scouting or gossip on top."""
+    import zenoh
+    from navd.bus import zenoh_config
+    if not config_file:
+        return zenoh_config("router", listen, [], False, extra={"scouting": {"gossip": {"enabled": False}}})
+    conf = zenoh.Config.from_file(config_file)
+    conf.insert_json5("mode", '"router"')
+    if listen:
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("scouting/gossip/enabled", "false")
+    return conf
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    """A zenoh session in router mode: the meeting point of a fleet's daemons, the simulator and
+    the operators (each one a client of it). ``--count FILE``: count every sample on navd/** that
+    reaches the router and write the totals (JSON) to FILE at exit (the fleet benchmark)."""
+    import collections
+    import signal
+    import threading
+    import zenoh
+    _setup_logging("WARNING")
+    if not args.listen and not args.config:
+        print("navd router: give at least one --listen endpoint (e.g. tcp/127.0.0.1:7447)", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        conf = router_config(args.listen, args.config)
+    except (zenoh.ZError, ValueError, OSError) as exc:
+        print(f"navd router: bad zenoh config: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        session = zenoh.open(conf)
+    except zenoh.ZError as exc:
+        print(f"navd router: cannot listen on {', '.join(args.listen) or '-'}: {str(exc).split(' at /')[0]}",
+              file=sys.stderr)
+        return 1
+    counts: collections.Counter = collections.Counter()
+    sizes: collections.Counter = collections.Counter()
+    lock = threading.Lock()
+    t0 = time.monotonic()
+    sub = None
+    if args.count:
+        def on_sample(sample) -> None:          # zenoh thread: count only
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            n = len(sample.payload)
+            with lock:
+                counts[name] += 1
+                sizes[name] += n
+        sub = session.declare_subscriber("navd/**", on_sample)
+    print(f"navd router: listening on {', '.join(args.listen) or '(from the config)'}", file=sys.stderr, flush=True)
+    try:
+        while not stop.wait(0.2):
+            pass
+    finally:
+        elapsed = time.monotonic() - t0
+        if sub is not None:
+            sub.undeclare()
+        session.close()
+        if args.count:
+            with lock:
+                out = {"seconds": round(elapsed, 3), "messages": sum(counts.values()), "bytes": sum(sizes.values()),
+                       "by_topic": {k: {"messages": counts[k], "bytes": sizes[k]} for k in sorted(counts)}}
+            Path(args.count).write_text(json.dumps(out))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="navd", description="navd: wavefront + fuzzy navigation daemon")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -198,6 +274,12 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--resolution", type=float, default=None, help="metres per pixel for plain images")
     pl.add_argument("--json", action="store_true", help="one JSON object per query")
     pl.set_defaults(func=cmd_plan)
+
+    ro = sub.add_parser("router", help="a zenoh router: the meeting point of a fleet's daemons and operators")
+    ro.add_argument("--listen", action="append", default=[], help="endpoint, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    ro.add_argument("--config", help="zenoh JSON5 config (TLS, usrpwd, access_control); --listen wins")
+    ro.add_argument("--count", help="count the navd/** samples through the router; write totals (JSON) here at exit")
+    ro.set_defaults(func=cmd_router)
 
     d = sub.add_parser("demo", help="simulator + daemon + a goal on the built-in world; writes a PNG")
     d.add_argument("--out", default="out/demo.png", help="where to write the picture")

@@ -25,6 +25,7 @@ import msgspec
 from drivers.lms200.driver import LMS200Config
 from drivers.p2os.driver import P2OSConfig
 from navd.dwa import TrajectoryConfig, TrajectoryConfigError
+from navd.fleet import FleetConfig
 from navd.fuzzy import FuzzyConfig
 from navd.guard import GuardConfig
 from navd.relax import RelaxConfig
@@ -172,6 +173,7 @@ class Config(Section, frozen=True, kw_only=True):
     state: StateSection = StateSection()
     log: LogSection = LogSection()
     drivers: DriversSection = DriversSection()
+    fleet: FleetConfig = FleetConfig()   # robots that meet (navd.fleet): off for a robot alone
     base_dir: str = "."                # folder of the config file (set by load)
 
     def path(self, name: str) -> Path:

@@ -327,3 +327,22 @@ class GroundTruth(Msg, frozen=True, kw_only=True):
     collisions: Count = 0
     in_contact: bool = False
     clearance: Distance = math.inf
+
+
+class FleetStatus(Msg, frozen=True, kw_only=True):
+    """What a robot tells the other robots of its fleet (navd.fleet): where it is, how big, where
+    it is going next and whether it is giving way. Published by each daemon's fleet node."""
+    stamp: Stamp
+    robot: Id
+    x: Coord
+    y: Coord
+    theta: Angle
+    v: Speed = 0.0
+    radius: Annotated[float, Meta(gt=0.0, le=5.0)] = 0.275
+    state: NavState = "stop"
+    goal_id: Id | None = None
+    goal: Point | None = None
+    path: Annotated[list[Point], Meta(max_length=256)] = []   # the next metres of its path, thinned
+    waiting: bool = False            # giving way to another robot now
+    waiting_for: Id | None = None
+    yields: Count = 0                # giving-way episodes since the daemon started

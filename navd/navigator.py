@@ -794,6 +794,16 @@ def _avoid_command(avoid: AvoidInput, cfg: NavigatorConfig) -> Command:
                    _clamp(float(avoid.w), -cfg.max_turn_rate, cfg.max_turn_rate))
 
 
+# The fleet hook (navd.fleet, in the avoider node): an avoidance answer with this reason holds the
+# robot (v = w = 0) while it gives way to another robot in a narrow passage. The navigator drives
+# that command as any other; it only keeps the wait out of the progress check and the deadline.
+GIVE_WAY = "give_way"
+
+
+def _giving_way(avoid) -> bool:
+    return avoid is not None and getattr(avoid, "reason", "") == GIVE_WAY
+
+
 def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
              pose: tuple[float, float, float]):
     avoid = ev.avoid
@@ -818,7 +828,10 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
     done = _at_goal(s, pose, now, cfg)
     if done is not None:
         return done
-    if not s.aligning:
+    if _giving_way(avoid):
+        # the fleet hook holds the robot for another one: waiting is not a lack of progress
+        s = _evolve(s, progress_ref=(pose[0], pose[1], now))
+    elif not s.aligning:
         s, stuck = _progress(s, pose, now, cfg)
         if stuck is not None:
             return stuck
@@ -1047,6 +1060,11 @@ def _step_tick(s: NavState, ev: Tick, cfg: NavigatorConfig) -> tuple[NavState, t
     if s.last_stamp is not None and stamp < s.last_stamp - cfg.stale_after_s:
         return s, (ZERO,)
     now = stamp if s.last_stamp is None else max(stamp, s.last_stamp)
+    if _giving_way(ev.avoid) and s.last_stamp is not None and s.deadline is not None and is_active(s):
+        # giving way to another robot (the fleet hook): the wait does not eat the goal's deadline
+        dt = now - s.last_stamp
+        s = _evolve(s, deadline=s.deadline + dt,
+                    deadline_cap=None if s.deadline_cap is None else s.deadline_cap + dt)
     s = _evolve(s, last_stamp=now, last_pose=pose)
     expired = _expire(s, now, cfg)
     if expired is not None:

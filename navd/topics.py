@@ -52,9 +52,11 @@ TICK_DONE = Topic("tick_done", m.TickDone, reliable=True,
                   doc="navigator -> avoider, mapper: a scan's command is out (the lockstep's barrier)")
 TRUTH = Topic("truth", m.GroundTruth, reliable=False, doc="simulator ground truth")
 STATS = Topic("stats", m.Stats, reliable=False, doc="queryable: rejected input per source and kind, clock re-bases")
+FLEET = Topic("fleet", m.FleetStatus, reliable=False, doc="fleet node: pose, footprint, path ahead, giving way (navd.fleet)")
 
 ALL: tuple[Topic, ...] = (SCAN, ODOM, POSE, CMD_VEL, GOAL, CANCEL, ESTOP, PLAN_REQUEST, PATH, MAP_UPDATE, MAP_GEOMETRY, MAP,
-                          AVOIDANCE, TARGET, STATE, DEVICE, ERRORS, PLANNER_PROGRESS, TICK_DONE, TRUTH, STATS)
+                          AVOIDANCE, TARGET, STATE, DEVICE, ERRORS, PLANNER_PROGRESS, TICK_DONE, TRUTH, STATS,
+                          FLEET)
 BY_NAME = {t.name: t for t in ALL}
 
 
@@ -65,3 +67,13 @@ def alive_key(robot: str, node: str) -> str:
 
 def alive_pattern(robot: str) -> str:
     return f"{PREFIX}/{robot}/alive/**"
+
+
+def fleet_pattern(topic: Topic) -> str:
+    """One topic of every robot (``navd/*/<name>``): the fleet node's and navctl fleet's view."""
+    return f"{PREFIX}/*/{topic.name}"
+
+
+def alive_all() -> str:
+    """Every liveliness token of every robot (navctl fleet)."""
+    return f"{PREFIX}/*/alive/**"

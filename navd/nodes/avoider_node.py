@@ -19,6 +19,7 @@ from navd.bus import Bus
 from navd import guard
 from navd.dwa import TrajectoryController
 from navd.fuzzy import Avoider
+from navd.navigator import GIVE_WAY
 from navd.nodes.common import AngleCache, LockstepBarrier
 from navd.scanfilter import KnownWalls, recentre
 
@@ -87,7 +88,8 @@ class AvoiderNode:
                  guard_cfg: guard.GuardConfig = guard.GuardConfig(), robot_radius: float = 0.275,
                  pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0,
                  controller: TrajectoryController | None = None, lockstep: bool = False,
-                 lockstep_wait_s: float = 1.0):
+                 lockstep_wait_s: float = 1.0, fleet=None):
+        self.fleet = fleet          # navd.fleet.FleetView (the fleet hook below), or None: a robot alone
         self.pose_topic = pose_topic
         self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
         self.laser_offset = laser_offset
@@ -166,6 +168,15 @@ class AvoiderNode:
             c = self.controller.cfg
             obstacles = self.known_walls.points_near(pose, c.radius + max(c.safety, c.slow_clearance) + 0.3,
                                                      math.radians(85.0))
+        if self.fleet is not None:
+            # The fleet hook (navd.fleet): give way in a narrow passage, and keep clear of the
+            # other robots' discs (beside and behind too, where the laser does not look).
+            wait, extra = self._fleet(pose, scan.stamp)
+            if wait is not None:
+                return m.Avoidance(stamp=scan.stamp, v=0.0, w=0.0, active=True, nearest=math.inf, v_limit=v_limit,
+                                   controller="dwa", ok=True, reason=GIVE_WAY)
+            if len(extra):
+                obstacles = extra if obstacles is None or not len(obstacles) else np.vstack([obstacles, extra])
         r = self.controller(ranges, angs, local, odom.v, odom.w, goal_dist=left, obstacles=obstacles)
         return m.Avoidance(stamp=scan.stamp, v=max(0.0, float(r.v)), w=float(r.w), active=True,
                            nearest=float(r.nearest), v_limit=v_limit, controller="dwa", ok=bool(r.ok),
@@ -280,3 +291,12 @@ class AvoiderNode:
                             nearest=float(r.nearest), v_limit=v_limit,
                             rules=[m.Rule(distance=f.distance, angle=f.angle, speed=f.speed, turn=f.turn,
                                           strength=float(f.strength)) for f in r.rules[:8]]))
+
+    # -- fleet hook (navd.fleet) ----------------------------------------------------------------
+    def _fleet(self, pose: tuple[float, float, float], stamp: float) -> tuple[str | None, np.ndarray]:
+        """(the robot given way to, or None; the other robots' outline points in the robot frame)."""
+        view = self.fleet
+        adv = view.decide(pose, view.path, view.active, stamp)
+        if adv.wait:
+            return adv.waiting_for, np.zeros((0, 2))
+        return None, view.obstacles(pose, self._reach + 1.0)

@@ -26,8 +26,10 @@ class MapperNode:
     name = "mapper"
 
     def __init__(self, bus: Bus, mapper: ObjectMapper, pose_topic: T.Topic = T.ODOM, laser_offset: float = 0.0,
-                 clear_radius: float = 1.0, lockstep: bool = False, lockstep_wait_s: float = 1.0):
+                 clear_radius: float = 1.0, lockstep: bool = False, lockstep_wait_s: float = 1.0,
+                 fleet=None):
         self.clear_radius = clear_radius
+        self.fleet = fleet          # navd.fleet.FleetView, or None: a robot alone
         self.pose_topic = pose_topic
         # In lockstep every scan gets a map update, empty or not, so the planner can acknowledge
         # each scan and the navigator knows when the map the scan caused is in.
@@ -150,7 +152,10 @@ class MapperNode:
         angles = self._angles
         pose = laser_pose((odom.x, odom.y, odom.theta), self.laser_offset)
         ranges = np.asarray(scan.ranges, dtype=np.float64)
-        upd = self.mapper.update(pose, ranges, angles(scan), scan.range_max, now)
+        angs = angles(scan)
+        if self.fleet is not None:
+            ranges, angs = self._fleet_filter(pose, ranges, angs, scan.range_max, now)
+        upd = self.mapper.update(pose, ranges, angs, scan.range_max, now)
         box = None
         if upd.off_map_hits:
             if self.off_map_events == 0:
@@ -172,3 +177,21 @@ class MapperNode:
                                           removed=[tuple(c) for c in removed[i:i + n]],
                                           off_map_hits=int(upd.off_map_hits) if i == 0 else 0,
                                           off_map_box=box if i == 0 else None))
+
+    # -- fleet (navd.fleet) ---------------------------------------------------------------------
+    def _fleet_filter(self, pose, ranges: np.ndarray, angs: np.ndarray, range_max: float, now: float):
+        """Leave out the readings on moving robots of the fleet (they are not the map's), and
+        forget the objects where a standing robot stood once it has left."""
+        from navd.fleet import hit_mask
+        view = self.fleet
+        for x, y, r in view.left_spots():
+            upd = self.mapper.clear_near(x, y, r)
+            removed = upd.removed.tolist()
+            for i in range(0, len(removed), m.MAX_POINTS):
+                self._pub.put(m.MapUpdate(stamp=now, version=self.version, added=[],
+                                          removed=[tuple(c) for c in removed[i:i + m.MAX_POINTS]]))
+        mask = hit_mask(pose, ranges, angs, range_max, view.mask_discs())
+        if mask.any():
+            keep = ~mask
+            return ranges[keep], angs[keep]
+        return ranges, angs

@@ -45,6 +45,8 @@ COLOURS: dict[str, tuple[int, int, int]] = {
     "goal": (255, 200, 0),
 }
 WALKER_COLOURS = [(0, 170, 190), (160, 60, 200), (140, 100, 40), (230, 0, 140)]
+ROBOT_COLOURS = [(0, 150, 60), (220, 60, 20), (30, 90, 220), (200, 0, 160), (0, 170, 170), (150, 110, 0),
+                 (110, 40, 200), (90, 160, 0), (240, 120, 0), (80, 80, 80)]
 _BG_HEADER = (235, 235, 235)
 _TEXT = (0, 0, 0)
 
@@ -161,6 +163,7 @@ def render_run(
     scale: int | None = None,
     grid_resolution: float | None = None,
     grid_origin: tuple[float, float] | None = None,
+    robots: Sequence[tuple[str, np.ndarray | None, tuple[float, float] | None, tuple[float, float] | None]] = (),
 ) -> Path:
     """Draw a run and write it as a PNG at ``path``; returns the path.
 
@@ -169,7 +172,9 @@ def render_run(
     thickening), ``objects_recent`` and ``objects_aged`` are on navd's grid, which is the true
     world's unless ``grid_resolution`` / ``grid_origin`` say otherwise. ``paths`` are oldest first.
     The picture is ``W * scale`` wide and ``HEADER_PX + H * scale + legend`` tall; ``scale``
-    defaults to the smallest integer giving at least ``MIN_WIDTH_PX``.
+    defaults to the smallest integer giving at least ``MIN_WIDTH_PX``. ``robots`` (a fleet run):
+    (name, trajectory, start, goal) per robot, each in its own colour, the start a disc and the
+    goal a diamond in that colour with the name beside it.
     """
     world = _mask("true_world", true_world)
     if world is None:
@@ -274,6 +279,25 @@ def render_run(
         dr.polygon([(gx, gy - mr - 1), (gx + mr + 1, gy), (gx, gy + mr + 1), (gx - mr - 1, gy)],
                    fill=COLOURS["goal"] + (255,), outline=(0, 0, 0, 255))
         legend.append(("goal", COLOURS["goal"]))
+
+    for i, (name, rtraj, rst, rgl) in enumerate(robots):
+        col = ROBOT_COLOURS[i % len(ROBOT_COLOURS)]
+        rt = _points(f"robots[{i}] trajectory", rtraj)
+        if rt is not None and len(rt) > 0:
+            pts = cv.to_px(rt)
+            if len(pts) == 1:
+                pts = pts * 2
+            dr.line(pts, fill=col + (255,), width=lw, joint="curve")
+        rs, rg = _xy(f"robots[{i}] start", rst), _xy(f"robots[{i}] goal", rgl)
+        if rs is not None:
+            (sx, sy), = cv.to_px(np.array([rs]))
+            dr.ellipse((sx - mr, sy - mr, sx + mr, sy + mr), fill=col + (255,), outline=(0, 0, 0, 255))
+        if rg is not None:
+            (gx, gy), = cv.to_px(np.array([rg]))
+            dr.polygon([(gx, gy - mr - 1), (gx + mr + 1, gy), (gx, gy + mr + 1), (gx - mr - 1, gy)],
+                       fill=col + (255,), outline=(0, 0, 0, 255))
+            dr.text((gx + mr + 2, gy - 6), str(name), fill=(0, 0, 0, 255), font=font)
+        legend.append((f"{name}", col))
 
     placed, legend_h = _legend_layout(legend, cv.wpx, font)
     full = Image.new("RGB", (cv.wpx, HEADER_PX + cv.hpx + legend_h), COLOURS["free"])

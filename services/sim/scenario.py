@@ -91,6 +91,9 @@ def load_scenario(path: str | Path | None) -> Scenario:
         raise ScenarioError(f"{p}: cannot read scenario ({exc.strerror})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{p}: not valid TOML ({exc})") from None
+    if "robots" in data:               # [[robots]]: a fleet (services/sim/fleet.py)
+        from services.sim.fleet import load_fleet
+        return load_fleet(p, data)
     bad = sorted(set(data) - _KEYS)
     if bad:
         raise ScenarioError(f"{p}: unknown key(s) {', '.join(bad)} (known: {', '.join(sorted(_KEYS))})")
@@ -570,7 +573,11 @@ def apply_flags(sc: Scenario, args) -> Scenario:
 def main_scenario(args) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(name)s %(levelname)s %(message)s", stream=sys.stderr)
     try:
-        sc = apply_flags(load_scenario(args.file), args)
+        sc = load_scenario(args.file)
+        if not isinstance(sc, Scenario):       # a fleet scenario ([[robots]])
+            from services.sim import fleet
+            return fleet.main(sc, args)
+        sc = apply_flags(sc, args)
         load_world(sc)
     except (ScenarioError, MapError) as exc:
         print(f"navd-sim scenario: {exc}", file=sys.stderr)

@@ -198,3 +198,109 @@ def build_world(spec: WorldSpec, robot: str = "r1") -> World:
     for _ in range(spec.walkers):
         w.add_walker(w.random_free_pose(radius=0.25, min_robot_distance=1.5), speed=spec.walker_speed)
     return w
+
+
+# -- many robots in one world ------------------------------------------------------------------
+
+
+class FleetSim:
+    """Every robot of one World on the bus: each gets its own odom, scan and truth under its own
+    name and obeys its own cmd_vel. In lockstep a step publishes every robot's sensors stamped t,
+    waits until *every* robot's daemon has answered with its command for t (each bounded by
+    ``lockstep_wait_s``), then applies them all and steps the physics once: lockstep covers the
+    fleet. In real time each robot uses its newest command, as in :class:`SimService`."""
+
+    def __init__(self, bus: Bus, world: World, robots: list[str] | None = None, scan_period: float = 0.1,
+                 lockstep: bool = True, speedup: float = 1.0, cmd_timeout: float = 0.5,
+                 lockstep_wait_s: float = 5.0, substeps: int = 2, publish_truth: bool = True,
+                 range_max: float = 8.0):
+        self.bus, self.world = bus, world
+        self.robots = list(robots if robots is not None else world.robots())
+        self.scan_period, self.lockstep, self.speedup = scan_period, lockstep, speedup
+        self.cmd_timeout, self.lockstep_wait_s = cmd_timeout, lockstep_wait_s
+        self.substeps = max(1, substeps)
+        self.publish_truth = publish_truth
+        self.range_max = float(range_max)
+        self.rec = {r: Recording() for r in self.robots}
+        self._cmd = {r: (0.0, 0.0) for r in self.robots}
+        self._cmd_stamp = {r: -math.inf for r in self.robots}
+        self._started = False
+
+    def _open(self) -> None:
+        b = self.bus
+        self._pubs = {r: (b.publisher(T.ODOM, robot=r), b.publisher(T.SCAN, robot=r), b.publisher(T.TRUTH, robot=r))
+                      for r in self.robots}
+        self._cmds = {r: b.subscribe(T.CMD_VEL, robot=r) for r in self.robots}
+        b.declare_alive("sim")
+        self._started = True
+
+    def publish_sensors(self) -> float:
+        w = self.world
+        t = w.time
+        objects = [(o[0], o[1], o[2]) for o in w.objects()]
+        for r in self.robots:
+            odom_pub, scan_pub, truth_pub = self._pubs[r]
+            pose, v, om = w.odom(r)
+            odom_pub.put(m.Odom(stamp=t, x=pose.x, y=pose.y, theta=pose.theta, v=v, w=om))
+            angles = w.laser_angles(r)
+            scan_pub.put(m.Scan(stamp=t, angle_min=float(angles[0]), angle_increment=float(angles[1] - angles[0]),
+                                range_max=self.range_max, ranges=w.scan(r).tolist()))
+            if self.publish_truth:
+                tp = w.true_pose(r)
+                truth_pub.put(m.GroundTruth(stamp=t, x=tp.x, y=tp.y, theta=tp.theta, objects=objects,
+                                            collisions=w.collisions(r), in_contact=w.in_contact(r),
+                                            clearance=float(w.clearance(r))))
+        return t
+
+    def _take(self, r: str, c: m.CmdVel) -> None:
+        if c.stamp >= self._cmd_stamp[r]:
+            self._cmd[r] = (c.v, c.w)
+            self._cmd_stamp[r] = c.stamp
+
+    async def _await_commands(self, t: float) -> None:
+        deadline = time.monotonic() + self.lockstep_wait_s
+        for r in self.robots:
+            sub = self._cmds[r]
+            while True:
+                for c in sub.drain():
+                    self._take(r, c)
+                if self._cmd_stamp[r] >= t - 1e-9:
+                    break
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    rec = self.rec[r]
+                    rec.missed_commands += 1
+                    if rec.missed_commands == 1:
+                        log.warning("robot %s: no command for scan t=%.2f within %.1f s; holding still",
+                                    r, t, self.lockstep_wait_s)
+                    break
+                try:
+                    self._take(r, await sub.next(timeout=left))
+                except TimeoutError:
+                    continue
+
+    async def step_once(self) -> None:
+        if not self._started:
+            self._open()
+        t0 = time.monotonic()
+        t = self.publish_sensors()
+        if self.lockstep:
+            await self._await_commands(t)
+        else:
+            for r in self.robots:
+                for c in self._cmds[r].drain():
+                    self._take(r, c)
+        for r in self.robots:
+            v, w = self._cmd[r]
+            if t - self._cmd_stamp[r] > self.cmd_timeout:
+                v, w = 0.0, 0.0          # each base's own command watchdog
+            self.world.set_command(r, v, w)
+        dt = self.scan_period / self.substeps
+        for _ in range(self.substeps):
+            self.world.step(dt)
+        for r in self.robots:
+            record_step(self.world, r, self.rec[r])
+        if not self.lockstep:
+            pause = self.scan_period / self.speedup - (time.monotonic() - t0)
+            if pause > 0:
+                await asyncio.sleep(pause)

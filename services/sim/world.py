@@ -17,7 +17,9 @@ or another disc is bisected down to ``_CONTACT_TOL``; the robot stops there with
 position matters for overlap (a disc turning in place sweeps nothing), so a stopped robot can
 always turn away. Contact is a state with hysteresis: it starts when a motion is blocked (that
 transition is one collision event) and ends once the clearance has grown past ``_RELEASE``.
-Bodies are never allowed to overlap: placements that would overlap are refused with
+A robot that runs into another robot puts both in contact: one collision event for each (the
+one standing still was hit all the same; ground truth does not ask whose fault it was). Bodies are
+never allowed to overlap: placements that would overlap are refused with
 :class:`PlacementError`, and every later move keeps it so.
 
 Overlap and clearance are exact: the distance from a point to a square is
@@ -618,6 +620,13 @@ class World:
             if not rb.contact:
                 rb.collisions += 1
             rb.contact = True
+            # a robot it ran into is in contact too: a robot-robot collision counts for both
+            for other in self._robots.values():
+                if other is not rb and math.hypot(other.x - rb.x, other.y - rb.y) \
+                        - other.spec.radius - radius <= 2.0 * _CONTACT_TOL:
+                    if not other.contact:
+                        other.collisions += 1
+                    other.contact = True
         elif rb.contact and self._robot_clearance(rb) > _RELEASE:
             rb.contact = False
         self._odometry(rb, ds * done, dth * done, dt)
