@@ -370,14 +370,15 @@ class FleetView:
 
     def decide(self, pose: tuple[float, float, float], path_ahead: np.ndarray, active: bool, stamp: float) -> Advice:
         """Give way now or not; keeps the per-peer waiting time for ``max_wait_s``."""
+        prev = self.advice.waiting_for
+        if prev is not None and self._wait_since is not None:
+            self.waited[prev] = self.waited.get(prev, 0.0) + max(0.0, stamp - self._wait_since)
         me = Peer(self.me, pose[0], pose[1], pose[2], radius=self.radius, path=path_ahead, active=active)
-        a = must_yield(me, self.live(), self.cfg, self.width, self.waited, self.advice.waiting_for)
+        a = must_yield(me, self.live(), self.cfg, self.width, self.waited, prev)
         if a.wait:
-            if self._wait_since is None or self.advice.waiting_for != a.waiting_for:
-                self._wait_since = stamp
+            if prev != a.waiting_for:
                 self.yields += 1
                 self.started.append(a.reason)
-            self.waited[a.waiting_for] = self.waited.get(a.waiting_for, 0.0) + max(0.0, stamp - self._wait_since)
             self._wait_since = stamp
         else:
             self._wait_since = None

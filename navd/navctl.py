@@ -158,6 +158,89 @@ async def _watch(args) -> int:
     return 0
 
 
+async def _fleet(args) -> int:
+    """Every robot alive on the network (its liveliness tokens), with state, goal and position:
+    refreshed each --period seconds (live), or once with --once / --json."""
+    bus = await _open(args)
+    alive: dict[str, set[str]] = {}
+    statuses: dict[str, m.FleetStatus] = {}
+    prefix = f"{T.PREFIX}/"
+
+    def on_token(sample) -> None:          # zenoh thread
+        parts = str(sample.key_expr)[len(prefix):].split("/")
+        if len(parts) < 3 or parts[1] != "alive":
+            return
+        robot, node = parts[0], "/".join(parts[2:])
+        up = sample.kind == zenoh.SampleKind.PUT
+        bus.loop.call_soon_threadsafe(lambda: (alive.setdefault(robot, set()).add(node) if up
+                                               else alive.get(robot, set()).discard(node)))
+
+    try:
+        tokens = bus.session.liveliness().declare_subscriber(T.alive_all(), on_token, history=True)
+        fleet = bus.subscribe(T.FLEET, robot="*", latest_only=False)
+        end = time.monotonic() + args.duration
+        once = args.once or args.json
+        await asyncio.sleep(min(1.0, args.period))
+        while True:
+            for st in fleet.drain():
+                statuses[st.robot] = st
+            robots = sorted(r for r, nodes in alive.items() if nodes and r != "sim")
+            rows = []
+            for r in robots:
+                st = await bus.query(T.STATE, timeout=args.timeout, robot=r)
+                fs = statuses.get(r)
+                rows.append(_fleet_row(r, sorted(alive.get(r, ())), st, fs))
+            if args.json:
+                import msgspec
+                print(msgspec.json.encode(rows).decode())
+            else:
+                if not once:
+                    print(f"\x1b[2J\x1b[H{time.strftime('%H:%M:%S')}  {len(rows)} robot(s) at {args.connect}")
+                print(f"{'robot':<10} {'state':<16} {'goal':<14} {'x':>7} {'y':>7} {'th_deg':>6}  {'remaining':>9}  note")
+                for row in rows:
+                    print(f"{row['robot']:<10} {row['state'] or '-':<16} {row['goal'] or '-':<14} "
+                          f"{_num(row['x'])} {_num(row['y'])} {_num(row['theta_deg'], 6, 0)}  "
+                          f"{_num(row['distance_remaining'], 9)}  {row['note']}", flush=True)
+                if not rows:
+                    print("(no robot alive)", flush=True)
+            if once or time.monotonic() >= end:
+                break
+            await asyncio.sleep(args.period)
+        tokens.undeclare()
+    finally:
+        await bus.close()
+    return 0
+
+
+def _num(v, width: int = 7, digits: int = 2) -> str:
+    return f"{v:{width}.{digits}f}" if isinstance(v, (int, float)) and math.isfinite(v) else f"{'-':>{width}}"
+
+
+def _fleet_row(robot: str, nodes: list[str], st: m.State | None, fs: m.FleetStatus | None) -> dict:
+    note = []
+    if st is not None and st.outcome:
+        note.append(f"last: {st.outcome}")
+    if fs is not None and fs.waiting:
+        note.append(f"giving way to {fs.waiting_for}")
+    if st is not None and st.estop:
+        note.append("ESTOP")
+    if st is not None and st.fault:
+        note.append(f"fault: {st.fault}")
+    if st is None:
+        note.append("no state answer")
+    x = st.x if st is not None and st.x is not None else (fs.x if fs is not None else None)
+    y = st.y if st is not None and st.y is not None else (fs.y if fs is not None else None)
+    th = st.theta if st is not None and st.theta is not None else (fs.theta if fs is not None else None)
+    return {"robot": robot, "nodes": nodes, "state": st.state if st is not None else None,
+            "goal": st.goal_id if st is not None else None,
+            "goal_xy": list(fs.goal) if fs is not None and fs.goal is not None else None,
+            "x": x, "y": y, "theta_deg": math.degrees(th) if th is not None else None,
+            "distance_remaining": st.distance_remaining if st is not None else None,
+            "outcome": st.outcome if st is not None else None,
+            "waiting_for": fs.waiting_for if fs is not None and fs.waiting else None,
+            "note": ", ".join(note)}
+
+
 PALETTE = np.array([[255, 255, 255], [0, 0, 0], [200, 210, 235], [210, 40, 40], [250, 200, 200], [240, 150, 40]],
                    dtype=np.uint8)
 
@@ -209,6 +292,14 @@ def build_parser() -> argparse.ArgumentParser:
     mp = sub.add_parser("map", help="save the learned map snapshot (.png or .yaml)")
     mp.add_argument("--out", default="map.png")
     mp.add_argument("--timeout", type=float, default=3.0)
+    fl = sub.add_parser("fleet", help="the robots alive on the network: state, goal, position (live)")
+    fl.add_argument("--once", action="store_true", help="print the table once and exit")
+    fl.add_argument("--json", action="store_true", help="one JSON list of robots, once")
+    fl.add_argument("--period", type=float, default=1.0, help="seconds between refreshes")
+    fl.add_argument("--duration", type=float, default=3600.0, help="stop after this many seconds")
+    fl.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for each robot's state")
+    for sp in sub.choices.values():      # --robot after the command too (navctl goal 1 2 --robot r2)
+        sp.add_argument("--robot", default=argparse.SUPPRESS, help="the robot's name (default r1)")
     return p
 
 
@@ -238,6 +329,8 @@ def _dispatch(args) -> int:
         return asyncio.run(_status(args))
     if args.cmd == "watch":
         return asyncio.run(_watch(args))
+    if args.cmd == "fleet":
+        return asyncio.run(_fleet(args))
     return asyncio.run(_map(args))
 
 

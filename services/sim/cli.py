@@ -17,7 +17,10 @@ def cmd_serve(args) -> int:
     from services.sim.world import LaserSpec, OdomNoise
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     try:
-        sc = S.apply_flags(S.load_scenario(args.file), args)
+        sc = S.load_scenario(args.file)
+        if not isinstance(sc, S.Scenario):
+            raise S.ScenarioError(f"{args.file} is a fleet scenario ([[robots]]): run it with navd-sim scenario")
+        sc = S.apply_flags(sc, args)
         g = S.load_world(sc)
     except (S.ScenarioError, MapError) as exc:
         print(f"navd-sim serve: {exc}", file=sys.stderr)

@@ -12,7 +12,8 @@ from services.sim.scenario import SCENARIOS, load_scenario
 
 pytestmark = pytest.mark.timeout(400)
 
-FILES = sorted(p for p in SCENARIOS.glob("*.toml"))
+# fleet scenarios ([[robots]]) have their own test (tests/integration/test_fleet.py)
+FILES = sorted(p for p in SCENARIOS.glob("*.toml") if "[[robots]]" not in p.read_text())
 
 
 def run(path, *flags) -> dict:
