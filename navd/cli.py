@@ -199,7 +199,8 @@ def router_config(listen: list[str], config_file: str | None = None):
 def cmd_router(args: argparse.Namespace) -> int:
     """A zenoh session in router mode: the meeting point of a fleet's daemons, the simulator and
     the operators (each one a client of it). ``--count FILE``: count every sample on navd/** that
-    reaches the router and write the totals (JSON) to FILE at exit (the fleet benchmark)."""
+    reaches the router; the running totals (JSON) go to FILE every second and at exit (the fleet
+    benchmark)."""
     import collections
     import signal
     import threading
@@ -235,20 +236,26 @@ def cmd_router(args: argparse.Namespace) -> int:
                 counts[name] += 1
                 sizes[name] += n
         sub = session.declare_subscriber("navd/**", on_sample)
+    def write_counts() -> None:
+        with lock:
+            out = {"time": time.time(), "seconds": round(time.monotonic() - t0, 3), "messages": sum(counts.values()),
+                   "bytes": sum(sizes.values()),
+                   "by_topic": {k: {"messages": counts[k], "bytes": sizes[k]} for k in sorted(counts)}}
+        tmp = Path(args.count + ".tmp")
+        tmp.write_text(json.dumps(out))
+        tmp.replace(args.count)          # a reader never sees half a file
+
     print(f"navd router: listening on {', '.join(args.listen) or '(from the config)'}", file=sys.stderr, flush=True)
     try:
-        while not stop.wait(0.2):
-            pass
+        while not stop.wait(1.0):
+            if args.count:
+                write_counts()           # the running totals, once a second (the fleet benchmark reads them)
     finally:
-        elapsed = time.monotonic() - t0
         if sub is not None:
             sub.undeclare()
         session.close()
         if args.count:
-            with lock:
-                out = {"seconds": round(elapsed, 3), "messages": sum(counts.values()), "bytes": sum(sizes.values()),
-                       "by_topic": {k: {"messages": counts[k], "bytes": sizes[k]} for k in sorted(counts)}}
-            Path(args.count).write_text(json.dumps(out))
+            write_counts()
     return 0
 
 

@@ -147,8 +147,9 @@ class FleetResult:
     png: str | None = None
     startup_s: float = math.nan
     router_stats: dict | None = field(default=None, repr=False)
-    daemon_cpu_s: dict[str, float] = field(default_factory=dict, repr=False)
+    daemon_cpu_s: dict[str, float] = field(default_factory=dict, repr=False)   # CPU seconds while driving
     giving_way: dict[str, dict] = field(default_factory=dict)    # per robot: give_way_episodes, give_way_s
+    drive_wall_s: float = math.nan      # wall seconds from the first step to the last (daemon CPU over it)
 
     def as_dict(self) -> dict:
         d = {"outcome": self.outcome, "reason": self.reason,
@@ -198,7 +199,11 @@ def _cpu_seconds(pid: int) -> float:
 
 
 async def run_fleet(fs: FleetScenario, png: str | None = None, lockstep: bool = True, speedup: float = 5.0,
-                    log_dir: Path | None = None, count_traffic: bool = False, progress=None) -> FleetResult:
+                    log_dir: Path | None = None, count_traffic: bool = False, progress=None,
+                    on_start=None) -> FleetResult:
+    """One fleet run. ``count_traffic``: the router counts the navd/** samples through it (its
+    running totals in ``FleetResult.router_stats`` and, for a benchmark, in the file
+    ``on_start(bus, sim, procs, traffic_file)`` is told of when the drive starts)."""
     t_wall = time.monotonic()
     sc0 = fs.base
     world_grid = S.load_world(sc0)
@@ -232,9 +237,7 @@ async def run_fleet(fs: FleetScenario, png: str | None = None, lockstep: bool = 
                 procs[name] = _spawn(["run", "--config", str(workdir / name / "navd.toml")], f, workdir / name)
             world = build_fleet_world(fs, world_grid)
             res = await _drive(fs, world, world_grid, router_ep, procs, router, png, lockstep, speedup, t_wall,
-                               progress)
-            for name, p in procs.items():
-                res.daemon_cpu_s[name] = _cpu_seconds(p.pid)
+                               progress, on_start, counts if count_traffic else None)
             return res
         except S.ScenarioError as exc:
             for f in files:
@@ -309,7 +312,7 @@ async def _wait_fleet_alive(bus: Bus, procs: dict, timeout: float) -> None:
 
 
 async def _drive(fs: FleetScenario, world: World, world_grid: Grid, router_ep: str, procs: dict, router,
-                 png, lockstep, speedup, t_wall, progress) -> FleetResult:
+                 png, lockstep, speedup, t_wall, progress, on_start=None, counts=None) -> FleetResult:
     bus = await Bus.open("sim", mode="client", connect=[router_ep])
     try:
         await _wait_fleet_alive(bus, procs, timeout=180)
@@ -347,6 +350,10 @@ async def _drive(fs: FleetScenario, world: World, world_grid: Grid, router_ep: s
                 status_stamp[n] = fs_.stamp
                 yields[n] = max(yields[n], fs_.yields)
 
+        if on_start is not None:
+            on_start(bus, sim, procs, counts)
+        cpu0 = {n: _cpu_seconds(p.pid) for n, p in procs.items()}
+        t_drive = time.monotonic()
         for _ in range(3):
             await sim.step_once()
         await asyncio.sleep(0.05)
@@ -387,6 +394,8 @@ async def _drive(fs: FleetScenario, world: World, world_grid: Grid, router_ep: s
                 last_print = time.monotonic()
                 progress(world.time, dict(last), dict(final))
         consume()
+        drive_s = time.monotonic() - t_drive
+        cpu = {n: _cpu_seconds(p.pid) - cpu0[n] for n, p in procs.items()}
         results: dict[str, S.Result] = {}
         giving_way: dict[str, dict] = {}
         for n, sc in robots.items():
@@ -417,7 +426,7 @@ async def _drive(fs: FleetScenario, world: World, world_grid: Grid, router_ep: s
             reason = "; ".join(f"{n}: {r.outcome}" + (f" ({r.reason})" if r.reason else "") for n, r in bad)
         res = FleetResult(outcome=outcome, reason=reason, sim_time_s=world.time,
                           wall_time_s=time.monotonic() - t_wall, robots=results, startup_s=startup,
-                          giving_way=giving_way)
+                          giving_way=giving_way, daemon_cpu_s=cpu, drive_wall_s=drive_s)
         if png:
             res.png = str(draw_fleet(png, fs, world_grid, sim, plans, outcome))
         return res

@@ -222,6 +222,7 @@ class FleetSim:
         self.publish_truth = publish_truth
         self.range_max = float(range_max)
         self.rec = {r: Recording() for r in self.robots}
+        self.on_scan = None          # on_scan(robot, stamp) right after a scan is out (benchmarks time it)
         self._cmd = {r: (0.0, 0.0) for r in self.robots}
         self._cmd_stamp = {r: -math.inf for r in self.robots}
         self._started = False
@@ -245,6 +246,8 @@ class FleetSim:
             angles = w.laser_angles(r)
             scan_pub.put(m.Scan(stamp=t, angle_min=float(angles[0]), angle_increment=float(angles[1] - angles[0]),
                                 range_max=self.range_max, ranges=w.scan(r).tolist()))
+            if self.on_scan is not None:
+                self.on_scan(r, t)
             if self.publish_truth:
                 tp = w.true_pose(r)
                 truth_pub.put(m.GroundTruth(stamp=t, x=tp.x, y=tp.y, theta=tp.theta, objects=objects,
