@@ -282,15 +282,16 @@ def build_fleet_world(fs: FleetScenario, world_grid: Grid) -> World:
     return w
 
 
-async def _wait_fleet_alive(bus: Bus, procs: dict, timeout: float) -> None:
-    want = {"navigator", "planner", "mapper", "avoider", "fleet"}
+async def _wait_fleet_alive(bus: Bus, procs: dict, timeout: float, sharing: dict[str, bool]) -> None:
+    wants = {n: {"navigator", "planner", "mapper", "avoider"} | ({"fleet"} if sharing.get(n, True) else set())
+             for n in procs}
     alive: dict[str, set[str]] = {n: set() for n in procs}
     ev = asyncio.Event()
 
     def watcher(name: str):
         def on(node: str, up: bool) -> None:
             (alive[name].add if up else alive[name].discard)(node)
-            if all(want <= a for a in alive.values()):
+            if all(wants[n] <= a for n, a in alive.items()):
                 ev.set()
         return on
 
@@ -302,7 +303,7 @@ async def _wait_fleet_alive(bus: Bus, procs: dict, timeout: float) -> None:
             if p.poll() is not None:
                 raise S.ScenarioError(f"the daemon of {name} exited with status {p.returncode} before it was ready")
         if time.monotonic() > deadline:
-            late = sorted(n for n, a in alive.items() if not want <= a)
+            late = sorted(n for n, a in alive.items() if not wants[n] <= a)
             raise S.ScenarioError(f"the daemons of {', '.join(late)} were not ready within {timeout:.0f} s")
         try:
             async with asyncio.timeout(0.2):
@@ -315,7 +316,8 @@ async def _drive(fs: FleetScenario, world: World, world_grid: Grid, router_ep: s
                  png, lockstep, speedup, t_wall, progress, on_start=None, counts=None) -> FleetResult:
     bus = await Bus.open("sim", mode="client", connect=[router_ep])
     try:
-        await _wait_fleet_alive(bus, procs, timeout=180)
+        sharing = {n: bool(sc.daemon.get("fleet", {}).get("enabled", True)) for n, sc in fs.robots}
+        await _wait_fleet_alive(bus, procs, timeout=180, sharing=sharing)
         startup = time.monotonic() - t_wall
         robots = dict(fs.robots)
         states = {n: bus.subscribe(T.STATE, robot=n, latest_only=False) for n in robots}
