@@ -132,3 +132,97 @@ def test_router_needs_an_endpoint_and_a_good_config(tmp_path):
     out = subprocess.run([sys.executable, "-m", "navd.cli", "router", "--listen", f"tcp/127.0.0.1:{free_port()}",
                           "--config", str(bad)], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "bad zenoh config" in out.stderr and "Traceback" not in out.stderr
+
+
+# -- the site deployment of the README: TLS, mTLS and the access control at the router -----------
+
+
+def _site_certs(d):
+    def run(*args):
+        subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True)
+    run("req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes", "-days", "2",
+        "-subj", "/CN=site-ca", "-keyout", "ca.key", "-out", "ca.crt")
+
+    def cert(name: str, cn: str, ext: str) -> None:
+        run("req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:P-256", "-nodes", "-subj", f"/CN={cn}",
+            "-keyout", f"{name}.key", "-out", f"{name}.csr")
+        (d / f"{name}.ext").write_text(ext)
+        run("x509", "-req", "-in", f"{name}.csr", "-CA", "ca.crt", "-CAkey", "ca.key", "-CAcreateserial",
+            "-days", "2", "-extfile", f"{name}.ext", "-out", f"{name}.crt")
+    cert("router", "localhost", "subjectAltName=DNS:localhost,IP:127.0.0.1\nextendedKeyUsage=serverAuth\n")
+    for who in ("r1", "operator", "viewer"):
+        cert(who, who, "extendedKeyUsage=clientAuth\n")
+
+
+SITE_ROUTER = """{ listen: { endpoints: ["%(ep)s"] },
+  transport: { link: { tls: {
+    listen_certificate: "%(d)s/router.crt", listen_private_key: "%(d)s/router.key",
+    root_ca_certificate: "%(d)s/ca.crt", enable_mtls: true } } },
+  access_control: { enabled: true, default_permission: "deny",
+    rules: [
+      { id: "declare", permission: "allow", flows: ["ingress", "egress"], key_exprs: ["navd/**"],
+        messages: ["declare_subscriber", "declare_queryable", "query", "reply",
+                   "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"] },
+      { id: "deliver", permission: "allow", flows: ["egress"], messages: ["put", "delete"], key_exprs: ["navd/**"] },
+      { id: "r1-own", permission: "allow", flows: ["ingress"], messages: ["put", "delete"], key_exprs: ["navd/r1/**"] },
+      { id: "command", permission: "allow", flows: ["ingress"], messages: ["put"],
+        key_exprs: ["navd/*/goal", "navd/*/cancel", "navd/*/estop"] } ],
+    subjects: [ { id: "r1", cert_common_names: ["r1"] }, { id: "operator", cert_common_names: ["operator"] },
+                { id: "anyone" } ],
+    policies: [ { rules: ["declare", "deliver"], subjects: ["anyone"] }, { rules: ["r1-own"], subjects: ["r1"] },
+                { rules: ["command"], subjects: ["operator"] } ] } }
+"""
+
+
+@pytest.mark.skipif(__import__("shutil").which("openssl") is None, reason="openssl is not installed")
+def test_site_router_tls_mtls_and_acl(tmp_path):
+    _site_certs(tmp_path)
+    ep = f"tls/127.0.0.1:{free_port()}"
+    (tmp_path / "router.json5").write_text(SITE_ROUTER % {"ep": ep, "d": tmp_path})
+    router = subprocess.Popen([sys.executable, "-m", "navd.cli", "router", "--config", str(tmp_path / "router.json5")],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    base = tomllib.loads((ROOT / "configs" / "sim.toml").read_text())
+    base["map"]["file"] = str(ROOT / "configs" / "maps" / "demo_world.yaml")
+    cfg = C.deep_merge(base, {"robot_name": "r1", "bus": {"mode": "client", "listen": [], "connect": [ep],
+                                                          "tls": {"root_ca_certificate": "ca.crt", "enable_mtls": True,
+                                                                  "connect_certificate": "r1.crt",
+                                                                  "connect_private_key": "r1.key"}},
+                              "fleet": {"enabled": True}, "state": {"dir": ""}, "log": {"level": "WARNING"}})
+    (tmp_path / "r1.toml").write_text(C.to_toml(cfg))
+    daemon = subprocess.Popen([sys.executable, "-m", "navd.cli", "run", "--config", str(tmp_path / "r1.toml")],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
+
+    def navctl(who: str | None, *args, ok=True):
+        tls = ["--tls-ca", str(tmp_path / "ca.crt")]
+        if who:
+            tls += ["--tls-cert", str(tmp_path / f"{who}.crt"), "--tls-key", str(tmp_path / f"{who}.key")]
+        out = subprocess.run([sys.executable, "-m", "navd.navctl", "--connect", ep, *tls, *args],
+                             capture_output=True, text=True, timeout=60)
+        if ok:
+            assert out.returncode == 0, out.stderr
+        return out
+
+    try:
+        rows = []
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            rows = json.loads(navctl("operator", "fleet", "--json").stdout.strip().splitlines()[-1])
+            if rows and rows[0]["state"] == "stop":
+                break
+            time.sleep(1.0)
+        assert [r["robot"] for r in rows] == ["r1"] and rows[0]["state"] == "stop", rows   # through TLS + ACL
+        # a viewer sees the fleet but its goal is dropped at the router; the operator's arrives
+        assert [r["robot"] for r in json.loads(navctl("viewer", "fleet", "--json").stdout)] == ["r1"]
+        navctl("viewer", "goal", "2.0", "2.0", "--id", "from-viewer", "--robot", "r1", ok=False)
+        assert json.loads(navctl("operator", "status", "--robot", "r1", "--json").stdout)["goal_id"] is None
+        navctl("operator", "goal", "2.0", "2.0", "--id", "from-operator", "--robot", "r1", ok=False)
+        st = json.loads(navctl("operator", "status", "--robot", "r1", "--json").stdout)
+        assert st["goal_id"] == "from-operator", st
+        # without a site certificate there is no connection at all
+        out = navctl(None, "fleet", "--json", ok=False)
+        assert out.returncode != 0 and "Traceback" not in out.stderr
+    finally:
+        daemon.send_signal(signal.SIGTERM)
+        daemon.wait(20)
+        router.send_signal(signal.SIGTERM)
+        router.wait(20)
