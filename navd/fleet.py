@@ -319,12 +319,16 @@ class FleetView:
         self.active = False
 
     # -- input ------------------------------------------------------------------------------
+    MAX_PEERS = 256                     # a flood of made-up robot names cannot grow the view without bound
+
     def update_peer(self, p: Peer) -> None:
         if p.name == self.me:
             return
         old = self.peers.get(p.name)
         if old is not None and p.stamp < old.stamp:
             return                       # an older status than the one held
+        if old is None and len(self.peers) >= self.MAX_PEERS:
+            del self.peers[min(self.peers, key=lambda n: self.peers[n].seen)]   # the one heard of longest ago
         self.peers[p.name] = p
         cfg = self.cfg
         if self.mapped(p):

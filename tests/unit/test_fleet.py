@@ -189,6 +189,13 @@ def test_view_ignores_itself_older_statuses_and_forgets_silent_peers():
     assert not view.peers
 
 
+def test_view_is_bounded_against_a_flood_of_names():
+    view = FleetView("r1", 0.275, CFG, WIDTH)
+    for i in range(FleetView.MAX_PEERS + 50):
+        view.update_peer(Peer(f"fake{i}", 1.0, 1.0, 0.0, seen=float(i)))
+    assert len(view.peers) == FleetView.MAX_PEERS and "fake0" not in view.peers and f"fake{FleetView.MAX_PEERS + 49}" in view.peers
+
+
 def test_config_refuses_bad_values():
     with pytest.raises(ValueError, match="narrow_width"):
         FleetConfig(narrow_width=0.0)
