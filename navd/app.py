@@ -131,8 +131,17 @@ class Daemon:
             loc_nodes = [LocaliserNode(bus, Localiser(prior.occupied(), prior.resolution, prior.origin, cfg.localiser,
                                                       geometry=rb),
                                        lockstep=lockstep)]
+        fleet_view, fleet_nodes = None, []
+        if cfg.fleet.enabled:
+            from navd.fleet import FleetView, PassageWidth
+            from navd.nodes.fleet_node import FleetNode
+            fleet_view = FleetView(cfg.robot_name, rb.radius, cfg.fleet,
+                                   PassageWidth(prior.occupied(), prior.resolution, prior.origin,
+                                                reach=cfg.fleet.narrow_width))
+            fleet_nodes = [FleetNode(bus, fleet_view, pose)]
         mapper_node = MapperNode(bus, om, pose, rb,
-                                 clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep)
+                                 clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep,
+                                 fleet=fleet_view)
         planner_node = PlannerNode(bus, core, cfg.monitor.map_rate_hz, pose_topic=pose,
                                    grow=cfg.map.grow, grow_margin=cfg.map.grow_margin, max_cells=cfg.map.max_cells,
                                    clear_radius=cfg.navigator.recovery_clear_radius, lockstep=lockstep,
@@ -153,8 +162,8 @@ class Daemon:
         self.nodes = [*self.drivers, *loc_nodes, planner_node, self.navigator,
                       AvoiderNode(bus, LocalControl(fuzzy.Avoider(cfg.avoider, rb), rb, guard_cfg=cfg.guard,
                                                     known_walls=known, controller=make_controller(cfg, rb)),
-                                  pose, lockstep=lockstep, sink=self.navigator.on_avoidance),
-                      mapper_node, JsonMirrorNode(bus, hold=self.navigator.restore_reported)]
+                                  pose, lockstep=lockstep, sink=self.navigator.on_avoidance, fleet=fleet_view),
+                      mapper_node, *fleet_nodes, JsonMirrorNode(bus, hold=self.navigator.restore_reported)]
 
 
 def make_controller(cfg: C.Config, geometry: RobotGeometry | None = None) -> dwa.TrajectoryController | None:

@@ -127,13 +127,15 @@ class LocalControl:
 
     def step(self, ranges, laser_angles: np.ndarray, pose: tuple[float, float, float] | None,
              v_now: float = 0.0, w_now: float = 0.0, target: tuple[str | None, float, float] | None = None,
-             path: PathWindow | None = None) -> LocalAnswer:
+             path: PathWindow | None = None, extra_obstacles: np.ndarray | None = None) -> LocalAnswer:
         """`ranges` at `laser_angles` (laser frame); `pose` the robot centre's in the map frame (None:
         not known yet); `target` (goal_id, x, y) the waypoint being driven to; `path` the current
-        path (the trajectory controller follows it when it belongs to the target's goal)."""
+        path (the trajectory controller follows it when it belongs to the target's goal);
+        `extra_obstacles` (M, 2) more points for the trajectory controller, in the robot frame (the
+        fleet's other robots, navd.fleet)."""
         r, a = recentre(ranges, laser_angles, self.geometry.laser_offset)    # about the robot's centre
         if self.controller is not None:
-            return self._trajectory(r, a, pose, v_now, w_now, target, path)
+            return self._trajectory(r, a, pose, v_now, w_now, target, path, extra_obstacles)
         radius = self.geometry.radius
         v_limit = guard.limit(r, a, radius, self.guard_cfg)     # every reading counts
         wp = to_robot_frame(pose, target[1], target[2]) if pose is not None and target is not None else (1.0, 0.0)
@@ -147,7 +149,7 @@ class LocalControl:
 
     def _trajectory(self, r: np.ndarray, a: np.ndarray, pose: tuple[float, float, float] | None, v_now: float,
                     w_now: float, target: tuple[str | None, float, float] | None,
-                    path: PathWindow | None) -> LocalAnswer:
+                    path: PathWindow | None, extra: np.ndarray | None = None) -> LocalAnswer:
         ctl = self.controller
         assert ctl is not None
         if pose is None or target is None or path is None or path.goal_id != target[0]:
@@ -158,6 +160,8 @@ class LocalControl:
             c = ctl.cfg
             obstacles = self.known_walls.points_near(pose, c.radius + max(c.safety, c.slow_clearance)
                                                      + MAP_POINTS_MARGIN, MAP_POINTS_BEARING)
+        if extra is not None and len(extra):
+            obstacles = extra if obstacles is None or not len(obstacles) else np.vstack([obstacles, extra])
         res = ctl(r, a, local, v_now, w_now, goal_dist=left, obstacles=obstacles)
         return LocalAnswer(v=max(0.0, float(res.v)), w=float(res.w), active=True, nearest=float(res.nearest),
                            controller="dwa", ok=bool(res.ok), reason=res.reason)

@@ -142,6 +142,7 @@ class AvoidReason(StrEnum):
     BLOCKED = "blocked"
     STALLED = "stalled"
     CONTACT = "contact"
+    GIVE_WAY = "give_way"     # the fleet's right of way: waiting for another robot (navd.fleet)
 
 
 class ErrorKind(StrEnum):
@@ -469,3 +470,22 @@ class RobotDescription(Msg, frozen=True, kw_only=True):
     laser_offset: Annotated[float, Meta(ge=-1e3, le=1e3)] = 0.0
     avoid_window: Distance = 0.0      # the fuzzy avoider's window (window_factor x radius)
     localiser: bool = False           # true: map -> odom comes on the tf topic
+
+
+class FleetStatus(Msg, frozen=True, kw_only=True):
+    """What a robot tells the other robots of its fleet (navd.fleet): where it is, how big, where
+    it is going next and whether it is giving way. Published by each daemon's fleet node."""
+    stamp: Stamp
+    robot: Id
+    x: Coord
+    y: Coord
+    theta: Angle
+    v: Speed = 0.0
+    radius: Annotated[float, Meta(gt=0.0, le=5.0)] = 0.275
+    state: NavStateName = NavStateName.STOP
+    goal_id: Id | None = None
+    goal: Point | None = None
+    path: Annotated[list[Point], Meta(max_length=256)] = []   # the next metres of its path, thinned
+    waiting: bool = False            # giving way to another robot now
+    waiting_for: Id | None = None
+    yields: Count = 0                # giving-way episodes since the daemon started

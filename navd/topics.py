@@ -74,10 +74,11 @@ STATS = Topic("stats", m.Stats, reliable=False, doc="queryable: rejected input p
 TF = Topic("tf", m.Transforms, reliable=False, doc="localiser -> monitors: the map -> odom correction, per scan update")
 ROBOT_DESCRIPTION = Topic("robot_description", m.RobotDescription, reliable=False,
                           doc="queryable: static frames (base_link -> laser), body radius, avoidance window")
+FLEET = Topic("fleet", m.FleetStatus, reliable=False, doc="fleet node: pose, footprint, path ahead, giving way (navd.fleet)")
 
 ALL: tuple[Topic[Any], ...] = (SCAN, ODOM, POSE, CMD_VEL, GOAL, CANCEL, ESTOP, PLAN_REQUEST, PATH, MAP_UPDATE, MAP_GEOMETRY, MAP,
                           AVOIDANCE, TARGET, STATE, DEVICE, ERRORS, PLANNER_PROGRESS, TICK_DONE, TRUTH, STATS,
-                          TF, ROBOT_DESCRIPTION, GOAL_RESULT)
+                          TF, ROBOT_DESCRIPTION, GOAL_RESULT, FLEET)
 BY_NAME = {t.name: t for t in ALL}
 
 
@@ -105,3 +106,11 @@ def ready_key(robot: str) -> str:
     """Liveliness token the daemon declares once every node has started (with READY=1 to systemd)
     and drops when it stops: a driver or operator may wait for it before sending."""
     return f"{PREFIX}/{robot}/ready"
+def fleet_pattern(topic: Topic[Any]) -> str:
+    """One topic of every robot (``navd/*/<name>``): the fleet node's and navctl fleet's view."""
+    return f"{PREFIX}/*/{topic.name}"
+
+
+def alive_all() -> str:
+    """Every liveliness token of every robot (navctl fleet)."""
+    return f"{PREFIX}/*/alive/**"

@@ -11,10 +11,14 @@ from __future__ import annotations
 import asyncio
 import math
 
+import numpy as np
+
 from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus
+from navd.fleet import FleetView
 from navd.local import LocalAnswer, LocalControl, PathWindow
+from navd.navigator import GIVE_WAY
 from navd.nodes.common import AngleCache, LockstepBarrier
 
 
@@ -38,10 +42,12 @@ class AvoiderNode:
     name = "avoider"
 
     def __init__(self, bus: Bus, local: LocalControl, pose_topic: T.Topic[m.Odom] = T.ODOM, *,
-                 lockstep: bool = False, lockstep_wait_s: float = 1.0, sink=None):
+                 lockstep: bool = False, lockstep_wait_s: float = 1.0, sink=None,
+                 fleet: FleetView | None = None):
         # sink(avoidance, odom): awaited with each scan's answer before it is published (the
         # navigator node, in process: the command then leaves without another bus hop)
         self.sink = sink
+        self.fleet = fleet          # navd.fleet.FleetView (the fleet hook below), or None: a robot alone
         self.pose_topic = pose_topic
         self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
         self.bus = bus
@@ -196,10 +202,29 @@ class AvoiderNode:
             self._take_paths(paths)
         t = self._target if self.lockstep else targets.latest()
         pose = (odom.x, odom.y, odom.theta) if odom is not None else None
+        target = None if t is None else (t.goal_id, t.x, t.y)
+        extra = None
+        if self.fleet is not None and self.controller is not None and pose is not None and t is not None \
+                and self._path is not None and self._path.goal_id == t.goal_id:
+            # The fleet hook (navd.fleet): give way in a narrow passage, and keep clear of the
+            # other robots' discs (beside and behind too, where the laser does not look).
+            wait, extra = self._fleet(pose, scan.stamp)
+            if wait is not None:
+                return m.Avoidance(stamp=scan.stamp, v=0.0, w=0.0, active=True, nearest=math.inf,
+                                   controller=m.ControllerKind.DWA, ok=True, reason=m.AvoidReason(GIVE_WAY))
         r = self.local.step(scan.ranges, angles(scan), pose, odom.v if odom is not None else 0.0,
-                            odom.w if odom is not None else 0.0,
-                            None if t is None else (t.goal_id, t.x, t.y), self._path)
+                            odom.w if odom is not None else 0.0, target, self._path, extra_obstacles=extra)
         return to_message(scan.stamp, r)
+
+    # -- fleet hook (navd.fleet) ----------------------------------------------------------------
+    def _fleet(self, pose: tuple[float, float, float], stamp: float) -> tuple[str | None, np.ndarray]:
+        """(the robot given way to, or None; the other robots' outline points in the robot frame)."""
+        view = self.fleet
+        assert view is not None
+        adv = view.decide(pose, view.path, view.active, stamp)
+        if adv.wait:
+            return adv.waiting_for, np.zeros((0, 2))
+        return None, view.obstacles(pose, self.local.reach + 1.0)
 
 
 def to_message(stamp: float, r: LocalAnswer) -> m.Avoidance:
