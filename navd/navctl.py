@@ -180,6 +180,8 @@ async def _cancel(args) -> int:
         results = bus.subscribe(T.GOAL_RESULT)
         errors = bus.subscribe(T.ERRORS)
         await asyncio.sleep(0.3)
+        if not await _may_put(bus, T.CANCEL, args):
+            return 1
         bus.publish(T.CANCEL, m.Cancel(id=args.id))
         end = time.monotonic() + args.timeout
         while time.monotonic() < end:
@@ -209,6 +211,8 @@ async def _estop(args) -> int:
     try:
         states = bus.subscribe(T.STATE, latest_only=False)
         await asyncio.sleep(0.3)
+        if not await _may_put(bus, T.ESTOP, args):
+            return 1
         bus.publish(T.ESTOP, m.Estop(engage=engage))
         end = time.monotonic() + args.timeout
         while time.monotonic() < end:

@@ -369,9 +369,6 @@ class NavigatorNode:
     def _tick(self, a: m.Avoidance, odom: m.Odom | None) -> None:
         # staleness is the receive clock's business (the watchdog); the stamp only orders events
         self._last_scan_wall = time.monotonic()
-        if odom is None:
-            return
-        self._pose = (odom.x, odom.y, odom.theta)
         now, accepted = self._map_scan_stamp(a.stamp)
         if self._watchdog_fault and now < self._last_stamp:
             # The silence was carried on the wall clock (below): the scans go on from there, so the
@@ -385,6 +382,16 @@ class NavigatorNode:
             self._cmd_stamp = a.stamp
         self._stamp(now)
         self._scan_stamp = now
+        if odom is None:
+            # No pose yet (the first scan can overtake the first odometry): nothing to tick, but the
+            # scan still gets its one command, a stop, so a lockstep driver is never left waiting.
+            cmd = m.CmdVel(stamp=self._cmd_stamp, v=0.0, w=0.0)
+            if self._deferred is not None:
+                self._deferred.append(cmd)
+            else:
+                self._put_cmd(cmd)
+            return
+        self._pose = (odom.x, odom.y, odom.theta)
         if self._watchdog_fault:
             self._watchdog_fault = False
             log.info("scans are back")

@@ -96,9 +96,9 @@ class PlannerNode:
         pads = self.core.growth_for(points, self.grow_margin, self.max_cells)
         if pads is None:
             return None
-        self.core.grow(*pads)
         b, l, t, r = pads
-        self._static = np.pad(self._static, ((b, t), (l, r)))
+        self._static = np.pad(self._static_layer(), ((b, t), (l, r)))
+        self.core.grow(*pads)
         g = self.core.grid
         log.info("map grown by %s cells to %dx%d (version %d)", pads, g.width, g.height, self.core.version)
         return m.MapGeometry(stamp=stamp, version=self.core.version, resolution=g.resolution,
@@ -118,10 +118,17 @@ class PlannerNode:
         res = self.core.check(pose) if check and pose is not None else None
         return geometry, changed or geometry is not None, res, None, self.core.version
 
+    def _static_layer(self) -> np.ndarray:
+        """The static flags, on the core's grid (a restore may have regridded the core after this
+        node was built: start again empty, the mapper reports its static objects anew)."""
+        if self._static.shape != self.core.grid.shape:
+            self._static = np.zeros(self.core.grid.shape, dtype=np.bool_)
+        return self._static
+
     def _mark_static(self, upd: m.MapUpdate) -> bool:
         """Keep the static layer: removed cells stop being static, reported ones become so (cells of
         another geometry or off the grid are an error at the node's boundary, as in apply_objects)."""
-        st = self._static
+        st = self._static_layer()
         if upd.removed:
             rm = np.asarray(upd.removed, dtype=np.int64).reshape(-1, 2)
             st[rm[:, 0], rm[:, 1]] = False       # apply_objects has checked them
@@ -150,7 +157,7 @@ class PlannerNode:
         geometry = self._grow_for(req.stamp, [(req.start_x, req.start_y), (req.goal_x, req.goal_y)])
         if req.reason == m.PlanReason.CLEAR:     # the navigator's recovery; the mapper forgets the same cells
             if self.core.clear_objects_near((req.start_x, req.start_y), self.clear_radius):
-                self._static &= self.core.cspace.objects
+                self._static = self._static_layer() & self.core.cspace.objects
                 self._dirty = True
         res = self.core.plan(req.goal_id, (req.start_x, req.start_y), (req.goal_x, req.goal_y), reason=req.reason)
         return geometry, res, 1e3 * (time.perf_counter() - t0), self.core.version
@@ -159,7 +166,7 @@ class PlannerNode:
         """The learned map; call it in the worker (or before run() starts)."""
         g = self.core.grid
         layers = self.core.cspace.layers().copy()
-        layers[self._static & (layers == 3)] = 5
+        layers[self._static_layer() & (layers == 3)] = 5
         # unknown (the prior's, or grown): 6, unless a wall, an object or a thickening lies there
         layers[g.unknown() & ((layers == 0) | ((layers == 1) & ~g.occupied()))] = 6
         return m.MapSnapshot(stamp=self._stamp if stamp is None else stamp, resolution=g.resolution,

@@ -307,7 +307,7 @@ def test_versions_and_schema():
     r = subprocess.run([sys.executable, "-m", "navd.cli", "schema"], capture_output=True, text=True, timeout=60)
     doc = json.loads(r.stdout)
     assert set(doc["topics"]) == set(T.BY_NAME)
-    assert doc["$defs"]["GoalOutcome"]["enum"] == sorted(o.value for o in m.GoalOutcome)
+    assert doc["$defs"]["OutcomeName"]["enum"] == sorted(o.value for o in m.GoalOutcome)
     r = subprocess.run([sys.executable, "-m", "navd.cli", "schema", "goal_result"], capture_output=True, text=True,
                        timeout=60)
     one = json.loads(r.stdout)
