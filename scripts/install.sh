@@ -64,10 +64,15 @@ fi
 gid() {   # a group's id in the target root (names of the host may differ)
     awk -F: -v g="$1" '$1 == g { print $3 }' "$ROOT/etc/group"
 }
+give() {  # give OWNER FILE...: chown; into a --root tree whose ids this system cannot map (a user
+          # namespace, a build chroot) a failure is a warning: the package's installer owns them later
+    if [ -z "$ROOT" ]; then chown "$@"; return; fi
+    chown "$@" 2>/dev/null || say "could not chown $1 under $ROOT (ids not mapped here); set ownership when installing"
+}
 own() {   # own MODE GROUP FILE...: root-owned, group GROUP
     mode=$1; group=$2; shift 2
     chmod "$mode" "$@"
-    if [ "$(id -u)" = 0 ] && [ -n "$(gid "$group")" ]; then chown "0:$(gid "$group")" "$@"; fi
+    if [ "$(id -u)" = 0 ] && [ -n "$(gid "$group")" ]; then give "0:$(gid "$group")" "$@"; fi
 }
 
 # 2. the code and its venv
@@ -114,7 +119,7 @@ for f in "$ETC"/passwords/*; do
     case "$(basename "$f")" in sim) own 0640 navd "$f" ;; *) own 0640 navd-operators "$f" ;; esac
 done
 chmod -R u=rwX,g=rX,o= "$ETC/maps"
-if [ "$(id -u)" = 0 ] && [ -n "$(gid navd)" ]; then chown -R "0:$(gid navd)" "$ETC/maps"; fi
+if [ "$(id -u)" = 0 ] && [ -n "$(gid navd)" ]; then give -R "0:$(gid navd)" "$ETC/maps"; fi
 
 # 4. the units, the code's path filled in, and a drop-in allowing the configured serial ports
 mkdir -p "$UNITS/navd.service.d"
