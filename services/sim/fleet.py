@@ -30,7 +30,6 @@ import tempfile
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -97,29 +96,7 @@ def load_fleet(p: Path, data: dict) -> FleetScenario:
 
 
 def _scenario(p: Path, data: dict, where: str) -> S.Scenario:
-    conv: dict[str, Any] = {}
-    for k, v in data.items():
-        if k in ("boxes", "people"):
-            try:
-                v = tuple(tuple(float(x) for x in row) for row in v)
-            except (TypeError, ValueError):
-                raise S.ScenarioError(f"{where}: {k} must be a list of lists of numbers") from None
-        elif k in ("start", "goal"):
-            try:
-                v = tuple(float(x) for x in v)
-            except (TypeError, ValueError):
-                raise S.ScenarioError(f"{where}: {k} must be a list of numbers") from None
-        elif k == "expect":
-            v = tuple(v)
-        elif k in ("robot", "laser", "odom", "daemon") and not isinstance(v, dict):
-            raise S.ScenarioError(f"{where}: {k} must be a table")
-        conv[k] = v
-    try:
-        sc = S.Scenario(**conv, base_dir=str(p.resolve().parent))
-    except TypeError as exc:
-        raise S.ScenarioError(f"{where}: {exc}") from None
-    S.check(sc, where)
-    return sc
+    return S.from_table(p, data, where)
 
 
 def apply_flags(fs: FleetScenario, args) -> FleetScenario:

@@ -101,22 +101,34 @@ def load_scenario(path: str | Path | None) -> Scenario:
     bad = sorted(set(data) - _KEYS)
     if bad:
         raise ScenarioError(f"{p}: unknown key(s) {', '.join(bad)} (known: {', '.join(sorted(_KEYS))})")
+    return from_table(p, data, str(p))
+
+
+def from_table(p: Path, data: dict, where: str) -> Scenario:
+    """A Scenario from one scenario table (the file's top level, or one of a fleet's [[robots]]
+    merged with it: services/sim/fleet.py); relative paths are the file's; checked."""
     conv: dict[str, Any] = {}
     for k, v in data.items():
         if k in ("boxes", "people"):
             try:
                 v = tuple(tuple(float(x) for x in row) for row in v)
             except (TypeError, ValueError):
-                raise ScenarioError(f"{p}: {k} must be a list of lists of numbers") from None
+                raise ScenarioError(f"{where}: {k} must be a list of lists of numbers") from None
         elif k in ("start", "goal"):
-            v = tuple(float(x) for x in v)
+            try:
+                v = tuple(float(x) for x in v)
+            except (TypeError, ValueError):
+                raise ScenarioError(f"{where}: {k} must be a list of numbers") from None
         elif k == "expect":
             v = tuple(v)
         elif k in ("robot", "laser", "odom", "daemon") and not isinstance(v, dict):
-            raise ScenarioError(f"{p}: {k} must be a table")
+            raise ScenarioError(f"{where}: {k} must be a table")
         conv[k] = v
-    sc = Scenario(**conv, base_dir=str(p.resolve().parent))
-    check(sc, str(p))
+    try:
+        sc = Scenario(**conv, base_dir=str(p.resolve().parent))
+    except TypeError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+    check(sc, where)
     return sc
 
 
