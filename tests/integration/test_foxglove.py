@@ -128,7 +128,7 @@ async def test_live_view_channels_goal_from_foxglove_and_navctl_record(tmp_path)
         view = navctl("--connect", ep, "foxglove", "--port", str(port), "--duration", "120", log=tmp_path / "fox.log")
         goals = bus.subscribe(T.GOAL)
         states = bus.subscribe(T.STATE, latest_only=False)
-        recorder = navctl("--connect", ep, "record", "--out", str(out), "--duration", "4", log=tmp_path / "rec.log")
+        recorder = navctl("--connect", ep, "record", "--out", str(out), "--duration", "8", log=tmp_path / "rec.log")
         ws = None
         for _ in range(100):                      # the viewer's process starts up
             try:
