@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import os
 import signal
 import subprocess
@@ -96,3 +97,20 @@ async def wait_state(sub, pred, timeout: float, what: str = "state"):
 
 
 DAEMON_NODES = {"navigator", "planner", "mapper", "avoider"}
+
+
+@contextlib.asynccontextmanager
+async def daemon_rig(tmp: Path, nodes: set[str] = frozenset(), **overrides):
+    """A daemon process with its nodes (and `nodes`) alive, and a peer session connected to it.
+    Yields (endpoint, bus, procs): procs[0] is the daemon; processes a test appends are stopped
+    too, newest first, with the session closed before them."""
+    daemon, ep = start_daemon(tmp, **overrides)
+    bus = await Bus.open("r1", mode="peer", connect=[ep])
+    procs = [daemon]
+    try:
+        await wait_alive(bus, DAEMON_NODES | set(nodes), proc=daemon)
+        yield ep, bus, procs
+    finally:
+        await bus.close()
+        for p in reversed(procs):
+            p.stop()

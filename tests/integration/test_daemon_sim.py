@@ -9,24 +9,16 @@ import zenoh
 
 from navd import messages as m
 from navd import topics as T
-from navd.bus import Bus, zenoh_config
-from tests.integration.rig import DAEMON_NODES, start_daemon, start_sim, wait_alive, wait_state
+from navd.bus import zenoh_config
+from tests.integration.rig import daemon_rig, start_sim, wait_alive, wait_state
 
 pytestmark = pytest.mark.timeout(240)
 
 
 @pytest.fixture
 async def rig(tmp_path):
-    daemon, ep = start_daemon(tmp_path)
-    bus = await Bus.open("r1", mode="peer", connect=[ep])
-    procs = [daemon]
-    try:
-        await wait_alive(bus, DAEMON_NODES, proc=daemon)
+    async with daemon_rig(tmp_path) as (ep, bus, procs):
         yield tmp_path, ep, bus, procs
-    finally:
-        await bus.close()
-        for p in reversed(procs):
-            p.stop()
 
 
 async def test_reaches_goal_in_lockstep(rig):

@@ -20,7 +20,7 @@ from navd import topics as T
 from navd.bus import Bus, zenoh_config
 from navd.client import NavClient
 from tests.conftest import ROOT
-from tests.integration.rig import DAEMON_NODES, start_daemon, start_sim, wait_alive, wait_state
+from tests.integration.rig import DAEMON_NODES, daemon_rig, start_daemon, start_sim, wait_alive, wait_state
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -50,16 +50,8 @@ async def read_until(proc: subprocess.Popen, needle: str, timeout: float = 60) -
 
 @pytest.fixture
 async def rig(tmp_path):
-    daemon, ep = start_daemon(tmp_path)
-    bus = await Bus.open("r1", mode="peer", connect=[ep])
-    procs = [daemon]
-    try:
-        await wait_alive(bus, DAEMON_NODES | {"json_mirror"}, proc=daemon)
+    async with daemon_rig(tmp_path, {"json_mirror"}) as (ep, bus, procs):
         yield tmp_path, ep, bus, procs
-    finally:
-        await bus.close()
-        for p in reversed(procs):
-            p.stop()
 
 
 async def test_every_goal_gets_one_result_and_navctl_says_what_happened(rig):

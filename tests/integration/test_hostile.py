@@ -20,7 +20,7 @@ from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus, zenoh_config
 from tests.integration import hostile as H
-from tests.integration.rig import DAEMON_NODES, Proc, start_daemon, start_sim, wait_alive, wait_state
+from tests.integration.rig import Proc, daemon_rig, start_sim, wait_alive, wait_state
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -30,20 +30,12 @@ JSONENC = zenoh.Encoding.APPLICATION_JSON
 
 @pytest.fixture
 async def rig(tmp_path):
-    daemon, ep = start_daemon(tmp_path)
-    bus = await Bus.open("r1", mode="peer", connect=[ep])
-    procs = [daemon]
-    plain = None
-    try:
-        await wait_alive(bus, DAEMON_NODES, proc=daemon)
+    async with daemon_rig(tmp_path) as (ep, bus, procs):
         plain = zenoh.open(zenoh_config("client", [], [ep]))     # a plain zenoh user, as an attacker is
-        yield tmp_path, ep, bus, plain, procs
-    finally:
-        if plain is not None:
+        try:
+            yield tmp_path, ep, bus, plain, procs
+        finally:
             plain.close()
-        await bus.close()
-        for p in reversed(procs):
-            p.stop()
 
 
 def put(plain, topic: T.Topic, obj, as_json: bool = False) -> None:
