@@ -29,7 +29,7 @@ import time
 import numpy as np
 
 from navd import config as C
-from navd import cspace, dwa, fuzzy, guard, localiser, mapper, relax, scanfilter, wavefront
+from navd import cspace, dwa, fuzzy, guard, local, localiser, mapper, relax, scanfilter, wavefront
 from navd.bus import Bus
 from navd.grid import Grid, MapError, empty, load_any
 from navd import topics as T
@@ -92,6 +92,7 @@ def warm_up() -> float:
     scanfilter.warm_up()
     localiser.warm_up()
     dwa.warm_up()
+    local.warm_up()
     return time.perf_counter() - t0
 
 

@@ -1,8 +1,10 @@
 """The zenoh bus: one session per process, typed publish/subscribe from navd.topics, queries, liveliness.
 
-Zenoh runs callbacks on its own threads. A subscriber callback only appends the raw payload to an
+Zenoh runs callbacks on its own threads. A process has one zenoh subscriber per key, whatever the
+number of its subscriptions to it: the callback only appends the raw payload to each subscription's
 inbox (a deque; ``maxlen=1`` for stream topics so a slow consumer keeps the newest sample) and wakes
-the asyncio loop once per burst with call_soon_threadsafe. Decoding and validation happen on the loop.
+the asyncio loop once per burst with call_soon_threadsafe, the control path's subscriptions first.
+Decoding and validation happen on the loop.
 A payload that does not decode or validate is counted, logged once per (topic, kind), published on
 the errors topic (so the sender can learn why), and dropped; the subscriber keeps running.
 
@@ -118,7 +120,8 @@ def decode(topic: T.Topic[M], payload: bytes, encoding: str = MSGPACK) -> M:
 class Subscription(Generic[M]):
     """Samples of one topic, decoded on the asyncio loop. Iterate with ``async for``."""
 
-    def __init__(self, bus: Bus, topic: T.Topic[M], robot: str, maxlen: int | None, local: bool = False):
+    def __init__(self, bus: Bus, topic: T.Topic[M], robot: str, maxlen: int | None, local: bool = False,
+                 first: bool = False):
         self.bus, self.topic, self.robot = bus, topic, robot
         self._loop = bus.loop
         self._inbox: collections.deque = collections.deque(maxlen=maxlen)
@@ -129,24 +132,25 @@ class Subscription(Generic[M]):
         self.overflowed = 0
         self._overflow_seen = 0
         self._last: M | None = None
-        self._sub: zenoh.Subscriber | None
+        self._fan: _Fan | None = None
         if local:
             # Fed only by this Bus's own Publisher of the key, never by zenoh: what no other process can put.
-            self._sub = None
             bus._local.setdefault(topic.key(robot), []).append(self)
         else:
-            self._sub = bus.session.declare_subscriber(topic.key(robot), self._on_sample)
+            self._fan = bus._fan(topic.key(robot))
+            self._fan.add(self, first)
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:  # zenoh thread
-        self._push(sample.payload.to_bytes(), str(sample.encoding))
-
-    def _push(self, payload: bytes, encoding: str) -> None:
+    def _push(self, payload: bytes, encoding: str) -> bool:
+        """Queue a payload (any thread); True when the loop must be woken (the inbox was empty)."""
         if self._closed:
-            return
+            return False
         if self._inbox.maxlen is not None and self._inbox.maxlen > 1 and len(self._inbox) >= self._inbox.maxlen:
             self.overflowed += 1       # the oldest goes: a flood must not grow memory without bound
         self._inbox.append((payload, encoding))
-        if len(self._inbox) == 1:
+        return len(self._inbox) == 1
+
+    def _push_local(self, payload: bytes, encoding: str) -> None:
+        if self._push(payload, encoding):
             try:
                 self._loop.call_soon_threadsafe(self._event.set)
             except RuntimeError:  # loop already closed: the process is ending
@@ -224,27 +228,65 @@ class Subscription(Generic[M]):
         the newest anyway). Zenoh does not keep the order of samples across keys, so a lockstep
         node pairs a scan with the pose of the same instant by stamp, not by arrival."""
         return await self.until(lambda: self._last is not None and cast(Any, self._last).stamp >= stamp, timeout)
-        try:
-            async with asyncio.timeout(timeout):
-                while not self._closed:
-                    self.latest()
-                    if self._last is not None and self._last.stamp >= stamp:
-                        break
-                    self._event.clear()
-                    await self._event.wait()
-        except TimeoutError:
-            pass
-        return self._last
 
     def close(self) -> None:
         if not self._closed:
             self._closed = True
             self._event.set()
+            if self._fan is not None:
+                self._fan.remove(self)
+
+
+class _Fan:
+    """The one zenoh subscriber of a key in a Bus, feeding every Subscription of that key.
+
+    A sample crosses from zenoh's thread once (one GIL hand-off, one wake-up of the loop), and the
+    subscriptions are woken in order: those declared ``first`` (the control path: the avoider's
+    scans and poses) before the rest, so a scan's command is not queued behind the mapper's work
+    on the same scan, whatever order zenoh would have called separate subscribers in."""
+
+    def __init__(self, bus: Bus, key: str):
+        self.bus, self.key = bus, key
+        self.subs: tuple[Subscription[Any], ...] = ()
+        self._n_first = 0
+        self._zsub: zenoh.Subscriber | None = bus.session.declare_subscriber(key, self._on_sample)
+
+    def add(self, sub: Subscription[Any], first: bool) -> None:
+        subs = list(self.subs)
+        if first:
+            subs.insert(self._n_first, sub)
+            self._n_first += 1
+        else:
+            subs.append(sub)
+        self.subs = tuple(subs)          # replaced, never mutated: zenoh's thread iterates it
+
+    def remove(self, sub: Subscription[Any]) -> None:
+        if sub in self.subs:
+            i = self.subs.index(sub)
+            self._n_first -= i < self._n_first
+            self.subs = tuple(s for s in self.subs if s is not sub)
+        if not self.subs:
+            self.bus._fans.pop(self.key, None)
             try:
-                if self._sub is not None:
-                    self._sub.undeclare()
+                if self._zsub is not None:
+                    self._zsub.undeclare()
             except Exception:  # session already closed
                 pass
+            self._zsub = None
+
+    def _on_sample(self, sample: zenoh.Sample) -> None:  # zenoh thread
+        payload, encoding = sample.payload.to_bytes(), str(sample.encoding)
+        wake = [s._event for s in self.subs if s._push(payload, encoding)]
+        if wake:
+            try:
+                self.bus.loop.call_soon_threadsafe(_set_all, wake)
+            except RuntimeError:  # loop already closed: the process is ending
+                pass
+
+
+def _set_all(events: list[asyncio.Event]) -> None:
+    for e in events:
+        e.set()
 
 
 class Publisher(Generic[M]):
@@ -263,7 +305,7 @@ class Publisher(Generic[M]):
         self._pub.put(payload)
         self.sent += 1
         for sub in self._locals:
-            sub._push(payload, MSGPACK)
+            sub._push_local(payload, MSGPACK)
 
     def matching(self) -> bool:
         return bool(self._pub.matching_status.matching)  # type: ignore[attr-defined]  # the stub says bool
@@ -286,6 +328,7 @@ class Bus:
         self._pubs: dict[tuple[str, str], Publisher[Any]] = {}
         self._others: list[Any] = []
         self._local: dict[str, list[Subscription]] = {}
+        self._fans: dict[str, _Fan] = {}
         self._tasks: set[asyncio.Task] = set()
         self.errors: collections.Counter = collections.Counter()
         self.clock_rebases: collections.Counter = collections.Counter()
@@ -310,14 +353,21 @@ class Bus:
     def publish(self, topic: T.Topic[M], msg: M) -> None:
         self.publisher(topic).put(msg)
 
+    def _fan(self, key: str) -> _Fan:
+        fan = self._fans.get(key)
+        if fan is None:
+            fan = self._fans[key] = _Fan(self, key)
+        return fan
+
     def subscribe(self, topic: T.Topic[M], robot: str | None = None, latest_only: bool | None = None,
-                  local: bool = False) -> Subscription[M]:
+                  local: bool = False, first: bool = False) -> Subscription[M]:
         """`local`: only what this process's own publisher of the topic puts (e.g. the in-process base
-        driver's cmd_vel: no sample from another session, whatever the ACL, can move the base)."""
+        driver's cmd_vel: no sample from another session, whatever the ACL, can move the base).
+        `first`: woken before this process's other subscriptions of the key (the control path)."""
         if latest_only is None:
             latest_only = not topic.reliable
         sub = Subscription(self, topic, robot or self.robot, maxlen=1 if latest_only else RELIABLE_INBOX,
-                           local=local)
+                           local=local, first=first)
         self._subs.append(sub)
         return sub
 

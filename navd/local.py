@@ -29,6 +29,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from navd import guard
 from navd.dwa import TrajectoryController
@@ -73,21 +74,49 @@ class PathWindow:
     def ahead(self, pose: tuple[float, float, float], reach: float) -> tuple[np.ndarray, float]:
         """(K, 2) path points from the robot's nearest one onward, `reach` m of them, in the robot
         frame; and the path length left from there (plus the robot's distance to it)."""
-        pts = self.points
-        lo = self.index
-        hi = min(len(pts), lo + 400)          # the robot moves forward along the path; search ahead
-        d = np.hypot(pts[lo:hi, 0] - pose[0], pts[lo:hi, 1] - pose[1])
-        i = lo + int(np.argmin(d))
-        if d.min() > 1.0:                     # far from where we were: search the whole path
-            dd = np.hypot(pts[:, 0] - pose[0], pts[:, 1] - pose[1])
-            i = int(np.argmin(dd))
-        self.index = i
-        end = int(np.searchsorted(-self.tail, -(self.tail[i] - reach), side="right"))
-        seg = pts[i:max(end, i + 1) + 1]
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        dx, dy = seg[:, 0] - pose[0], seg[:, 1] - pose[1]
-        local = np.stack([c * dx + s * dy, -s * dx + c * dy], axis=1)
-        return local, float(self.tail[i] + math.hypot(pts[i, 0] - pose[0], pts[i, 1] - pose[1]))
+        # one kernel call (this runs on every scan, between a scan and its command)
+        local, left, self.index = _ahead(self.points, self.tail, self.index, float(pose[0]), float(pose[1]),
+                                         float(pose[2]), float(reach))
+        return local, left
+
+
+@njit(cache=True, nogil=True)
+def _ahead(pts, tail, lo, x, y, th, reach):  # numba kernel: typed at compile time
+    """PathWindow.ahead on the points: (local points, length left, the nearest point's index).
+
+    The nearest point is searched among the 400 from `lo` on (the robot moves forward along the
+    path), and over the whole path when that one is more than 1 m away; the stretch runs from it
+    to the first point with less than (its length to the end - reach) left, one point at least."""
+    n = pts.shape[0]
+    best, bd = -1, math.inf
+    for k in range(lo, min(n, lo + 400)):
+        d = math.hypot(pts[k, 0] - x, pts[k, 1] - y)
+        if d < bd:
+            best, bd = k, d
+    if best < 0:                          # a pose that is not finite: stay where we were
+        best = lo
+    elif bd > 1.0:                        # far from where we were: search the whole path
+        for k in range(n):
+            d = math.hypot(pts[k, 0] - x, pts[k, 1] - y)
+            if d < bd or (d == bd and k < best):
+                best, bd = k, d
+    i = best
+    end = i
+    while end < n and tail[end] >= tail[i] - reach:   # the tail only decreases along the path
+        end += 1
+    stop = min(n, max(end, i + 1) + 1)
+    c, s = math.cos(th), math.sin(th)
+    local = np.empty((stop - i, 2))
+    for k in range(i, stop):
+        dx, dy = pts[k, 0] - x, pts[k, 1] - y
+        local[k - i, 0] = c * dx + s * dy
+        local[k - i, 1] = -s * dx + c * dy
+    return local, tail[i] + math.hypot(pts[i, 0] - x, pts[i, 1] - y), i
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) the path window's kernel."""
+    PathWindow(np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]), "w").ahead((0.1, 0.1, 0.0), 1.0)
 
 
 @dataclass(frozen=True)

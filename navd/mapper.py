@@ -57,6 +57,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 from numba import njit
@@ -453,6 +454,17 @@ class ObjectMapper:
         """Objects that reached ``static_threshold`` (all False when the option is off)."""
         return self._static & self._objects
 
+    def newly_static(self, said: np.ndarray) -> np.ndarray:
+        """(K, 2) [iy, ix] of the static objects not set in `said` (a bool grid of this shape,
+        updated in place to the static mask): one pass, no whole-grid temporaries. None are
+        reported, and `said` is left alone, when the option is off."""
+        if self.cfg.static_threshold is None:
+            return np.zeros((0, 2), np.int64)
+        if said.shape != self.shape or said.dtype != np.bool_ or not said.flags.c_contiguous:
+            raise MapperError(f"said must be a C-contiguous bool grid of shape {self.shape}")
+        return cast(np.ndarray, _newly_static(self._static.reshape(-1), self._objects.reshape(-1), said.reshape(-1),
+                                              self.shape[1]))
+
     # -- updates -------------------------------------------------------------------------------
 
     def update(
@@ -691,6 +703,24 @@ def sparse(q: np.ndarray, static: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     return idx, counts, flags
 
 
+@njit(cache=True, nogil=True)
+def _newly_static(static, objects, said, width):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
+    n = 0
+    for k in range(static.shape[0]):
+        if static[k] and objects[k] and not said[k]:
+            n += 1
+    out = np.empty((n, 2), np.int64)
+    j = 0
+    for k in range(static.shape[0]):
+        now = static[k] and objects[k]
+        if now and not said[k]:
+            out[j, 0] = k // width
+            out[j, 1] = k % width
+            j += 1
+        said[k] = now
+    return out
+
+
 def warm_up() -> None:
     """Compile (or load from cache) the scan kernel on a tiny grid."""
     walls = np.zeros((8, 8), dtype=np.bool_)
@@ -703,3 +733,4 @@ def warm_up() -> None:
         for k in range(4):
             m.update((4.0, 4.0, 0.1 * k), np.full(7, 3.0), ang, 10.0, float(k))
         m.export_counts()
+        m.newly_static(np.zeros((8, 8), np.bool_))

@@ -23,6 +23,7 @@ The laser's own geometry (its pose, re-centring a scan on the robot, hits off th
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 from numba import njit
@@ -48,6 +49,27 @@ def _expected(mask, cover, res, ox, oy, px, py, pth, r, a, keep, out):  # type: 
             out[i] = mask[iy, ix] or cover[iy, ix] > 0
 
 
+@njit(cache=True, nogil=True)
+def _points_near(walls, objects, ox, oy, res, px, py, pth, reach, min_bearing, y0, y1, x0, x1):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
+    """Robot-frame centres of the wall or object cells in rows y0:y1, columns x0:x1 within `reach`
+    of (px, py) and at least `min_bearing` off heading `pth`, in row-major order."""
+    c, s = math.cos(pth), math.sin(pth)
+    out = np.empty(((y1 - y0) * (x1 - x0), 2))
+    k = 0
+    for iy in range(y0, y1):
+        dy = oy + (iy + 0.5) * res - py
+        for ix in range(x0, x1):
+            if walls[iy, ix] or objects[iy, ix]:
+                dx = ox + (ix + 0.5) * res - px
+                lx, ly = c * dx + s * dy, -s * dx + c * dy
+                d = math.hypot(lx, ly)
+                if d <= reach and d > 0 and abs(math.atan2(ly, lx)) >= min_bearing:
+                    out[k, 0] = lx
+                    out[k, 1] = ly
+                    k += 1
+    return out[:k].copy()
+
+
 def wall_snap(walls: np.ndarray) -> np.ndarray:
     """The cells a reading on a wall may land in: the walls grown by one cell (3 x 3). A return
     falls on either side of a wall's edge, so a hit there is the wall's: the mapper does not count
@@ -66,7 +88,9 @@ class KnownWalls:
         self.resolution = float(resolution)
         self.origin = (float(origin[0]), float(origin[1]))
         self.keep_within = float(keep_within)
-        self.walls = np.ascontiguousarray(w)      # undilated, for points_near
+        # undilated, for points_near; its own writable copy (the planner's is a read-only view, a
+        # type the kernel would compile anew for on the first scan that follows a path)
+        self.walls = np.array(w, dtype=np.bool_, order="C")
         self.track_objects = bool(objects)
         self.objects: np.ndarray = np.zeros(self.mask.shape, dtype=np.bool_)
         self.cover = np.zeros(self.mask.shape, dtype=np.int16)   # objects within one cell
@@ -107,18 +131,10 @@ class KnownWalls:
         x0, x1 = max(0, int(cx - rc) - 1), min(w, int(cx + rc) + 2)
         if y0 >= y1 or x0 >= x1:
             return np.zeros((0, 2))
-        sub = self.walls[y0:y1, x0:x1] | self.objects[y0:y1, x0:x1]
-        iy, ix = np.nonzero(sub)
-        if len(iy) == 0:
-            return np.zeros((0, 2))
-        dx = self.origin[0] + (ix + x0 + 0.5) * res - pose[0]
-        dy = self.origin[1] + (iy + y0 + 0.5) * res - pose[1]
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        lx, ly = c * dx + s * dy, -s * dx + c * dy
-        d = np.hypot(lx, ly)
-        keep = (d <= reach) & (np.abs(np.arctan2(ly, lx)) >= min_bearing) & (d > 0)
-        lx, ly, d = lx[keep], ly[keep], d[keep]
-        return np.stack([lx, ly], axis=1)
+        # one kernel call, not a dozen numpy ones: this runs on every scan, between a scan and its command
+        return cast(np.ndarray, _points_near(self.walls, self.objects, self.origin[0], self.origin[1], float(res),
+                                             float(pose[0]), float(pose[1]), float(pose[2]), float(reach),
+                                             float(min_bearing), y0, y1, x0, x1))
 
     def update_objects(self, added: object, removed: object, version: int = 0) -> None:
         """Object cells ([iy, ix] of geometry ``version``) the mapper added / removed."""
@@ -150,4 +166,6 @@ class KnownWalls:
 
 
 def warm_up() -> None:
-    KnownWalls(np.ones((2, 2), bool), 1.0, (0.0, 0.0), 0.1).expected((0.5, 0.5, 0.0), np.ones(3), np.zeros(3))
+    kw = KnownWalls(np.ones((2, 2), bool), 1.0, (0.0, 0.0), 0.1)
+    kw.expected((0.5, 0.5, 0.0), np.ones(3), np.zeros(3))
+    kw.points_near((0.5, 0.5, 0.0), 2.0, 0.5)

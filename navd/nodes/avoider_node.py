@@ -108,8 +108,8 @@ class AvoiderNode:
                 self._path = w
 
     async def run(self, started: asyncio.Event) -> None:
-        scans = self.bus.subscribe(T.SCAN)
-        odoms = self.bus.subscribe(self.pose_topic)
+        scans = self.bus.subscribe(T.SCAN, first=True)       # the control path: woken before the mapper
+        odoms = self.bus.subscribe(self.pose_topic, first=True)
         # Queued, not latest-only: in lockstep the count of targets received is what is waited for.
         targets = self.bus.subscribe(T.TARGET, latest_only=False)
         updates = self.bus.subscribe(T.MAP_UPDATE)

@@ -158,12 +158,10 @@ class MapperNode:
         if now < self._static_due:
             return np.zeros((0, 2), np.int64)
         self._static_due = now + STATIC_PERIOD_S
-        st = self.mapper.static_mask()
-        if st.shape != self._static_said.shape:     # restored onto a grown grid (navd.nodes.persist_node)
-            self._static_said = np.zeros(st.shape, dtype=np.bool_)
-        new = st & ~self._static_said
-        self._static_said = st.copy()       # gone ones (cleared, removed) may be said again later
-        return np.argwhere(new)
+        if self._static_said.shape != self.mapper.shape:   # restored onto a grown grid (navd.nodes.persist_node)
+            self._static_said = np.zeros(self.mapper.shape, dtype=np.bool_)
+        # said becomes the static mask: gone ones (cleared, removed) may be said again later
+        return self.mapper.newly_static(self._static_said)
 
     def _scan(self, scan: m.Scan, odom: m.Odom | None) -> None:
         now = self._time(scan.stamp)

@@ -51,6 +51,16 @@ def path_message(stamp: float, result: PlanOk | PlanFailure) -> m.Path:
                   nearest_free=result.nearest_free)
 
 
+def _background_thread() -> None:
+    """Run in the planner's worker: lower its CPU priority so a plan yields to the control path."""
+    import os
+    import threading
+    try:
+        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), min(19, os.getpriority(os.PRIO_PROCESS, 0) + 10))
+    except (OSError, AttributeError):
+        pass
+
+
 class PlannerNode:
     name = "planner"
 
@@ -300,7 +310,8 @@ class PlannerNode:
         self._geometry_pub = self.bus.publisher(T.MAP_GEOMETRY)
         self._progress_pub = self.bus.publisher(T.PLANNER_PROGRESS)
         self._wake = wake = asyncio.Event()
-        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navd-planner")
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="navd-planner",
+                                        initializer=_background_thread)
         self.bus.queryable(T.MAP, lambda params: self.snapshot_async())
         self.bus.queryable(T.PATH, lambda params: self.last_path)
         self.bus.declare_alive(self.name)

@@ -107,3 +107,49 @@ async def test_query_and_liveliness():
         await asyncio.sleep(0.3)
         assert ("navigator", False) in seen
         await b.close()
+
+
+async def test_one_zenoh_subscriber_per_key_wakes_the_control_path_first():
+    ep, a, b = await _pair()
+    try:
+        order: list[str] = []
+
+        async def consume(name: str, sub) -> None:
+            async for s in sub:
+                order.append(f"{name}:{s.stamp:g}")
+
+        mapper = a.subscribe(T.SCAN)                       # declared first, as a node might be
+        avoider = a.subscribe(T.SCAN, first=True)          # the control path
+        other = a.subscribe(T.SCAN)
+        assert len(a._fans) == 1 and a._fans[T.SCAN.key("r1")].subs == (avoider, mapper, other)
+        tasks = [asyncio.create_task(consume(n, s)) for n, s in (("mapper", mapper), ("other", other),
+                                                              ("avoider", avoider))]
+        await asyncio.sleep(0.3)
+        pub = b.publisher(T.SCAN)
+        for k in range(1, 4):
+            pub.put(m.Scan(stamp=float(k), angle_min=-1.0, angle_increment=0.1, range_max=8.0, ranges=[1.0] * 21))
+            for _ in range(50):
+                if sum(o.endswith(f":{k}") for o in order) == 3:
+                    break
+                await asyncio.sleep(0.02)
+        assert order == [f"{n}:{k}" for k in (1, 2, 3) for n in ("avoider", "mapper", "other")]
+        # closing one subscription leaves the others fed; the last one out undeclares the key
+        other.close()
+        pub.put(m.Scan(stamp=4.0, angle_min=-1.0, angle_increment=0.1, range_max=8.0, ranges=[1.0] * 21))
+        for _ in range(50):
+            if "mapper:4" in order:
+                break
+            await asyncio.sleep(0.02)
+        assert order[-2:] == ["avoider:4", "mapper:4"]
+        mapper.close()
+        avoider.close()
+        assert not a._fans
+        again = a.subscribe(T.SCAN)
+        await asyncio.sleep(0.3)
+        pub.put(m.Scan(stamp=5.0, angle_min=-1.0, angle_increment=0.1, range_max=8.0, ranges=[1.0] * 21))
+        assert (await again.next(timeout=3)).stamp == 5.0
+        for t in tasks:
+            t.cancel()
+    finally:
+        await b.close()
+        await a.close()

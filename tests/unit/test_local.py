@@ -109,3 +109,45 @@ def test_answer_and_frames():
     assert isinstance(a, AvoidInput) and a.ok and a.v_limit == math.inf
     assert PathWindow.from_points([], [], "g") is None
     assert PathWindow.from_points([(0.0, 0.0), (math.nan, 1.0)], [(1.0, 1.0)], "g") is None
+
+
+def _ahead_reference(w: PathWindow, pose, reach):
+    """The vectorised numpy form the kernel replaced (the index it moves to, too)."""
+    pts, lo = w.points, w.index
+    hi = min(len(pts), lo + 400)
+    d = np.hypot(pts[lo:hi, 0] - pose[0], pts[lo:hi, 1] - pose[1])
+    i = lo + int(np.argmin(d))
+    if d.min() > 1.0:
+        i = int(np.argmin(np.hypot(pts[:, 0] - pose[0], pts[:, 1] - pose[1])))
+    end = int(np.searchsorted(-w.tail, -(w.tail[i] - reach), side="right"))
+    seg = pts[i:max(end, i + 1) + 1]
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = seg[:, 0] - pose[0], seg[:, 1] - pose[1]
+    return (np.stack([c * dx + s * dy, -s * dx + c * dy], axis=1),
+            float(w.tail[i] + math.hypot(pts[i, 0] - pose[0], pts[i, 1] - pose[1])), i)
+
+
+def test_path_window_kernel_matches_the_numpy_form_along_random_paths():
+    rng = np.random.default_rng(3)
+    for _ in range(60):
+        n = int(rng.integers(1, 900))
+        pts = np.cumsum(rng.normal(0.0, 0.03, (n, 2)), axis=0) + rng.uniform(-2, 2, 2)
+        a, b = PathWindow(pts.copy(), "g"), PathWindow(pts.copy(), "g")
+        for _ in range(15):                  # a robot near the path, and now and then far off it
+            k = int(rng.integers(0, n))
+            pose = (float(pts[k, 0] + rng.normal(0, 0.3 if rng.random() < 0.8 else 3.0)),
+                    float(pts[k, 1] + rng.normal(0, 0.3)), float(rng.uniform(-4, 4)))
+            reach = float(rng.uniform(0.0, 4.0))
+            want, left_want, i = _ahead_reference(b, pose, reach)
+            b.index = i
+            got, left = a.ahead(pose, reach)
+            assert a.index == b.index
+            assert left == pytest.approx(left_want, abs=1e-12)
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_path_window_keeps_its_place_for_a_pose_that_is_not_finite():
+    w = PathWindow(np.array([[0.0, 0.0], [1.0, 0.0], [2.0, 0.0]]), "g")
+    w.ahead((1.9, 0.0, 0.0), 1.0)
+    pts, left = w.ahead((math.nan, 0.0, 0.0), 1.0)
+    assert w.index == 2 and len(pts) == 1 and math.isnan(left)

@@ -506,3 +506,27 @@ def test_clear_near_forgets_counts_and_objects_in_the_disc_only():
     # the cleared cell is counted afresh by later hits
     m.update((0.0, 0.0, 0.0), np.array([1.0]), np.array([0.0]), 8.0, 1.0)
     assert m.objects[next(iter(gone))]
+
+
+def test_newly_static_reports_each_static_object_once_and_again_after_it_went() -> None:
+    m = new(MapperConfig(static_threshold=15.0))
+    said = np.zeros(m.shape, dtype=np.bool_)
+    assert len(m.newly_static(said)) == 0
+    for k in range(30):
+        beam(m, k=k)
+    first = m.newly_static(said)
+    assert {tuple(c) for c in first.tolist()} == set(map(tuple, np.argwhere(m.static_mask()).tolist()))
+    assert TARGET in {tuple(c) for c in first.tolist()}
+    assert np.array_equal(said, m.static_mask())
+    assert len(m.newly_static(said)) == 0                  # said once
+    m.clear()
+    assert len(m.newly_static(said)) == 0 and not said.any()
+    for k in range(30):
+        beam(m, k=k)
+    assert TARGET in {tuple(c) for c in m.newly_static(said).tolist()}   # back: said again
+    with pytest.raises(MapperError):
+        m.newly_static(np.zeros((3, 3), np.bool_))
+    off, said_off = new(), np.zeros(m.shape, dtype=np.bool_)
+    for k in range(30):
+        beam(off, k=k)
+    assert len(off.newly_static(said_off)) == 0

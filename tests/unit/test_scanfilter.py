@@ -76,3 +76,36 @@ def test_points_near_gives_walls_and_objects_beside_and_behind_only():
     got = {(round(x, 2), round(y, 2)) for x, y in pts}
     assert got == {(-0.5, 0.0), (0.0, 0.5)}               # the one ahead is the laser's business
     assert len(kw.points_near((2.05, 2.05, 0.0), 0.3, 0.0)) == 0
+
+
+def _points_near_reference(kw, pose, reach, min_bearing):
+    """The vectorised numpy form the kernel replaced: same cells, same order."""
+    res = kw.resolution
+    h, w = kw.walls.shape
+    cx, cy, rc = (pose[0] - kw.origin[0]) / res, (pose[1] - kw.origin[1]) / res, reach / res
+    y0, y1 = max(0, int(cy - rc) - 1), min(h, int(cy + rc) + 2)
+    x0, x1 = max(0, int(cx - rc) - 1), min(w, int(cx + rc) + 2)
+    if y0 >= y1 or x0 >= x1:
+        return np.zeros((0, 2))
+    iy, ix = np.nonzero(kw.walls[y0:y1, x0:x1] | kw.objects[y0:y1, x0:x1])
+    dx = kw.origin[0] + (ix + x0 + 0.5) * res - pose[0]
+    dy = kw.origin[1] + (iy + y0 + 0.5) * res - pose[1]
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    lx, ly = c * dx + s * dy, -s * dx + c * dy
+    d = np.hypot(lx, ly)
+    keep = (d <= reach) & (np.abs(np.arctan2(ly, lx)) >= min_bearing) & (d > 0)
+    return np.stack([lx[keep], ly[keep]], axis=1)
+
+
+def test_points_near_kernel_matches_the_numpy_form_on_random_maps():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        walls = rng.random((30, 40)) < 0.15
+        kw = KnownWalls(walls, 0.05, (float(rng.uniform(-1, 1)), float(rng.uniform(-1, 1))), keep_within=0.1)
+        kw.update_objects(np.argwhere(rng.random((30, 40)) < 0.05), [])
+        pose = (float(rng.uniform(-1.5, 3.5)), float(rng.uniform(-1.5, 2.5)), float(rng.uniform(-4, 4)))
+        reach, bearing = float(rng.uniform(0.0, 1.2)), float(rng.uniform(0.0, 3.2))
+        got = kw.points_near(pose, reach, bearing)
+        want = _points_near_reference(kw, pose, reach, bearing)
+        assert got.shape == want.shape
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
