@@ -691,11 +691,26 @@ def _on_plan_failed(s: NavState, ev: PlanFailed, now: float, cfg: NavigatorConfi
         return None
     # The goal's own fault, found before it ever had a path: it is refused, not pursued and failed.
     refused = not s.waypoints and kind in _REFUSING
-    return _finish(_evolve(s, last_stamp=now), now, OutcomeKind.REFUSED if refused else OutcomeKind.UNREACHABLE,
-                   f"{kind}: {reason}" if reason else kind)
+    why = f"{kind}: {reason}" if reason else kind
+    if s.waypoints and kind == _NO_PATH and s.last_pose is not None and not _held(s):
+        # Under way, the walls have not changed since the first plan found a way: what closed it is
+        # learned objects (a walker in a doorway, someone standing at the goal). Not unreachable
+        # yet: recover (back off, re-scan, forget what is near, wait for it to pass) and plan
+        # again; only once the recoveries are spent does the goal end unreachable.
+        if s.state is Phase.RECOVERY:
+            return None          # one is running, and asks for a plan when it is done
+        s = _evolve(s, last_stamp=now)
+        if s.recovery_level < len(cfg.recoveries):
+            s2, eff = _start_recovery(s, s.last_pose, now, cfg, why=why)
+            # motion comes with the next scan's Tick (one command per scan); here the robot stops
+            return s2, tuple(ZERO if isinstance(e, Command) else e for e in eff)
+        tried = ", ".join(cfg.recoveries)
+        return _finish(s, now, OutcomeKind.UNREACHABLE, f"{why} (after the recoveries: {tried})" if tried else why)
+    return _finish(_evolve(s, last_stamp=now), now, OutcomeKind.REFUSED if refused else OutcomeKind.UNREACHABLE, why)
 
 
 _REFUSING = ("goal_blocked", "goal_off_map")
+_NO_PATH = "no_path"
 
 
 def _request(s: NavState, pose: tuple[float, float, float], now: float,
@@ -873,9 +888,12 @@ def _progress(s: NavState, pose: tuple[float, float, float], now: float,
 
 
 def _start_recovery(s: NavState, pose: tuple[float, float, float], now: float,
-                    cfg: NavigatorConfig) -> tuple[NavState, tuple[Effect, ...]]:
+                    cfg: NavigatorConfig, why: str | None = None) -> tuple[NavState, tuple[Effect, ...]]:
+    """The next recovery of the ladder (``cfg.recoveries``); STUCK once it is spent. `why`: what
+    set it off (the log's business; lack of progress when None)."""
     level = s.recovery_level
-    why = f"no progress of {cfg.progress_distance:g} m in {cfg.progress_time_s:g} s"
+    if why is None:
+        why = f"no progress of {cfg.progress_distance:g} m in {cfg.progress_time_s:g} s"
     if level >= len(cfg.recoveries):
         tried = ", ".join(cfg.recoveries) or "none configured"
         return _finish(s, now, OutcomeKind.STUCK, f"{why}, after the recoveries ({tried})")

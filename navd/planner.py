@@ -132,6 +132,11 @@ class PathPlanner:
             if isinstance(res2, PlanOk):
                 return PlanOk(res2.goal_id, res2.waypoints, res2.points, res2.cost, res2.reason, narrow=True)
             self.narrow_mode = False
+        if isinstance(res, PlanFailure):
+            # No current path any more: check() must not replan a blocked path at every map update
+            # (a failure per scan); the navigator recovers and asks again (navd.navigator).
+            self._cells = None
+            self._cum = None
         return res
 
     def _ensure_narrow(self) -> None:

@@ -143,9 +143,52 @@ def test_plan_failed_is_unreachable_with_reason():
     assert s.state is Phase.STOP and not is_active(s)
     s, eff = step(s, Tick(1.3, (0, 0, 0)), CFG)
     assert eff == (ZERO,)
-    # a failure of an unprompted replan while driving ends the goal the same way
+    # a goal whose first plan found no way ends at once, but one under way does not: see below
+
+
+def test_no_path_under_way_runs_the_recoveries_before_unreachable():
+    """A walker in a doorway closes the only way mid-goal: back off, re-scan, forget what is near,
+    wait for it to pass, planning again after each; unreachable only once they are spent."""
     s = following()
-    s, eff = step(s, PlanFailed(3.0, "g1", "no_path", ""), CFG)
+    s, eff = run(s, [Tick(1.5 + 0.1 * k, (0.05 * k, 0.0, 0.0), QUIET) for k in range(8)])   # a trail
+    s, eff = step(s, PlanFailed(2.5, "g1", "no_path", "closed"), CFG)
+    assert is_active(s) and s.state is Phase.RECOVERY and s.recovery == "backoff"
+    assert commands(eff) == [ZERO]                          # it stops; the next scan's Tick moves
+    s, eff = step(s, Tick(2.55, (0.35, 0.0, 0.0), QUIET), CFG)
+    assert commands(eff)[0].v < 0
+    s2, eff = step(s, PlanFailed(2.6, "g1", "no_path", "closed"), CFG)       # the planner again, mid-recovery
+    assert s2 is s and eff == ()
+    t, pose = 2.6, (0.35, 0.0, 0.0)
+    while s.state is Phase.RECOVERY:                       # back along the trail, then ask
+        t += 0.1
+        pose = (pose[0] - 0.01, 0.0, 0.0)
+        s, eff = step(s, Tick(t, pose, QUIET), CFG)
+    assert only(eff, RequestPlan).reason == "recovery" and s.state is Phase.PLAN_PATH
+    s, eff = step(s, PlanFailed(t, "g1", "no_path", "closed"), CFG)
+    assert s.state is Phase.RECOVERY and s.recovery == "rotate"
+    while s.state is Phase.RECOVERY:
+        t += 0.1
+        pose = (pose[0], 0.0, pose[2] + 0.2)
+        s, eff = step(s, Tick(t, pose, QUIET), CFG)
+    s, eff = step(s, PlanFailed(t, "g1", "no_path", "closed"), CFG)
+    assert only(eff, RequestPlan).reason == "clear"
+    # it cleared: the plan that comes now is followed, and the ladder is where it was
+    s_ok, _ = step(s, PlanReady(t, "g1", np.array(L_PATH), 8.0, "clear"), CFG)
+    assert s_ok.state is Phase.FOLLOW_PATH and is_active(s_ok)
+    s, eff = step(s, PlanFailed(t, "g1", "no_path", "closed"), CFG)
+    assert s.state is Phase.RECOVERY and s.recovery == "wait" and commands(eff) == [ZERO]
+    t0 = t
+    while s.state is Phase.RECOVERY:
+        t += 0.1
+        s, eff = step(s, Tick(t, pose, QUIET), CFG)
+    assert t - t0 >= CFG.recovery_wait_s - 1e-9
+    s, eff = step(s, PlanFailed(t, "g1", "no_path", "closed"), CFG)
+    assert eff[1] == Finished("g1", Outcome(OutcomeKind.UNREACHABLE,
+                                            "no_path: closed (after the recoveries: backoff, rotate, clear, wait)"))
+    assert not is_active(s)
+    # no recoveries configured: unreachable at once, as the paper's navigator did
+    none = NavigatorConfig(recoveries=())
+    s, eff = step(following(none), PlanFailed(3.0, "g1", "no_path", ""), none)
     assert eff[1] == Finished("g1", Outcome(OutcomeKind.UNREACHABLE, "no_path"))
 
 
@@ -745,8 +788,10 @@ def test_invariants_over_random_event_sequences(seq):
         if cmds and eff.index(cmds[0]) != 0:
             pytest.fail(f"command not first: {eff}")
         if s.estopped or s.fault is not None \
-                or s.state not in (Phase.FOLLOW_PATH, Phase.AVOID_OBSTACLES):
+                or s.state not in (Phase.FOLLOW_PATH, Phase.AVOID_OBSTACLES, Phase.RECOVERY):
             assert all(c == ZERO for c in cmds)
+        if not isinstance(ev, Tick):
+            assert all(c == ZERO for c in cmds)       # only a scan's Tick moves the robot
         for e in eff:
             if isinstance(e, Finished):
                 # exactly one Finished per goal, for the goal that was active

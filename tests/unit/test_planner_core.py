@@ -176,6 +176,21 @@ def test_clear_objects_near_drops_learned_objects_and_reopens_the_path():
     assert isinstance(p.plan("g", (2.0, 2.0), (8.0, 2.0), reason="clear"), PlanOk)
 
 
+def test_a_failed_replan_leaves_no_path_to_check_so_updates_do_not_replan_every_scan():
+    p = PathPlanner(room())
+    assert isinstance(p.plan("g", (2.0, 2.0), (8.0, 2.0)), PlanOk)
+    door = [(iy, 50) for iy in range(40, 50)]
+    p.apply_objects(np.array(door), np.zeros((0, 2), np.int64))
+    r = p.check((2.0, 2.0))                        # blocked: replanned, and no way round
+    assert isinstance(r, PlanFailure) and r.kind == "no_path"
+    p.apply_objects(np.array([[10, 10]]), np.zeros((0, 2), np.int64))
+    assert p.check((2.0, 2.0)) is None             # the navigator recovers and asks; no storm
+    p.apply_objects(np.zeros((0, 2), np.int64), np.array(door))
+    assert p.check((2.0, 2.0)) is None
+    assert isinstance(p.plan("g", (2.0, 2.0), (8.0, 2.0), reason="recovery"), PlanOk)   # asked: a way again
+    assert p.check((2.0, 2.0)) is None
+
+
 def test_clearance_field_is_scipys_exact_euclidean_distance_transform():
     """navd.relax computes the clearance field without the GIL; it must equal scipy's EDT."""
     from scipy import ndimage
