@@ -692,7 +692,8 @@ def _on_plan_failed(s: NavState, ev: PlanFailed, now: float, cfg: NavigatorConfi
     # The goal's own fault, found before it ever had a path: it is refused, not pursued and failed.
     refused = not s.waypoints and kind in _REFUSING
     why = f"{kind}: {reason}" if reason else kind
-    if s.waypoints and kind == _NO_PATH and s.last_pose is not None and not _held(s):
+    pose = s.last_pose
+    if s.waypoints and kind == _NO_PATH and pose is not None and not _held(s):
         # Under way, the walls have not changed since the first plan found a way: what closed it is
         # learned objects (a walker in a doorway, someone standing at the goal). Not unreachable
         # yet: recover (back off, re-scan, forget what is near, wait for it to pass) and plan
@@ -701,7 +702,7 @@ def _on_plan_failed(s: NavState, ev: PlanFailed, now: float, cfg: NavigatorConfi
             return None          # one is running, and asks for a plan when it is done
         s = _evolve(s, last_stamp=now)
         if s.recovery_level < len(cfg.recoveries):
-            s2, eff = _start_recovery(s, s.last_pose, now, cfg, why=why)
+            s2, eff = _start_recovery(s, pose, now, cfg, why=why)
             # motion comes with the next scan's Tick (one command per scan); here the robot stops
             return s2, tuple(ZERO if isinstance(e, Command) else e for e in eff)
         tried = ", ".join(cfg.recoveries)
