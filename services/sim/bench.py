@@ -146,7 +146,11 @@ def build(task: Task):
     worlds = Path(task.out) / "worlds"
     if task.suite == "office":
         from services.sim import officegen as O
-        office = O.generate(task.world_seed)
+        # the world is made for this robot: open for its body plus its safety margin, and the
+        # optimum is measured with its radius (not the paper robot's)
+        radius = float(preset["robot"].get("radius", PIONEER.radius))
+        safety = float(preset["daemon"].get("robot", {}).get("safety", PIONEER.safety))
+        office = O.generate(task.world_seed, radius=radius, margin=safety)
         world = _save_world(office.prior(), worlds / f"office_{task.world_seed}.yaml")
         limit = task.time_limit or (2.5 * office.optimal_m / speed + 30.0)
         sc = Scenario(name=task.name, world=world, boxes=office.boxes, start=office.start, goal=office.goal,
