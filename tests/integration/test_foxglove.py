@@ -63,10 +63,12 @@ async def test_record_a_scenario_and_replay_it_into_a_fresh_daemon(tmp_path):
     for topic, schema in (("/scan", "foxglove.LaserScan"), ("/tf", "foxglove.FrameTransforms"),
                           ("/path", "foxglove.PosesInFrame"), ("/map", "foxglove.Grid"), ("/state", "navd.State")):
         assert ch[topic][1] == schema and ch[topic][2] > 0, topic
-    # at simulated time: the scans' log times are their stamps
+    # at simulated time: a scan is logged at the simulated time it was received, its own stamp or a
+    # step later (zenoh may hand a sample to the recorder's thread after the world's next half step)
     with open(rec, "rb") as f:
         for _s, _c, msg in mcap_reader.make_reader(f).iter_messages(topics=["navd/r1/scan"]):
-            assert abs(msg.log_time / 1e9 - decode(T.SCAN, msg.data).stamp) < 1e-6
+            lag = msg.log_time / 1e9 - decode(T.SCAN, msg.data).stamp
+            assert -1e-6 < lag <= sc.scan_period + 1e-6
     recorded = first_plan(rec, "scenario")
 
     # a fresh daemon with the same config, fed the recorded scans, odometry and goal
