@@ -266,7 +266,8 @@ class _Fan:
             self._n_first -= i < self._n_first
             self.subs = tuple(s for s in self.subs if s is not sub)
         if not self.subs:
-            self.bus._fans.pop(self.key, None)
+            if self.bus._fans.get(self.key) is self:
+                del self.bus._fans[self.key]
             try:
                 if self._zsub is not None:
                     self._zsub.undeclare()

@@ -890,8 +890,8 @@ def _progress(s: NavState, pose: tuple[float, float, float], now: float,
 
 def _start_recovery(s: NavState, pose: tuple[float, float, float], now: float,
                     cfg: NavigatorConfig, why: str | None = None) -> tuple[NavState, tuple[Effect, ...]]:
-    """The next recovery of the ladder (``cfg.recoveries``); STUCK once it is spent. `why`: what
-    set it off (the log's business; lack of progress when None)."""
+    """The next recovery of the ladder (``cfg.recoveries``); STUCK once it is spent, with `why`
+    (what set it off; lack of progress when None) in the reason."""
     level = s.recovery_level
     if why is None:
         why = f"no progress of {cfg.progress_distance:g} m in {cfg.progress_time_s:g} s"
