@@ -157,3 +157,16 @@ def test_bench_tasks_are_checked(tmp_path):
             bench.tasks("office", out=tmp_path, **kw)
     t = bench.tasks("office", runs=20, seed=2, out=tmp_path)
     assert [x.kind for x in t[:10]].count("known") == 4 and t[7].kind == "explore" and t[5].world_seed == 2 * 100003 + 5
+
+
+def test_office_bench_makes_each_world_for_the_robot_that_runs_it(tmp_path):
+    from services.sim import bench as Bm
+    fast = Bm.tasks("office", runs=1, seed=11, robot="fast", out=str(tmp_path))[0]
+    paper = Bm.tasks("office", runs=1, seed=11, robot="paper", out=str(tmp_path))[0]
+    _, facts_fast = Bm.build(fast)
+    _, facts_paper = Bm.build(paper)
+    want_fast = O.generate(fast.world_seed, radius=0.33, margin=0.03)
+    want_paper = O.generate(paper.world_seed)                       # the paper robot: the defaults
+    assert facts_fast == {"optimal_m": want_fast.optimal_m, "optimal_safe_m": want_fast.optimal_safe_m}
+    assert facts_paper == {"optimal_m": want_paper.optimal_m, "optimal_safe_m": want_paper.optimal_safe_m}
+    assert facts_fast["optimal_m"] != facts_paper["optimal_m"]
