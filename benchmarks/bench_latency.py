@@ -13,6 +13,12 @@ missing, the plans the daemon made and its CPU use over the measured window.
 A/B against another revision: `git archive REV | tar -x -C DIR`, then `--daemon-src DIR` runs the
 daemon from that source tree (put first on its PYTHONPATH). BENCH_DAEMON_LOG=FILE keeps the daemon's log.
 
+`--floor` runs the same rig against an echo process instead of the daemon: a navd.bus session in
+peer mode that answers each scan with a CmdVel stamped with it, from its asyncio loop, doing nothing
+else. That is the floor of this figure on this machine (two processes, zenoh both ways, a loop
+wake-up, 10 Hz cadence): what the daemon adds is its latency minus the floor's. `--rounds N`
+alternates the daemon and the floor N times and prints a line per round.
+
 Figures are indicative: the machine's CPU is shared.
 """
 from __future__ import annotations
@@ -61,8 +67,23 @@ def pct(xs: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
 
 
+async def echo(endpoint: str, robot: str = "r1") -> None:
+    """The floor's stand-in for the daemon (`--echo`): each scan answered at once, nothing else."""
+    bus = await Bus.open(robot, mode="peer", listen=[endpoint], connect=[])
+    try:
+        scans = bus.subscribe(T.SCAN, first=True)
+        bus.subscribe(T.ODOM, first=True)            # received and queued as the daemon's avoider does
+        cmd = bus.publisher(T.CMD_VEL)
+        for node in NODES:
+            bus.declare_alive(node)
+        async for scan in scans:
+            cmd.put(m.CmdVel(stamp=scan.stamp, v=0.0, w=0.0))
+    finally:
+        await bus.close()
+
+
 async def bench(duration: float, goal_every: float, warmup: float, daemon_src: str | None = None,
-                side=None, result: dict | None = None, prepare=None) -> int:
+                side=None, result: dict | None = None, prepare=None, floor: bool = False) -> int:
     """`side(endpoint)`, if given, is called once the daemon is up (e.g. to start a viewer) and
     returns a callable that ends it; `result` receives the latencies (ms) and the daemon's CPU %.
     `prepare(tmp) -> (daemon config overrides, the drivers' zenoh config extra)`: e.g. a users
@@ -80,12 +101,13 @@ async def bench(duration: float, goal_every: float, warmup: float, daemon_src: s
         (Path(tmp) / "navd.toml").write_text(C.to_toml(cfg))
         log_path = Path(os.environ.get("BENCH_DAEMON_LOG") or Path(tmp) / "navd.log")
         with open(log_path, "w") as logf:
-            proc = subprocess.Popen([sys.executable, "-m", "navd.cli", "run", "--config", str(Path(tmp) / "navd.toml")],
-                                    stdout=logf, stderr=subprocess.STDOUT, cwd=tmp,
-                                    env=_env(daemon_src))
+            argv = [sys.executable, str(Path(__file__).resolve()), "--echo", endpoint] if floor else \
+                [sys.executable, "-m", "navd.cli", "run", "--config", str(Path(tmp) / "navd.toml")]
+            proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, cwd=tmp,
+                                    env=_env(None if floor else daemon_src))
             try:
-                return await _drive(endpoint, proc, log_path, duration, goal_every, warmup, daemon_src, side, result,
-                                    client_extra)
+                return await _drive(endpoint, proc, log_path, duration, goal_every, warmup,
+                                    None if floor else daemon_src, side, result, client_extra, floor)
             finally:
                 proc.terminate()
                 try:
@@ -97,7 +119,7 @@ async def bench(duration: float, goal_every: float, warmup: float, daemon_src: s
 
 async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_every: float, warmup: float,
                  daemon_src: str | None, side=None, result: dict | None = None,
-                 client_extra: dict | None = None) -> int:
+                 client_extra: dict | None = None, floor: bool = False) -> int:
     grid = load_map_yaml(MAP)
     world = build_world(WorldSpec(occupied=grid.occupied(), resolution=grid.resolution, origin=grid.origin,
                                   start=(1.0, 1.5, 0.0), seed=1))
@@ -186,15 +208,20 @@ async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_ever
         result.update(latency_ms=lat, missing=missing, daemon_cpu_pct=100 * cpu / wall, scans=len(stamps))
     text = log_path.read_text(errors="replace")
     plan_ms = [float(x) for x in re.findall(r"plan \S+ for \S+: \S+ in ([0-9.]+) ms", text)]
-    print(f"scan -> cmd_vel over zenoh, daemon on a 500x500 grid ({MAP.name}), scans at 10 Hz real time, "
-          f"a new goal every {goal_every:g} s, {duration:g} s measured (indicative: shared CPU)")
+    if floor:
+        print(f"scan -> cmd_vel over zenoh, the FLOOR: an echo process (navd.bus, no daemon) answers each scan, "
+              f"scans at 10 Hz real time, {duration:g} s measured (indicative: shared CPU)")
+    else:
+        print(f"scan -> cmd_vel over zenoh, daemon on a 500x500 grid ({MAP.name}), scans at 10 Hz real time, "
+              f"a new goal every {goal_every:g} s, {duration:g} s measured (indicative: shared CPU)")
     print(f"  scans {len(stamps)}  commands missing {missing}")
     if lat:
         print(f"  latency ms: median {statistics.median(lat):.2f}  p99 {pct(lat, 0.99):.2f}  max {max(lat):.2f}")
-    print(f"  plans published {len(plans)} (ok {sum(p.status == 'ok' for p in plans)}); "
-          f"plan time in the daemon ms: median {statistics.median(plan_ms) if plan_ms else float('nan'):.1f}  "
-          f"max {max(plan_ms) if plan_ms else float('nan'):.1f}")
-    print(f"  daemon CPU {100 * cpu / wall:.1f} % of one core"
+    if not floor:
+        print(f"  plans published {len(plans)} (ok {sum(p.status == 'ok' for p in plans)}); "
+              f"plan time in the daemon ms: median {statistics.median(plan_ms) if plan_ms else float('nan'):.1f}  "
+              f"max {max(plan_ms) if plan_ms else float('nan'):.1f}")
+    print(f"  {'echo' if floor else 'daemon'} CPU {100 * cpu / wall:.1f} % of one core"
           + (f"  (daemon from {daemon_src})" if daemon_src else ""))
     return 0
 
@@ -217,12 +244,38 @@ def main() -> int:
     ap.add_argument("--goal-every", type=float, default=4.0, help="seconds between goals (default 4)")
     ap.add_argument("--warmup", type=float, default=3.0, help="seconds of scans before measuring (default 3)")
     ap.add_argument("--daemon-src", default=None, help="run the daemon from this source tree (A/B runs)")
+    ap.add_argument("--floor", action="store_true",
+                    help="measure the floor instead: an echo process in the daemon's place")
+    ap.add_argument("--rounds", type=int, default=0,
+                    help="alternate the daemon and the floor this many times, a summary line per round")
+    ap.add_argument("--echo", metavar="ENDPOINT", help=argparse.SUPPRESS)   # the floor's echo process
     a = ap.parse_args()
-    if not (0 < a.duration <= 600 and a.goal_every > 0 and a.warmup >= 0):
-        ap.error("need 0 < duration <= 600, goal-every > 0, warmup >= 0")
+    if a.echo:
+        asyncio.run(echo(a.echo))
+        return 0
+    if not (0 < a.duration <= 600 and a.goal_every > 0 and a.warmup >= 0 and 0 <= a.rounds <= 20):
+        ap.error("need 0 < duration <= 600, goal-every > 0, warmup >= 0, 0 <= rounds <= 20")
     if a.daemon_src and not (Path(a.daemon_src) / "navd" / "app.py").is_file():
         ap.error(f"--daemon-src {a.daemon_src}: no navd/app.py there")
-    return asyncio.run(bench(a.duration, a.goal_every, a.warmup, a.daemon_src))
+    if not a.rounds:
+        return asyncio.run(bench(a.duration, a.goal_every, a.warmup, a.daemon_src, floor=a.floor))
+    rows: list[tuple[str, dict]] = []
+    for k in range(a.rounds):
+        for floor in (False, True):
+            res: dict = {}
+            if asyncio.run(bench(a.duration, a.goal_every, a.warmup, a.daemon_src, result=res, floor=floor)):
+                return 1
+            rows.append(("floor" if floor else "daemon", res))
+    print(f"\n{a.rounds} alternating rounds of {a.duration:g} s (latency ms):")
+    for name, res in rows:
+        lat = res["latency_ms"]
+        print(f"  {name:6s}  median {statistics.median(lat):.2f}  p99 {pct(lat, 0.99):.2f}  max {max(lat):.2f}"
+              f"  missing {res['missing']}")
+    for name in ("daemon", "floor"):
+        meds = [statistics.median(r["latency_ms"]) for n, r in rows if n == name]
+        p99s = [pct(r["latency_ms"], 0.99) for n, r in rows if n == name]
+        print(f"  {name:6s}  over the rounds: median {min(meds):.2f}-{max(meds):.2f}  p99 {min(p99s):.2f}-{max(p99s):.2f}")
+    return 0
 
 
 if __name__ == "__main__":
