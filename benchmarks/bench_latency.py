@@ -260,7 +260,7 @@ def main() -> int:
     if not a.rounds:
         return asyncio.run(bench(a.duration, a.goal_every, a.warmup, a.daemon_src, floor=a.floor))
     rows: list[tuple[str, dict]] = []
-    for k in range(a.rounds):
+    for _ in range(a.rounds):
         for floor in (False, True):
             res: dict = {}
             if asyncio.run(bench(a.duration, a.goal_every, a.warmup, a.daemon_src, result=res, floor=floor)):
