@@ -16,8 +16,9 @@ daemon from that source tree (put first on its PYTHONPATH). BENCH_DAEMON_LOG=FIL
 `--floor` runs the same rig against an echo process instead of the daemon: a navd.bus session in
 peer mode that answers each scan with a CmdVel stamped with it, from its asyncio loop, doing nothing
 else. That is the floor of this figure on this machine (two processes, zenoh both ways, a loop
-wake-up, 10 Hz cadence): what the daemon adds is its latency minus the floor's. `--rounds N`
-alternates the daemon and the floor N times and prints a line per round.
+wake-up, 10 Hz cadence): what the daemon adds is its latency minus the floor's. `--floor callback`
+answers in zenoh's receive thread instead (no loop wake-up). `--rounds N` alternates the daemon and
+the floor N times and prints a line per round.
 
 Figures are indicative: the machine's CPU is shared.
 """
@@ -67,15 +68,25 @@ def pct(xs: list[float], q: float) -> float:
     return s[min(len(s) - 1, int(round(q * (len(s) - 1))))]
 
 
-async def echo(endpoint: str, robot: str = "r1") -> None:
-    """The floor's stand-in for the daemon (`--echo`): each scan answered at once, nothing else."""
+async def echo(endpoint: str, robot: str = "r1", in_callback: bool = False) -> None:
+    """The floor's stand-in for the daemon (`--echo`): each scan answered at once, nothing else;
+    from the loop as the daemon does, or (`in_callback`) in zenoh's receive thread."""
     bus = await Bus.open(robot, mode="peer", listen=[endpoint], connect=[])
     try:
-        scans = bus.subscribe(T.SCAN, first=True)
         bus.subscribe(T.ODOM, first=True)            # received and queued as the daemon's avoider does
         cmd = bus.publisher(T.CMD_VEL)
+        if in_callback:
+            dec = msgspec.msgpack.Decoder(m.Scan)
+            raw = bus.session.declare_subscriber(
+                T.SCAN.key(robot), lambda s: cmd.put(m.CmdVel(stamp=dec.decode(s.payload.to_bytes()).stamp,
+                                                              v=0.0, w=0.0)))
+        else:
+            scans = bus.subscribe(T.SCAN, first=True)
         for node in NODES:
             bus.declare_alive(node)
+        if in_callback:
+            await asyncio.Event().wait()             # until terminated
+            raw.undeclare()
         async for scan in scans:
             cmd.put(m.CmdVel(stamp=scan.stamp, v=0.0, w=0.0))
     finally:
@@ -83,7 +94,7 @@ async def echo(endpoint: str, robot: str = "r1") -> None:
 
 
 async def bench(duration: float, goal_every: float, warmup: float, daemon_src: str | None = None,
-                side=None, result: dict | None = None, prepare=None, floor: bool = False) -> int:
+                side=None, result: dict | None = None, prepare=None, floor: str | None = None) -> int:
     """`side(endpoint)`, if given, is called once the daemon is up (e.g. to start a viewer) and
     returns a callable that ends it; `result` receives the latencies (ms) and the daemon's CPU %.
     `prepare(tmp) -> (daemon config overrides, the drivers' zenoh config extra)`: e.g. a users
@@ -101,7 +112,7 @@ async def bench(duration: float, goal_every: float, warmup: float, daemon_src: s
         (Path(tmp) / "navd.toml").write_text(C.to_toml(cfg))
         log_path = Path(os.environ.get("BENCH_DAEMON_LOG") or Path(tmp) / "navd.log")
         with open(log_path, "w") as logf:
-            argv = [sys.executable, str(Path(__file__).resolve()), "--echo", endpoint] if floor else \
+            argv = [sys.executable, str(Path(__file__).resolve()), "--echo", endpoint, "--floor", floor] if floor else \
                 [sys.executable, "-m", "navd.cli", "run", "--config", str(Path(tmp) / "navd.toml")]
             proc = subprocess.Popen(argv, stdout=logf, stderr=subprocess.STDOUT, cwd=tmp,
                                     env=_env(None if floor else daemon_src))
@@ -119,7 +130,7 @@ async def bench(duration: float, goal_every: float, warmup: float, daemon_src: s
 
 async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_every: float, warmup: float,
                  daemon_src: str | None, side=None, result: dict | None = None,
-                 client_extra: dict | None = None, floor: bool = False) -> int:
+                 client_extra: dict | None = None, floor: str | None = None) -> int:
     grid = load_map_yaml(MAP)
     world = build_world(WorldSpec(occupied=grid.occupied(), resolution=grid.resolution, origin=grid.origin,
                                   start=(1.0, 1.5, 0.0), seed=1))
@@ -209,7 +220,8 @@ async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_ever
     text = log_path.read_text(errors="replace")
     plan_ms = [float(x) for x in re.findall(r"plan \S+ for \S+: \S+ in ([0-9.]+) ms", text)]
     if floor:
-        print(f"scan -> cmd_vel over zenoh, the FLOOR: an echo process (navd.bus, no daemon) answers each scan, "
+        print(f"scan -> cmd_vel over zenoh, the FLOOR: an echo process (navd.bus, no daemon) answers each scan "
+              f"{'in zenoh' + chr(39) + 's receive thread' if floor == 'callback' else 'from its loop'}, "
               f"scans at 10 Hz real time, {duration:g} s measured (indicative: shared CPU)")
     else:
         print(f"scan -> cmd_vel over zenoh, daemon on a 500x500 grid ({MAP.name}), scans at 10 Hz real time, "
@@ -244,14 +256,15 @@ def main() -> int:
     ap.add_argument("--goal-every", type=float, default=4.0, help="seconds between goals (default 4)")
     ap.add_argument("--warmup", type=float, default=3.0, help="seconds of scans before measuring (default 3)")
     ap.add_argument("--daemon-src", default=None, help="run the daemon from this source tree (A/B runs)")
-    ap.add_argument("--floor", action="store_true",
-                    help="measure the floor instead: an echo process in the daemon's place")
+    ap.add_argument("--floor", nargs="?", const="loop", choices=("loop", "callback"), default=None,
+                    help="measure the floor instead: an echo process in the daemon's place, answering "
+                         "from its loop (default) or in zenoh's callback")
     ap.add_argument("--rounds", type=int, default=0,
                     help="alternate the daemon and the floor this many times, a summary line per round")
     ap.add_argument("--echo", metavar="ENDPOINT", help=argparse.SUPPRESS)   # the floor's echo process
     a = ap.parse_args()
     if a.echo:
-        asyncio.run(echo(a.echo))
+        asyncio.run(echo(a.echo, in_callback=a.floor == "callback"))
         return 0
     if not (0 < a.duration <= 600 and a.goal_every > 0 and a.warmup >= 0 and 0 <= a.rounds <= 20):
         ap.error("need 0 < duration <= 600, goal-every > 0, warmup >= 0, 0 <= rounds <= 20")
@@ -261,7 +274,7 @@ def main() -> int:
         return asyncio.run(bench(a.duration, a.goal_every, a.warmup, a.daemon_src, floor=a.floor))
     rows: list[tuple[str, dict]] = []
     for _ in range(a.rounds):
-        for floor in (False, True):
+        for floor in (None, a.floor or "loop"):
             res: dict = {}
             if asyncio.run(bench(a.duration, a.goal_every, a.warmup, a.daemon_src, result=res, floor=floor)):
                 return 1

@@ -421,6 +421,9 @@ def _path_prep(path, v_max, horizon, lookahead, radius, goal_dist):  # type: ign
     return pts, dirs, cx, cy, remaining
 
 
+_TURN_FIRST = 0.5 * math.pi  # rad: a carrot this far off the heading is turned to on the spot first
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scratch, vs, ws):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """The whole step. Returns (v, w, code, nearest, clearance, n_admissible); code 0 = ok,
@@ -490,6 +493,18 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     n = m
 
     d0 = math.hypot(cx, cy)
+    bearing = math.atan2(cy, cx)  # the carrot's
+    if not inside and d0 > 1e-6 and abs(bearing) > _TURN_FIRST and vs[0] <= 0.0 <= vs[nv - 1]:
+        # The way on lies behind the robot's beam (a path that leaves ahead and bends back round a
+        # wall end, a goal passed, a new path): no forward arc gets nearer it, and scored as they
+        # are, creeping or standing still beat every turn, whose end heading is still far off the
+        # path. Turn on the spot toward it (a disc sweeps nothing doing so), as fast as the window
+        # allows, whenever the robot can stop now.
+        w = min(max(1.5 * bearing, ws[0]), ws[nw - 1])
+        c = np.inf
+        for i in range(n):
+            c = min(c, rs[i] - radius)
+        return 0.0, w, 0, nearest, c, nv * nw
     unit = max(v_max * horizon, 1e-9)
     n_adm = 0
     n_fwd = 0

@@ -179,9 +179,12 @@ class NavigatorConfig:
     plan_timeout_s: float = 5.0
     plan_retries: int = 1
     # Progress and recovery (Nav2's progress checker): a goal must move the robot progress_distance
-    # within progress_time_s; if not, the recoveries run in this order, then the goal ends "stuck".
+    # within progress_time_s, and bring it progress_distance nearer the goal along the path within
+    # goal_progress_time_s (a robot rocking to and fro moves but gets nowhere); if not, the
+    # recoveries run in this order, then the goal ends "stuck".
     progress_distance: float = 0.5       # m of displacement that counts as progress
     progress_time_s: float = 10.0        # s allowed for it
+    goal_progress_time_s: float = 20.0   # s allowed to get progress_distance nearer the goal (0: no check)
     recoveries: tuple[str, ...] = ("backoff", "rotate", "clear", "wait")
     recovery_clear_radius: float = 1.0   # m: "clear" replans with the learned objects this near dropped
     recovery_rotate: float = 2.0 * math.pi   # rad turned on the spot by "rotate" (re-scan all round)
@@ -204,7 +207,7 @@ class NavigatorConfig:
         for name in ("min_align_rate", "min_speed", "avoid_enter_dw", "avoid_enter_dv",
                      "settle_turn_rate", "timeout_margin_s", "max_deadline_extension",
                      "fault_grace_s", "recovery_clear_radius", "recovery_backoff", "recovery_wait_s",
-                     "rejoin_distance", "min_replan_interval_s"):
+                     "rejoin_distance", "min_replan_interval_s", "goal_progress_time_s"):
             _non_negative(name, getattr(self, name))
         if not 0 < self.rotate_in_place_angle <= math.pi:
             raise NavigatorError("NavigatorConfig.rotate_in_place_angle must be in (0, pi] rad, "
@@ -354,6 +357,11 @@ class ActiveGoal:
     stamp: float
 
 
+# Progress toward the goal (see _goal_progress): (metres the path left has shrunk since `since`,
+# since, the path left at the last tick (None: a new path came since), that tick's x, y)
+GoalRef = tuple[float, float, Union[float, None], float, float]
+
+
 @dataclass(frozen=True)
 class NavState:
     state: Phase = Phase.INITIALISE
@@ -383,6 +391,8 @@ class NavState:
     last_stamp: float | None = None
     last_pose: tuple[float, float, float] | None = None
     progress_ref: tuple[float, float, float] | None = None   # (x, y, stamp) progress is measured from
+    goal_ref: GoalRef | None = None   # progress toward the goal (see _goal_progress)
+    goal_stalls: int = 0              # times that check fired since the last progress toward the goal
     recovery_level: int = 0           # recoveries used since the last progress
     recovery: str | None = None       # RECOVERY: the one running
     recovery_ref: tuple[float, float, float, float] | None = None  # its (x, y, theta, turned/started)
@@ -561,7 +571,7 @@ def _rehold(old: NavState, new: NavState, now: float) -> NavState:
         if is_active(new) and new.state in _DRIVING:
             new = _evolve(new, state=Phase.PREPARE_MAP, plan_reason="resume", plan_requested_at=None,
                           plan_attempts=0, settle_count=0, aligning=False, progress_ref=None,
-                          recovery=None, recovery_ref=None, recovery_since=None, enter_count=0, swerving=False)
+                          goal_ref=None, recovery=None, recovery_ref=None, recovery_since=None, enter_count=0, swerving=False)
     return new
 
 
@@ -596,7 +606,9 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig) ->
                  path_cost=None, started=now, deadline=None, deadline_cap=None, replans=0,
                  avoidance_episodes=0, outcome=None, finished_at=None, settle_count=0, aligning=False,
                  distance_remaining=None, plan_reason="goal", plan_requested_at=None,
-                 plan_attempts=0, last_stamp=now, progress_ref=None, recovery_level=0, recovery=None,
+                 plan_attempts=0, last_stamp=now, progress_ref=None, goal_ref=None, goal_stalls=0,
+                 recovery_level=0,
+                 recovery=None,
                  recovery_ref=None, recovery_since=None, trail=(), enter_count=0, swerving=False, last_nav_replan=None)
     return s2, effects
 
@@ -678,6 +690,7 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
                  plan_requested_at=None, plan_attempts=0, recovery=None, recovery_ref=None,
                  recovery_since=None, enter_count=0, swerving=False,
                  progress_ref=None if restart else s.progress_ref,
+                 goal_ref=None if first else _new_path_goal_ref(s.goal_ref, now if restart else None),
                  path_start=None if s.last_pose is None else (s.last_pose[0], s.last_pose[1]))
     return s2, ()
 
@@ -783,13 +796,17 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
         return done
     if _giving_way(avoid):
         # the fleet hook holds the robot for another one: waiting is not a lack of progress
-        s = _evolve(s, progress_ref=(pose[0], pose[1], now))
+        s = _evolve(s, progress_ref=(pose[0], pose[1], now), goal_ref=None)
     elif not s.aligning:
         s, stuck = _progress(s, pose, now, cfg)
         if stuck is not None:
             return stuck
     v_f, w_f, idx, remaining = _follow(pose, s.waypoints, s.wp_index, cfg, s.tails)
     s = _evolve(s, wp_index=idx, distance_remaining=remaining)
+    if not s.aligning and not _giving_way(avoid):
+        s, stuck = _goal_progress(s, pose, remaining, now, cfg)
+        if stuck is not None:
+            return stuck
     active = ev.avoid is not None and bool(avoid.active)
     if ev.avoid is not None and avoid.controller != "fuzzy":
         # A trajectory controller (navd.dwa) follows the path and avoids in one: its answer is the
@@ -886,6 +903,73 @@ def _progress(s: NavState, pose: tuple[float, float, float], now: float,
     if now - ref[2] <= cfg.progress_time_s:
         return s, None
     return s, _start_recovery(s, pose, now, cfg)
+
+
+def _goal_progress(s: NavState, pose: tuple[float, float, float], remaining: float, now: float,
+                   cfg: NavigatorConfig) -> tuple[NavState, tuple[NavState, tuple[Effect, ...]] | None]:
+    """Progress toward the goal: the path left must shrink by progress_distance within
+    goal_progress_time_s. Displacement alone (``_progress``) is fooled by a robot that rocks to
+    and fro by more than progress_distance beside an obstacle; this is not.
+
+    What counts is the signed shrinking of the path left, tick to tick, summed: a swing back costs
+    what the swing forward gained. When a new path comes, the step from the last counted pose is
+    measured on the new path, so the jump in the path left (a detour found, a dead end seen) is
+    neither gained nor lost, while the way driven meanwhile (in a recovery, say) still counts: a
+    planner that re-routes a rocking robot does not hide it, and a robot driving a longer way than
+    it hoped is not taken for stuck.
+
+    Each time this check fires it climbs one rung higher on the recovery ladder than the time
+    before (a swing resets the displacement check's rung, not this), until the goal ends
+    ``stuck``; progress toward the goal starts it again at the bottom."""
+    if cfg.goal_progress_time_s <= 0:
+        return s, None
+    ref = s.goal_ref
+    here = (remaining, pose[0], pose[1])
+    if ref is None:                                  # a new goal
+        return _evolve(s, goal_ref=(0.0, now) + here), None
+    credit, since, last, lx, ly = ref
+    if last is None:                                 # a new path: where the last tick was, on it
+        last = _path_left_from(s.waypoints, lx, ly)
+    credit += last - remaining
+    if credit >= cfg.progress_distance:
+        return _evolve(s, goal_ref=(0.0, now) + here, goal_stalls=0), None
+    if now - since <= cfg.goal_progress_time_s:
+        return _evolve(s, goal_ref=(credit, since) + here), None
+    s = _evolve(s, recovery_level=max(s.recovery_level, s.goal_stalls), goal_stalls=s.goal_stalls + 1,
+                goal_ref=(credit, now) + here)       # the count goes on: a swing back is still owed
+    return s, _start_recovery(s, pose, now, cfg, why=(
+        f"no progress toward the goal: the path left shrank by {max(credit, 0.0):.2f} m in "
+        f"{now - since:.0f} s ({cfg.progress_distance:g} m needed within {cfg.goal_progress_time_s:g} s)"))
+
+
+def _new_path_goal_ref(ref: GoalRef | None, restart: float | None) -> GoalRef | None:
+    """A new path measures the path left anew (see _goal_progress). A path the navigator asked
+    for after a recovery restarts the time (at `restart`); one the planner sent on its own
+    (blocked, cheaper) keeps it. The count is kept either way: a swing back is still owed."""
+    if ref is None:
+        return None
+    credit, since, _, lx, ly = ref
+    return (credit, since if restart is None else restart, None, lx, ly)
+
+
+def _path_left_from(wps: Waypoints, x: float, y: float) -> float:
+    """The path left for a robot at (x, y) on the polyline `wps`: the way to its nearest point
+    on the path, then along the path to the end."""
+    if len(wps) == 1:
+        return math.hypot(wps[0][0] - x, wps[0][1] - y)
+    best, left_after = math.inf, 0.0
+    tail = 0.0
+    for i in range(len(wps) - 2, -1, -1):       # from the end, so the length after a leg is known
+        (ax, ay), (bx, by) = wps[i], wps[i + 1]
+        dx, dy = bx - ax, by - ay
+        ll = dx * dx + dy * dy
+        t = 0.0 if ll == 0.0 else _clamp(((x - ax) * dx + (y - ay) * dy) / ll, 0.0, 1.0)
+        cx, cy = ax + t * dx, ay + t * dy
+        d = math.hypot(x - cx, y - cy)
+        if d < best:
+            best, left_after = d, math.hypot(bx - cx, by - cy) + tail
+        tail += math.sqrt(ll)
+    return best + left_after
 
 
 def _start_recovery(s: NavState, pose: tuple[float, float, float], now: float,

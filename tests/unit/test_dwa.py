@@ -467,3 +467,45 @@ def test_through_a_door_in_the_simulator_world(door_cells):
         sim.step(cfg.dt)
     assert sim.collisions("r") == 0
     assert reached, sim.true_pose("r")
+
+
+# A real stall (office seed 11, run 49, the fast robot): beside a wall end, 4.5 cm from the map's
+# points behind it, on a path that leaves ahead for 0.15 m and bends back round behind the robot.
+# Every arc lost progress and no turn gained heading, so it stood still for good ("ok", v = 0,
+# w = -0.03). The way on lies behind its beam: it turns on the spot toward it.
+HAIRPIN_PATH = np.array([
+    (0.0, -0.01), (0.15, -0.01), (0.18, 0.04), (0.21, 0.09), (0.22, 0.16), (0.22, 0.22), (0.2, 0.28),
+    (0.19, 0.33), (0.18, 0.39), (0.17, 0.44), (0.1, 0.55), (0.02, 0.63), (-0.02, 0.66), (-0.07, 0.67),
+    (-0.12, 0.69), (-0.17, 0.71), (-0.23, 0.74), (-0.3, 0.75), (-0.36, 0.76), (-0.43, 0.75),
+    (-0.5, 0.74), (-0.56, 0.72), (-0.62, 0.7), (-0.68, 0.68), (-0.73, 0.65), (-0.77, 0.61),
+    (-0.81, 0.58), (-0.86, 0.54), (-0.89, 0.51), (-0.93, 0.47), (-0.97, 0.44), (-1.01, 0.41),
+    (-1.05, 0.38), (-1.09, 0.34), (-1.13, 0.31), (-1.16, 0.28), (-1.2, 0.25), (-1.24, 0.21),
+    (-1.28, 0.18), (-1.32, 0.15), (-1.35, 0.12), (-1.39, 0.08), (-1.43, 0.05)])
+HAIRPIN_MAP = np.array([
+    (-0.34, 0.16), (-0.37, 0.2), (-0.4, 0.24), (-0.38, 0.13), (-0.44, 0.2), (-0.42, 0.09),
+    (-0.48, 0.17), (-0.52, 0.14), (-0.56, 0.11), (-0.53, -0.0), (-0.59, 0.07), (-0.63, 0.04),
+    (-0.67, 0.01), (-0.71, -0.02), (-0.75, -0.06), (-0.78, -0.09)])
+
+
+def test_turns_on_the_spot_toward_a_way_on_behind_it():
+    cfg = TrajectoryConfig(radius=0.33, safety=0.03, v_max=1.5, w_max=3.0, a_max=2.0, alpha_max=6.0)
+    ctl = TrajectoryController(cfg)
+    res = ctl(np.full(361, 1.5), ANGLES, HAIRPIN_PATH, 0.0, -0.03, goal_dist=7.86, obstacles=HAIRPIN_MAP)
+    assert res.ok and res.v == 0.0
+    assert res.w == pytest.approx(-0.03 + cfg.alpha_max * cfg.dt)      # left, as fast as the window allows
+    # moving too fast to stop now, it brakes along a scored arc instead
+    fast = ctl(np.full(361, 1.5), ANGLES, HAIRPIN_PATH, 1.0, 0.0, goal_dist=7.86, obstacles=HAIRPIN_MAP)
+    assert fast.v >= 1.0 - cfg.a_max * cfg.dt - 1e-9
+
+
+def test_a_path_bending_back_behind_the_robot_is_driven_without_contact():
+    cfg = TrajectoryConfig(radius=0.33, safety=0.03, v_max=1.5, w_max=3.0, a_max=2.0, alpha_max=6.0)
+    world = World(segments=[(-0.37, 0.0, -0.37, -2.0), (0.6, -3.0, 0.6, 0.4)])
+    corners = np.array([(0.0, 0.0), (0.15, 0.0), (0.22, 0.16), (0.18, 0.4), (0.0, 0.65), (-0.4, 0.75),
+                        (-0.8, 0.8), (-1.5, 0.8), (-3.0, 0.8)])
+    path = np.concatenate([np.linspace(a, b, max(2, int(np.hypot(*(b - a)) / 0.05) + 1))[:-1]
+                           for a, b in zip(corners[:-1], corners[1:])] + [corners[-1:]])
+    log = rollout(world, path, (0.0, 0.0, 0.0), cfg, 100)
+    assert log["reached"] and log["min_clear"] > 0.0
+    first = log["results"][0]
+    assert first.ok and first.v == 0.0 and first.w > 0.0      # it turns toward the way on first

@@ -913,6 +913,88 @@ def test_progress_resets_the_recovery_ladder():
     assert only(eff, RequestPlan).reason == "clear"      # the ladder starts again at the bottom
 
 
+def _rock(t: float, lo: float = 0.2, hi: float = 1.0, speed: float = 0.2) -> float:
+    """x of a robot rocking to and fro between lo and hi at `speed` (a triangle wave), from lo at t = 1."""
+    span = hi - lo
+    u = ((t - 1.0) * speed) % (2 * span)
+    return lo + (u if u <= span else 2 * span - u)
+
+
+def test_a_robot_rocking_to_and_fro_is_caught_and_ends_stuck():
+    # Beside a wall end the robot drives 0.8 m forward and back again and again: every swing is more
+    # than progress_distance of displacement, so that check alone never fires; it gets no nearer.
+    cfg = NavigatorConfig(progress_time_s=10.0, goal_progress_time_s=12.0, timeout_margin_s=500.0,
+                          recoveries=("clear", "wait"))
+    s = following(cfg, pose=(0.2, 0.0, 0.0))
+    t, reqs, kinds, first = 1.0, [], [], None
+    while s.state is not Phase.STOP and t < 120.0:
+        t += 0.1
+        s, eff = step(s, Tick(t, (_rock(t), 0.0, 0.0), QUIET), cfg)
+        for r in (e for e in eff if isinstance(e, RequestPlan)):
+            reqs.append(r.reason)
+            first = t if first is None else first
+            s, _ = step(s, PlanReady(t, "g1", np.array(L_PATH), 8.0, r.reason), cfg)
+        if s.state is Phase.RECOVERY and (not kinds or kinds[-1] != s.recovery):
+            kinds.append(s.recovery)
+    # the first swing forward counts (0.5 m nearer at x = 0.72, t = 3.6); nothing after it does
+    assert 3.6 + 12.0 <= first <= 3.6 + 12.0 + 0.25
+    # each time the check fires it climbs a rung, though every swing resets the displacement check's
+    assert reqs == ["clear", "recovery"] and kinds == ["wait"]
+    fin = only(eff, Finished)
+    assert fin.outcome.kind is OutcomeKind.STUCK and t < 70.0
+    assert "no progress toward the goal" in fin.outcome.reason and "(clear, wait)" in fin.outcome.reason
+
+
+def test_replans_from_behind_do_not_count_the_way_back_as_progress():
+    # The planner re-routes the rocking robot whenever it is at the back end of a swing; each path
+    # starts there, behind the point progress is measured from. Still caught in time.
+    cfg = NavigatorConfig(progress_time_s=10.0, goal_progress_time_s=12.0, timeout_margin_s=500.0)
+    s = following(cfg, pose=(0.2, 0.0, 0.0))
+    t, plans = 1.0, 0
+    while s.state is Phase.FOLLOW_PATH and t < 60.0:
+        t += 0.1
+        x = _rock(t, speed=0.3)
+        if x < 0.25:
+            s, _ = step(s, PlanReady(t, "g1", np.array([(x, 0.0)] + L_PATH), 8.0, "blocked"), cfg)
+            plans += 1
+        s, eff = step(s, Tick(t, (x, 0.0, 0.0), QUIET), cfg)
+    assert plans >= 2 and t <= 2.8 + 12.0 + 0.25      # 0.5 m nearer at x = 0.72, t = 2.73
+    assert s.state is Phase.RECOVERY and s.recovery == "backoff"
+
+
+def test_a_robot_getting_nearer_slowly_or_on_a_detour_is_not_stuck():
+    cfg = NavigatorConfig(progress_time_s=8.0, goal_progress_time_s=10.0, timeout_margin_s=500.0)
+    s = following(cfg)
+    t = 1.0
+    for i in range(1, 200):                  # 0.1 m/s along the first leg: 0.5 m every 5 s
+        t += 0.1
+        s, eff = step(s, Tick(t, (0.01 * i, 0.0, 0.0), QUIET), cfg)
+        assert s.state is Phase.FOLLOW_PATH and s.recovery_level == 0
+    # a box: the planner's detour is 5 m longer; driving it is progress, measured on it
+    detour = [(2.0, 0.0), (2.0, 2.5), (4.0, 2.5), (4.0, 4.0)]
+    s, _ = step(s, PlanReady(t, "g1", np.array(detour), 8.0, "blocked"), cfg)
+    y = 0.0
+    for _ in range(300):
+        t += 0.1
+        y = min(2.5, y + 0.02)
+        s, eff = step(s, Tick(t, (2.0, y, math.pi / 2), QUIET), cfg)
+        assert s.state is Phase.FOLLOW_PATH and s.recovery_level == 0, (t, s.state)
+        if y >= 2.5:
+            break
+
+
+def test_goal_progress_check_can_be_turned_off():
+    cfg = NavigatorConfig(progress_time_s=10.0, goal_progress_time_s=0.0, timeout_margin_s=500.0)
+    s = following(cfg, pose=(0.2, 0.0, 0.0))
+    t = 1.0
+    for _ in range(400):                     # 40 s of rocking: displacement is all that is checked
+        t += 0.1
+        s, eff = step(s, Tick(t, (_rock(t), 0.0, 0.0), QUIET), cfg)
+        assert s.state is Phase.FOLLOW_PATH
+    with pytest.raises(NavigatorError, match="goal_progress_time_s"):
+        NavigatorConfig(goal_progress_time_s=-1.0)
+
+
 def test_planner_replans_do_not_hide_a_stall():
     cfg = NavigatorConfig(progress_time_s=3.0, recoveries=("clear", "rotate", "backoff", "wait"))
     s = following(cfg)
