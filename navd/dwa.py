@@ -61,6 +61,12 @@ not look as if it were making its way. A path that runs into a wall ends with th
 up to ``contact_margin`` from it (each step admits a fraction of the clear distance) and then
 "blocked". A turn on the spot that scores best (the path lies behind) is ok.
 
+Before any scoring: when the carrot lies more than 90 degrees off the heading and the robot can
+stop within this period, the answer is a turn on the spot toward it (ok, as fast as the window
+allows). Scored, such a case can hold the robot still for good: on a path that leaves ahead and
+bends back round a wall end every forward arc loses progress, and no turn's end heading is nearer
+the path's direction beside the robot than standing still (seen: the fast robot, office seed 11).
+
 Laser readings come recentred on the robot (angle 0 ahead, CCW +); readings that are not finite,
 <= 0 or >= range_max are no returns and are ignored. Extra obstacle points (learned map cells)
 come as (M, 2) in the robot frame; non-finite rows are ignored. Points beyond the horizon's reach
