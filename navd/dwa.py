@@ -61,11 +61,11 @@ not look as if it were making its way. A path that runs into a wall ends with th
 up to ``contact_margin`` from it (each step admits a fraction of the clear distance) and then
 "blocked". A turn on the spot that scores best (the path lies behind) is ok.
 
-Before any scoring: when the carrot lies more than 90 degrees off the heading and the robot can
-stop within this period, the answer is a turn on the spot toward it (ok, as fast as the window
-allows). Scored, such a case can hold the robot still for good: on a path that leaves ahead and
-bends back round a wall end every forward arc loses progress, and no turn's end heading is nearer
-the path's direction beside the robot than standing still (seen: the fast robot, office seed 11).
+When a turn on the spot (or standing still) scores best while the carrot lies more than 90
+degrees off the heading, the answer is a turn toward the carrot, as fast as the window allows
+(ok). Scored, such a case can hold the robot still for good: on a path that leaves ahead and bends
+back round a wall end every forward arc loses progress, and no turn's end heading is nearer the
+path's direction beside the robot than holding still (seen: the fast robot, office seed 11).
 
 Laser readings come recentred on the robot (angle 0 ahead, CCW +); readings that are not finite,
 <= 0 or >= range_max are no returns and are ignored. Extra obstacle points (learned map cells)
@@ -500,17 +500,6 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
 
     d0 = math.hypot(cx, cy)
     bearing = math.atan2(cy, cx)  # the carrot's
-    if not inside and d0 > 1e-6 and abs(bearing) > _TURN_FIRST and vs[0] <= 0.0 <= vs[nv - 1]:
-        # The way on lies behind the robot's beam (a path that leaves ahead and bends back round a
-        # wall end, a goal passed, a new path): no forward arc gets nearer it, and scored as they
-        # are, creeping or standing still beat every turn, whose end heading is still far off the
-        # path. Turn on the spot toward it (a disc sweeps nothing doing so), as fast as the window
-        # allows, whenever the robot can stop now.
-        w = min(max(1.5 * bearing, ws[0]), ws[nw - 1])
-        c = np.inf
-        for i in range(n):
-            c = min(c, rs[i] - radius)
-        return 0.0, w, 0, nearest, c, nv * nw
     unit = max(v_max * horizon, 1e-9)
     n_adm = 0
     n_fwd = 0
@@ -576,6 +565,17 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
                 best = sc
                 bv = vs[iv]
                 bw = ws[iw]
+    if n_fwd > 0 and bv == 0.0 and d0 > 1e-6 and abs(bearing) > _TURN_FIRST:
+        # A turn on the spot (or standing still) scored best while the way on lies behind the
+        # robot's beam: on a path that leaves ahead and bends back round a wall end every forward
+        # arc loses progress, and no turn's end heading is nearer the path's direction beside the
+        # robot than holding still, so the score would hold it there for good. Turn toward the
+        # carrot instead (a disc sweeps nothing doing so), as fast as the window allows.
+        bw = min(max(1.5 * bearing, ws[0]), ws[nw - 1])
+        c = np.inf
+        for i in range(n):
+            c = min(c, rs[i] - radius)
+        return 0.0, bw, 0, nearest, c, n_adm
     if n_fwd == 0 or (bv == 0.0 and bw == 0.0):
         if inside:
             return 0.0, 0.0, 2, nearest, nearest - radius, n_adm
