@@ -61,9 +61,9 @@ not look as if it were making its way. A path that runs into a wall ends with th
 up to ``contact_margin`` from it (each step admits a fraction of the clear distance) and then
 "blocked". A turn on the spot that scores best (the path lies behind) is ok.
 
-When a turn on the spot (or standing still) scores best while the carrot lies more than 90
-degrees off the heading, the answer is a turn toward the carrot, as fast as the window allows
-(ok). Scored, such a case can hold the robot still for good: on a path that leaves ahead and bends
+When holding (almost) still scores best (v = 0 and a turn rate below half a period's change)
+while the carrot lies more than 90 degrees off the heading, the answer is a turn toward the
+carrot, as fast as the window allows (ok). Scored, such a case can hold the robot still for good: on a path that leaves ahead and bends
 back round a wall end every forward arc loses progress, and no turn's end heading is nearer the
 path's direction beside the robot than holding still (seen: the fast robot, office seed 11).
 
@@ -565,12 +565,13 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
                 best = sc
                 bv = vs[iv]
                 bw = ws[iw]
-    if n_fwd > 0 and bv == 0.0 and d0 > 1e-6 and abs(bearing) > _TURN_FIRST:
-        # A turn on the spot (or standing still) scored best while the way on lies behind the
-        # robot's beam: on a path that leaves ahead and bends back round a wall end every forward
-        # arc loses progress, and no turn's end heading is nearer the path's direction beside the
-        # robot than holding still, so the score would hold it there for good. Turn toward the
-        # carrot instead (a disc sweeps nothing doing so), as fast as the window allows.
+    if n_fwd > 0 and bv == 0.0 and abs(bw) < 0.5 * alpha_max * dt and d0 > 1e-6 \
+            and abs(bearing) > _TURN_FIRST:
+        # Holding (almost) still scored best while the way on lies behind the robot's beam: on a
+        # path that leaves ahead and bends back round a wall end every forward arc loses progress,
+        # and no turn's end heading is nearer the path's direction beside the robot than holding
+        # still, so the score would hold it there for good. Turn toward the carrot instead (a disc
+        # sweeps nothing doing so), as fast as the window allows.
         bw = min(max(1.5 * bearing, ws[0]), ws[nw - 1])
         c = np.inf
         for i in range(n):

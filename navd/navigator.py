@@ -395,6 +395,7 @@ class NavState:
     goal_stalls: int = 0              # times that check fired since the last progress toward the goal
     recovery_level: int = 0           # recoveries used since the last progress
     recovery: str | None = None       # RECOVERY: the one running
+    recovery_why: str | None = None   # what set the ladder's latest rung off
     recovery_ref: tuple[float, float, float, float] | None = None  # its (x, y, theta, turned/started)
     recovery_since: float | None = None
     trail: tuple[tuple[float, float], ...] = ()   # recent driven positions, newest last (for backoff)
@@ -929,7 +930,7 @@ def _goal_progress(s: NavState, pose: tuple[float, float, float], remaining: flo
         return _evolve(s, goal_ref=(0.0, now) + here), None
     credit, since, last, lx, ly = ref
     if last is None:                                 # a new path: where the last tick was, on it
-        last = _path_left_from(s.waypoints, lx, ly)
+        last = _follow((lx, ly, 0.0), s.waypoints, 0, cfg, s.tails)[3]
     credit += last - remaining
     if credit >= cfg.progress_distance:
         return _evolve(s, goal_ref=(0.0, now) + here, goal_stalls=0), None
@@ -952,26 +953,6 @@ def _new_path_goal_ref(ref: GoalRef | None, restart: float | None) -> GoalRef | 
     return (credit, since if restart is None else restart, None, lx, ly)
 
 
-def _path_left_from(wps: Waypoints, x: float, y: float) -> float:
-    """The path left for a robot at (x, y) on the polyline `wps`: the way to its nearest point
-    on the path, then along the path to the end."""
-    if len(wps) == 1:
-        return math.hypot(wps[0][0] - x, wps[0][1] - y)
-    best, left_after = math.inf, 0.0
-    tail = 0.0
-    for i in range(len(wps) - 2, -1, -1):       # from the end, so the length after a leg is known
-        (ax, ay), (bx, by) = wps[i], wps[i + 1]
-        dx, dy = bx - ax, by - ay
-        ll = dx * dx + dy * dy
-        t = 0.0 if ll == 0.0 else _clamp(((x - ax) * dx + (y - ay) * dy) / ll, 0.0, 1.0)
-        cx, cy = ax + t * dx, ay + t * dy
-        d = math.hypot(x - cx, y - cy)
-        if d < best:
-            best, left_after = d, math.hypot(bx - cx, by - cy) + tail
-        tail += math.sqrt(ll)
-    return best + left_after
-
-
 def _start_recovery(s: NavState, pose: tuple[float, float, float], now: float,
                     cfg: NavigatorConfig, why: str | None = None) -> tuple[NavState, tuple[Effect, ...]]:
     """The next recovery of the ladder (``cfg.recoveries``); STUCK once it is spent, with `why`
@@ -983,7 +964,7 @@ def _start_recovery(s: NavState, pose: tuple[float, float, float], now: float,
         tried = ", ".join(cfg.recoveries) or "none configured"
         return _finish(s, now, OutcomeKind.STUCK, f"{why}, after the recoveries ({tried})")
     kind = cfg.recoveries[level]
-    s = _evolve(s, recovery_level=level + 1, progress_ref=None, enter_count=0, settle_count=0)
+    s = _evolve(s, recovery_level=level + 1, progress_ref=None, enter_count=0, settle_count=0, recovery_why=why)
     if kind == "clear":
         return _request(s, pose, now, "clear", 1)
     if kind == "backoff" and _backoff_target(s, pose, cfg) is None:
@@ -1174,7 +1155,7 @@ def summary(s: NavState, cfg: NavigatorConfig | None = None) -> Summary:
     elapsed = None if s.started is None or end is None else max(0.0, end - s.started)
     reason = s.outcome.reason if s.outcome is not None else s.fault
     if reason is None and s.recovery is not None:
-        reason = f"recovery {s.recovery} ({s.recovery_level} of {len(cfg.recoveries)}): no progress"
+        reason = f"recovery {s.recovery} ({s.recovery_level} of {len(cfg.recoveries)}): {s.recovery_why or 'no progress'}"
     pose = s.last_pose
     t = target(s)
     return Summary(

@@ -142,7 +142,10 @@ class NavigatorNode:
                 self._publish_result(eff.goal_id, m.GoalOutcome(o.kind.value), o.reason or "", nf)
         self._publish_target()
         if (self.s.state, self.s.outcome) != before:
-            log.info("state %s", self.s.state.value)
+            if self.s.state is nav.Phase.RECOVERY:
+                log.info("state %s: %s", self.s.state.value, nav.summary(self.s, self.cfg).reason)
+            else:
+                log.info("state %s", self.s.state.value)
             self._publish_state()
 
     def _publish_result(self, goal_id: str, outcome: m.GoalOutcome, reason: str,
