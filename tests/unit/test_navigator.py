@@ -983,6 +983,37 @@ def test_a_robot_getting_nearer_slowly_or_on_a_detour_is_not_stuck():
             break
 
 
+def test_new_paths_round_a_wall_are_measured_along_the_way_not_across_it():
+    # The goal is just beyond a wall beside the robot; the way round leaves eastward and comes back
+    # past the robot on the wall's far side. The planner re-sends it every second as the robot
+    # drives it: each new path is measured along the way from where the robot was, so driving it
+    # is progress (measured to the path's nearest point, the way back past the robot would count
+    # metres of debit at every new path, and the check would fire after goal_progress_time_s).
+    cfg = NavigatorConfig(progress_time_s=10.0, goal_progress_time_s=10.0, timeout_margin_s=500.0)
+    corners = [(0.0, 0.0), (3.0, 0.0), (3.0, -2.0), (0.0, -2.0), (0.0, -0.6)]
+    way_round = corners[1:]
+
+    def along(d):                            # the point d metres along the way round
+        for (ax, ay), (bx, by) in zip(corners[:-1], corners[1:]):
+            leg = math.hypot(bx - ax, by - ay)
+            if d <= leg:
+                return ax + (bx - ax) * d / leg, ay + (by - ay) * d / leg
+            d -= leg
+        return corners[-1]
+
+    s = following(cfg, wps=way_round)
+    t = 1.0
+    for i in range(1, 260):                  # 0.3 m/s for 26 s: 7.8 m of the 9.4
+        t += 0.1
+        x, y = along(0.03 * i)
+        if i % 10 == 0:                      # planned from here: the corners still ahead
+            ahead = [c for k, c in enumerate(corners[1:], 1)
+                     if sum(math.dist(a, b) for a, b in zip(corners[:k], corners[1:k + 1])) > 0.03 * i]
+            s, _ = step(s, PlanReady(t, "g1", np.array(ahead), 9.4 - 0.03 * i, "blocked"), cfg)
+        s, eff = step(s, Tick(t, (x, y, 0.0), QUIET), cfg)
+        assert s.state is Phase.FOLLOW_PATH and s.goal_stalls == 0, (t, s.goal_ref)
+
+
 def test_goal_progress_check_can_be_turned_off():
     cfg = NavigatorConfig(progress_time_s=10.0, goal_progress_time_s=0.0, timeout_margin_s=500.0)
     s = following(cfg, pose=(0.2, 0.0, 0.0))
