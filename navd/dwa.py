@@ -63,9 +63,10 @@ up to ``contact_margin`` from it (each step admits a fraction of the clear dista
 
 When holding (almost) still scores best (v = 0 and a turn rate below half a period's change)
 while the carrot lies more than 90 degrees off the heading, the answer is a turn toward the
-carrot, as fast as the window allows (ok). Scored, such a case can hold the robot still for good: on a path that leaves ahead and bends
-back round a wall end every forward arc loses progress, and no turn's end heading is nearer the
-path's direction beside the robot than holding still (seen: the fast robot, office seed 11).
+carrot, as fast as the window allows (ok). Scored, such a case can hold the robot still for
+good: on a path that leaves ahead and bends back round a wall end every forward arc loses
+progress, and no turn's end heading is nearer the path's direction beside the robot than holding
+still (seen: the fast robot, office seed 11).
 
 Laser readings come recentred on the robot (angle 0 ahead, CCW +); readings that are not finite,
 <= 0 or >= range_max are no returns and are ignored. Extra obstacle points (learned map cells)
@@ -427,7 +428,7 @@ def _path_prep(path, v_max, horizon, lookahead, radius, goal_dist):  # type: ign
     return pts, dirs, cx, cy, remaining
 
 
-_TURN_FIRST = 0.5 * math.pi  # rad: a carrot this far off the heading is turned to on the spot first
+_TURN_FIRST = 0.5 * math.pi  # rad: a carrot this far off the heading is turned to when holding still scores best
 
 
 @njit(cache=True, nogil=True, error_model="numpy")

@@ -608,8 +608,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig) ->
                  avoidance_episodes=0, outcome=None, finished_at=None, settle_count=0, aligning=False,
                  distance_remaining=None, plan_reason="goal", plan_requested_at=None,
                  plan_attempts=0, last_stamp=now, progress_ref=None, goal_ref=None, goal_stalls=0,
-                 recovery_level=0,
-                 recovery=None,
+                 recovery_level=0, recovery=None, recovery_why=None,
                  recovery_ref=None, recovery_since=None, trail=(), enter_count=0, swerving=False, last_nav_replan=None)
     return s2, effects
 
