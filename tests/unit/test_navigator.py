@@ -936,6 +936,8 @@ def test_a_robot_rocking_to_and_fro_is_caught_and_ends_stuck():
             s, _ = step(s, PlanReady(t, "g1", np.array(L_PATH), 8.0, r.reason), cfg)
         if s.state is Phase.RECOVERY and (not kinds or kinds[-1] != s.recovery):
             kinds.append(s.recovery)
+            # the state says which check set the recovery off
+            assert summary(s, cfg).reason.startswith("recovery wait (2 of 2): no progress toward the goal")
     # the first swing forward counts (0.5 m nearer at x = 0.72, t = 3.6); nothing after it does
     assert 3.6 + 12.0 <= first <= 3.6 + 12.0 + 0.25
     # each time the check fires it climbs a rung, though every swing resets the displacement check's
