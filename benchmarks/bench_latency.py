@@ -75,19 +75,15 @@ async def echo(endpoint: str, robot: str = "r1", in_callback: bool = False) -> N
     try:
         bus.subscribe(T.ODOM, first=True)            # received and queued as the daemon's avoider does
         cmd = bus.publisher(T.CMD_VEL)
-        if in_callback:
-            dec = msgspec.msgpack.Decoder(m.Scan)
-            raw = bus.session.declare_subscriber(
-                T.SCAN.key(robot), lambda s: cmd.put(m.CmdVel(stamp=dec.decode(s.payload.to_bytes()).stamp,
-                                                              v=0.0, w=0.0)))
-        else:
-            scans = bus.subscribe(T.SCAN, first=True)
         for node in NODES:
             bus.declare_alive(node)
         if in_callback:
+            dec = msgspec.msgpack.Decoder(m.Scan)
+            bus.session.declare_subscriber(
+                T.SCAN.key(robot), lambda s: cmd.put(m.CmdVel(stamp=dec.decode(s.payload.to_bytes()).stamp,
+                                                              v=0.0, w=0.0)))
             await asyncio.Event().wait()             # until terminated
-            raw.undeclare()
-        async for scan in scans:
+        async for scan in bus.subscribe(T.SCAN, first=True):
             cmd.put(m.CmdVel(stamp=scan.stamp, v=0.0, w=0.0))
     finally:
         await bus.close()

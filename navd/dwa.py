@@ -574,10 +574,6 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
         # still, so the score would hold it there for good. Turn toward the carrot instead (a disc
         # sweeps nothing doing so), as fast as the window allows.
         bw = min(max(1.5 * bearing, ws[0]), ws[nw - 1])
-        c = np.inf
-        for i in range(n):
-            c = min(c, rs[i] - radius)
-        return 0.0, bw, 0, nearest, c, n_adm
     if n_fwd == 0 or (bv == 0.0 and bw == 0.0):
         if inside:
             return 0.0, 0.0, 2, nearest, nearest - radius, n_adm
