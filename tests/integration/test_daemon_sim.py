@@ -61,6 +61,16 @@ async def test_json_goal_from_plain_zenoh_and_goal_in_wall_refused(rig):
         plain.close()
 
 
+def answered_after(cmds, stamp):
+    """The commands that answer scans later than `stamp`.
+
+    zenoh-python runs each subscriber's callbacks on its own thread, so a command published before
+    a state message can reach this process after it: what was in flight when the state said
+    "estop" or "cancelled" is not what the robot was told after it.
+    """
+    return [c for c in cmds if c.stamp > stamp]
+
+
 async def test_cancel_and_estop_stop_the_robot(rig):
     tmp, ep, bus, procs = rig
     procs.append(start_sim(tmp, ep, "--start", "1.0,1.0,0.0", "--realtime", "--speed-up", "4"))
@@ -74,11 +84,10 @@ async def test_cancel_and_estop_stop_the_robot(rig):
     assert any(c.v > 0.05 for c in cmds.drain()), "the robot should be driving"
 
     bus.publish(T.ESTOP, m.Estop(engage=True))
-    await wait_state(states, lambda s: s.estop, 10, "estop")
-    cmds.drain()
+    st = await wait_state(states, lambda s: s.estop, 10, "estop")
     await asyncio.sleep(1.0)
-    held = cmds.drain()
-    assert held and all(c.v == 0.0 and c.w == 0.0 for c in held)
+    held = answered_after(cmds.drain(), st.stamp)
+    assert len(held) >= 5 and all(c.v == 0.0 and c.w == 0.0 for c in held), held
     bus.publish(T.ESTOP, m.Estop(engage=False))
     await wait_state(states, lambda s: not s.estop and s.state == "follow_path", 20, "release")
     await asyncio.sleep(1.0)
@@ -87,10 +96,9 @@ async def test_cancel_and_estop_stop_the_robot(rig):
     bus.publish(T.CANCEL, m.Cancel(id="far"))
     st = await wait_state(states, lambda s: s.goal_id == "far" and s.outcome is not None, 10)
     assert st.outcome == "cancelled"
-    cmds.drain()
     await asyncio.sleep(1.0)
-    after = cmds.drain()
-    assert after and all(c.v == 0.0 and c.w == 0.0 for c in after)
+    after = answered_after(cmds.drain(), st.stamp)
+    assert len(after) >= 5 and all(c.v == 0.0 and c.w == 0.0 for c in after), after
 
 
 async def test_simulator_death_is_a_fault_and_recovery_resumes(rig):
