@@ -988,6 +988,8 @@ def _backoff_target(s: NavState, pose: tuple[float, float, float],
 
 
 _BACK_STEP = 0.08    # m: a trail point this near is passed; the next one back is steered to
+_BACK_ALIGN = math.radians(10.0)   # rad: reversing blind, the rear first turns to the trail this nearly:
+                                   # an arc backed at a larger angle leaves the swept trail sideways
 
 
 def _recover(s: NavState, pose: tuple[float, float, float], now: float,
@@ -1028,7 +1030,7 @@ def _recover(s: NavState, pose: tuple[float, float, float], now: float,
         rear = pose[2] + math.pi
         err = _wrap(math.atan2(goal[1] - pose[1], goal[0] - pose[0]) - rear)
         w = _clamp(cfg.align_gain * err, -cfg.max_turn_rate, cfg.max_turn_rate)
-        v = 0.0 if abs(err) > cfg.rotate_in_place_angle else -cfg.recovery_backoff_speed
+        v = 0.0 if abs(err) > _BACK_ALIGN else -cfg.recovery_backoff_speed
         return s, (Command(v, w),)
     # wait
     if elapsed >= cfg.recovery_wait_s:

@@ -56,6 +56,35 @@ from navd.wavefront import FailureKind, IncrementalPlanner, nearest_free
 SQRT2 = float(np.sqrt(2.0))
 
 
+def exit_cell(field: np.ndarray, cs: CSpace, start: tuple[int, int], nearest: tuple[int, int]) -> tuple[int, int]:
+    """Where a path from a start inside the thickening leaves it: the free cell that minimises the
+    way out plus the way on (`field`, the goal's wavefront), within one thickening radius beyond
+    the nearest free cell, seen from the start across no wall or object cell.
+
+    The nearest free cell alone can lie on the wrong side: ahead of a robot whose way on is behind
+    it (the path then leaves ahead, turns on itself and comes back past the robot), or in a pocket
+    that does not lead to the goal at all (a false "no path").  Falls back to the nearest one."""
+    h, w = field.shape
+    sy, sx = start
+    reach = math.hypot(nearest[0] - sy, nearest[1] - sx) + max(1.0, cs.radius_cells)
+    r = int(math.ceil(reach))
+    y0, y1, x0, x1 = max(0, sy - r), min(h, sy + r + 1), max(0, sx - r), min(w, sx + r + 1)
+    dy, dx = np.mgrid[y0 - sy:y1 - sy, x0 - sx:x1 - sx]
+    dist = np.hypot(dy, dx)
+    cost = np.where(dist <= reach, dist + field[y0:y1, x0:x1], np.inf)
+    hard = cs.walls | cs.objects
+    for k in np.argsort(cost, axis=None):
+        if not np.isfinite(cost.flat[k]):
+            break
+        ey, ex = int(sy + dy.flat[k]), int(sx + dx.flat[k])
+        n = int(math.ceil(dist.flat[k] * 2)) + 1
+        ys = np.rint(np.linspace(sy, ey, n)).astype(np.int64)
+        xs = np.rint(np.linspace(sx, ex, n)).astype(np.int64)
+        if not hard[ys[1:], xs[1:]].any():      # the start's own cell may be one (a reading on the robot)
+            return ey, ex
+    return nearest
+
+
 @dataclass(frozen=True)
 class PlanOk:
     goal_id: str
@@ -184,16 +213,18 @@ class PathPlanner:
                 return PlanFailure(goal_id, FailureKind.START_BLOCKED.value,
                                  f"start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) lies inside a wall's thickening",
                                  self._xy(nf))
-            prefix = [start]
-            start = nf
         if narrow:
             if self._narrow_inc is None or self._narrow_inc.goal != goal:
                 self._narrow_inc = IncrementalPlanner(blocked, goal, self.connectivity)
-            result = self._narrow_inc.path(start)
+            inc = self._narrow_inc
         else:
             if self._inc is None or self._inc.goal != goal:
                 self._inc = IncrementalPlanner(blocked, goal, self.connectivity)
-            result = self._inc.path(start)
+            inc = self._inc
+        if blocked[start]:
+            prefix = [start]
+            start = exit_cell(inc.field, self._active, start, nf)
+        result = inc.path(start)
         if isinstance(result, wavefront.PlanFailure):
             reason = result.reason
             if result.kind is FailureKind.NO_PATH:

@@ -1130,3 +1130,23 @@ def test_trajectory_controller_episode_ends_after_settle_scans_of_agreement():
     s2 = following()
     s2, _ = run(s2, [Tick(2.0 + 0.1 * k, pose, Drive(0.0, 0.0, True, ok=False)) for k in range(2)])
     assert s2.avoidance_episodes == 1
+
+
+def test_backoff_turns_its_rear_onto_the_trail_before_reversing():
+    # Reversing is blind (the laser looks ahead): only the trail the body has just swept is known
+    # to be free. A rear 40 degrees off it would back on an arc out of that corridor (office seed 23,
+    # run 68: into a box 4 cm beside the robot), so the robot turns on the spot first.
+    cfg = NavigatorConfig(progress_time_s=3.0, timeout_margin_s=500.0, recoveries=("backoff", "wait"))
+    s = following(cfg)
+    t = 1.0
+    for i in range(10):                      # the trail: eastward along y = 0
+        t += 0.1
+        s, _ = step(s, Tick(t, (0.05 * i, 0.0, 0.0), QUIET), cfg)
+    pose = (0.45, 0.0, math.radians(40.0))   # then turned 40 degrees left on the spot
+    s, eff, t = _tick_until_change(s, cfg, t, pose)
+    assert s.state is Phase.RECOVERY and s.recovery == "backoff"
+    c = only(eff, Command)
+    assert c.v == 0.0 and c.w < 0           # rear toward the trail (west): turn right, stay put
+    s, eff = step(s, Tick(t + 0.1, (0.45, 0.0, math.radians(5.0)), QUIET), cfg)
+    c = only(eff, Command)
+    assert c.v == -cfg.recovery_backoff_speed   # nearly aligned: back along it, still steering

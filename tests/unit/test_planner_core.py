@@ -1,11 +1,13 @@
 """The planning service's pure core: typed failures in metres, incremental map changes, replan rules."""
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
 from navd.grid import FREE, OCCUPIED, Grid, empty
-from navd.planner import PathPlanner, PlanFailure, PlanOk
+from navd.planner import PathPlanner, PlanFailure, PlanOk, exit_cell
 from navd.relax import Clearance, RelaxConfig, relax, waypoints
 
 
@@ -78,7 +80,28 @@ def test_replan_from_inside_object_thickening_starts_at_nearest_free():
     r = p.plan("g", (2.0, 2.0), (8.0, 2.0), reason="avoided")
     assert isinstance(r, PlanOk)
     assert np.allclose(r.points[0], (2.05, 2.05))                     # the robot's own cell first
+    # It leaves the thickening where the way on is shortest, not by the nearest free cell: that one
+    # lies west, behind the robot, and the path from it would turn on itself and come back past
+    # the robot (the local controller would then face both ways at once).
+    assert r.points[1][0] >= 2.05 and r.points[1][1] > 2.05
+    away = np.hypot(*(r.points - r.points[0]).T)
+    assert np.all(np.diff(away[:6]) > 0), "the path moves away from the start from its first step"
+    assert r.cost < 8.2                # the nearest free cell's way: 8.22 m
 
+
+def test_the_way_out_of_the_thickening_skips_a_dead_pocket_and_never_crosses_a_wall():
+    # exit_cell on a hand-made field: the start (5, 5) is blocked; the nearest free cell (5, 3)
+    # is a pocket with no way to the goal (field inf), so leaving by it would end no_path.
+    field = np.full((11, 11), np.inf)
+    field[5, 3] = np.inf                       # free, but walled off from the goal
+    field[5, 8] = 4.0                          # 3 cells east, the way on
+    field[8, 5] = 6.0                          # 3 cells north, a longer way on
+    cs = SimpleNamespace(walls=np.zeros((11, 11), bool), objects=np.zeros((11, 11), bool), radius_cells=3.0)
+    assert exit_cell(field, cs, (5, 5), (5, 3)) == (5, 8)
+    cs.walls[5, 7] = True                      # a wall cell between the robot and that one
+    assert exit_cell(field, cs, (5, 5), (5, 3)) == (8, 5)
+    cs.objects[7, 5] = True                    # and an object toward the other: nothing else is open
+    assert exit_cell(field, cs, (5, 5), (5, 3)) == (5, 3)      # the nearest free cell, as before
 
 def test_relax_moves_away_never_closer():
     g = room(0.05)
