@@ -44,6 +44,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 
 from navd import relax as R
 from navd import steps
@@ -59,7 +60,8 @@ SQRT2 = float(np.sqrt(2.0))
 def exit_cell(field: np.ndarray, cs: CSpace, start: tuple[int, int], nearest: tuple[int, int]) -> tuple[int, int]:
     """Where a path from a start inside the thickening leaves it: the free cell that minimises the
     way out plus the way on (`field`, the goal's wavefront), within one thickening radius beyond
-    the nearest free cell, seen from the start across no wall or object cell.
+    the nearest free cell, by a straight way that crosses no wall or object cell and comes no
+    nearer to one than the start is (it leaves the thickening or skirts it, never cuts through).
 
     The nearest free cell alone can lie on the wrong side: ahead of a robot whose way on is behind
     it (the path then leaves ahead, turns on itself and comes back past the robot), or in a pocket
@@ -68,19 +70,23 @@ def exit_cell(field: np.ndarray, cs: CSpace, start: tuple[int, int], nearest: tu
     sy, sx = start
     reach = math.hypot(nearest[0] - sy, nearest[1] - sx) + max(1.0, cs.radius_cells)
     r = int(math.ceil(reach))
+    pad = r + int(math.ceil(cs.radius_cells)) + 1     # the hard cells that can be nearest to the window's
+    py0, py1, px0, px1 = max(0, sy - pad), min(h, sy + pad + 1), max(0, sx - pad), min(w, sx + pad + 1)
+    hard = np.asarray(cs.walls[py0:py1, px0:px1]) | np.asarray(cs.objects[py0:py1, px0:px1])
+    clear = distance_transform_edt(~hard) if hard.any() else np.full(hard.shape, np.inf)
+    need = clear[sy - py0, sx - px0] - 0.5             # no deeper into the thickening than now
     y0, y1, x0, x1 = max(0, sy - r), min(h, sy + r + 1), max(0, sx - r), min(w, sx + r + 1)
     dy, dx = np.mgrid[y0 - sy:y1 - sy, x0 - sx:x1 - sx]
     dist = np.hypot(dy, dx)
     cost = np.where(dist <= reach, dist + field[y0:y1, x0:x1], np.inf)
-    hard = cs.walls | cs.objects
     for k in np.argsort(cost, axis=None):
         if not np.isfinite(cost.flat[k]):
             break
         ey, ex = int(sy + dy.flat[k]), int(sx + dx.flat[k])
         n = int(math.ceil(dist.flat[k] * 2)) + 1
-        ys = np.rint(np.linspace(sy, ey, n)).astype(np.int64)
-        xs = np.rint(np.linspace(sx, ex, n)).astype(np.int64)
-        if not hard[ys[1:], xs[1:]].any():      # the start's own cell may be one (a reading on the robot)
+        ys = np.rint(np.linspace(sy, ey, n)).astype(np.int64)[1:] - py0   # the start's own cell may be
+        xs = np.rint(np.linspace(sx, ex, n)).astype(np.int64)[1:] - px0   # hard (a reading on the robot)
+        if not hard[ys, xs].any() and bool(np.all(clear[ys, xs] >= need)):
             return ey, ex
     return nearest
 
