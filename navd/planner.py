@@ -17,9 +17,10 @@ After each update, ``check(pose)`` decides whether the robot needs a new path:
 Starts and goals are metres in the map frame. Typed failures come from navd.wavefront (start or
 goal off the map, inside obstacles with the nearest free cell, no path). One exception on
 purpose: a *replan* (the robot is already under way: an avoidance manoeuvre or a walker pushed
-it into some thickening) starts from the nearest free cell instead of failing, since the robot
-cannot be anywhere else; so does a first plan whose start lies only in the thickening of learned
-objects. A first plan (reason "goal") from inside a wall's thickening fails before the robot moves.
+it into some thickening) starts from inside it instead of failing, since the robot cannot be
+anywhere else (it leaves the thickening where the way on is shortest, `exit_cell`); so does a
+first plan whose start lies only in the thickening of learned objects. A first plan (reason
+"goal") from inside a wall's thickening fails before the robot moves.
 Likewise a replan whose *goal* is covered only by learned objects (a walker standing on it) plans
 to the nearest free cell instead of giving up; a first plan to such a goal fails with the nearest
 free point, so the operator learns it before the robot moves.
