@@ -566,17 +566,14 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
                 best = sc
                 bv = vs[iv]
                 bw = ws[iw]
-    if n_fwd > 0 and bv == 0.0 and d0 > 1e-6 and abs(bearing) > _TURN_FIRST:
-        # Turning on the spot scored best while the way on lies behind the robot's beam: on a path
-        # that leaves ahead and bends back (round a wall end, or a start just inside the thickening
-        # whose way out is ahead) the heading term is measured on the piece beside the robot and
-        # holds it facing that piece, so the turn crawls or stops. Turn toward the carrot instead
-        # (a disc sweeps nothing doing so), as fast as the window allows; with the carrot nearly
-        # straight behind, on the way the robot already turns (no dithering on the sign).
-        turn = bearing
-        if abs(bearing) > math.pi - 0.35 and abs(w_now) > 0.05:
-            turn = math.copysign(abs(bearing), w_now)
-        bw = min(max(1.5 * turn, ws[0]), ws[nw - 1])
+    if n_fwd > 0 and bv == 0.0 and abs(bw) < 0.5 * alpha_max * dt and d0 > 1e-6 \
+            and abs(bearing) > _TURN_FIRST:
+        # Holding (almost) still scored best while the way on lies behind the robot's beam: on a
+        # path that leaves ahead and bends back round a wall end every forward arc loses progress,
+        # and no turn's end heading is nearer the path's direction beside the robot than holding
+        # still, so the score would hold it there for good. Turn toward the carrot instead (a disc
+        # sweeps nothing doing so), as fast as the window allows.
+        bw = min(max(1.5 * bearing, ws[0]), ws[nw - 1])
     if n_fwd == 0 or (bv == 0.0 and bw == 0.0):
         if inside:
             return 0.0, 0.0, 2, nearest, nearest - radius, n_adm

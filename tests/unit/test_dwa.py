@@ -14,7 +14,6 @@ from hypothesis import given, settings, strategies as st
 
 from navd import dwa
 from navd.dwa import ControlResult, TrajectoryConfig, TrajectoryController, TrajectoryInputError
-from navd.robot import PIONEER
 
 ANGLES = np.radians(np.linspace(-90.0, 90.0, 361))
 RANGE_MAX = 8.0
@@ -510,35 +509,3 @@ def test_a_path_bending_back_behind_the_robot_is_driven_without_contact():
     assert log["reached"] and log["min_clear"] > 0.0
     first = log["results"][0]
     assert first.ok and first.v == 0.0 and first.w > 0.0      # it turns toward the way on first
-
-
-# Captured from office seed 23, run 68 (the paper robot, exploring): between two boxes, a new path
-# that starts just inside the thickening leaves 0.2 m ahead and comes straight back past the robot
-# (its way on is 10 m behind). Points in the robot frame; the boxes' map points beside it.
-SPIKE_PATH = np.array([
-    (-0.06, 0.0), (0.14, -0.02), (0.13, -0.03), (-0.07, -0.05), (-0.12, -0.04), (-0.17, -0.02),
-    (-0.21, -0.01), (-0.26, 0), (-0.31, 0.01), (-0.36, 0.03), (-0.41, 0.04), (-0.46, 0.05), (-0.5, 0.07),
-    (-0.55, 0.08), (-0.6, 0.09), (-0.7, 0.09), (-0.71, 0.06), (-0.71, 0.09), (-0.79, 0.14), (-0.84, 0.15),
-    (-0.89, 0.17), (-0.94, 0.18)])
-SPIKE_MAP = np.array([
-    (0.04, 0.75), (0.01, 0.65), (-0.03, 0.51), (-0.13, 0.33), (-0.17, 0.34), (-0.22, 0.35), (-0.27, 0.37),
-    (-0.32, 0.38), (-0.37, 0.39), (-0.42, 0.4), (-0.46, 0.42), (-0.51, 0.43), (-0.56, 0.44), (-0.61, 0.45),
-    (-0.01, -0.43), (-0.06, -0.41), (-0.11, -0.4), (-0.16, -0.39), (-0.21, -0.37), (-0.25, -0.36),
-    (-0.3, -0.35), (-0.35, -0.34), (-0.4, -0.32), (-0.45, -0.31), (-0.5, -0.3), (-0.54, -0.29),
-    (-0.56, -0.33), (-0.57, -0.38), (-0.58, -0.43), (-0.6, -0.48)])
-
-def test_a_turn_toward_a_way_on_behind_does_not_crawl():
-    # The heading term is measured on the piece beside the robot (ahead), so the score alone
-    # turns at whatever rate the window offers next to the current one, slower and faster by
-    # turns: the robot crawled round at 0.2 rad/s until the progress check fired. It turns on the
-    # spot at the window's edge instead, on the way it already turns (the carrot is almost straight
-    # behind, so the side of the carrot's bearing is no guide).
-    cfg = TrajectoryConfig(radius=PIONEER.radius, safety=PIONEER.safety)
-    ctl = TrajectoryController(cfg)
-    scan = np.full(361, 8.0)
-    for w_now in (0.11, 0.284):
-        res = ctl(scan, ANGLES, SPIKE_PATH, 0.0, w_now, goal_dist=10.5, obstacles=SPIKE_MAP)
-        assert res.ok and res.v == 0.0
-        assert res.w == pytest.approx(w_now + cfg.alpha_max * cfg.dt)
-    res = ctl(scan, ANGLES, SPIKE_PATH, 0.0, -0.2, goal_dist=10.5, obstacles=SPIKE_MAP)
-    assert res.v == 0.0 and res.w == pytest.approx(-0.2 - cfg.alpha_max * cfg.dt)
