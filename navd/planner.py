@@ -214,12 +214,13 @@ class PathPlanner:
             # guard and the avoider handle the approach, and the deadline ends it if it never clears.
             goal = nf
         prefix: list[tuple[int, int]] = []
+        exit_from: tuple[int, int] | None = None     # the nearest free cell, for a start in the thickening
         if blocked[start]:
-            nf = nearest_free(blocked, start)
-            if nf is None or (first and self._wall_related(start)):
+            exit_from = nearest_free(blocked, start)
+            if exit_from is None or (first and self._wall_related(start)):
                 return PlanFailure(goal_id, FailureKind.START_BLOCKED.value,
                                  f"start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) lies inside a wall's thickening",
-                                 self._xy(nf))
+                                 self._xy(exit_from))
         if narrow:
             if self._narrow_inc is None or self._narrow_inc.goal != goal:
                 self._narrow_inc = IncrementalPlanner(blocked, goal, self.connectivity)
@@ -228,9 +229,9 @@ class PathPlanner:
             if self._inc is None or self._inc.goal != goal:
                 self._inc = IncrementalPlanner(blocked, goal, self.connectivity)
             inc = self._inc
-        if blocked[start]:
+        if exit_from is not None:
             prefix = [start]
-            start = exit_cell(inc.field, self._active, start, nf)
+            start = exit_cell(inc.field, self._active, start, exit_from)
         result = inc.path(start)
         if isinstance(result, wavefront.PlanFailure):
             reason = result.reason
