@@ -102,6 +102,11 @@ def test_the_way_out_of_the_thickening_skips_a_dead_pocket_and_never_crosses_a_w
     assert exit_cell(field, cs, (5, 5), (5, 3)) == (8, 5)
     cs.objects[7, 5] = True                    # and an object toward the other: nothing else is open
     assert exit_cell(field, cs, (5, 5), (5, 3)) == (5, 3)      # the nearest free cell, as before
+    # No wall cell in the way, but the way east passes nearer an object (at (3, 8): 2 cells from
+    # (5, 7)) than the start is (3.6 cells): that cuts through the thickening, so north it is.
+    cs = SimpleNamespace(walls=np.zeros((11, 11), bool), objects=np.zeros((11, 11), bool), radius_cells=3.0)
+    cs.objects[3, 8] = True
+    assert exit_cell(field, cs, (5, 5), (5, 3)) == (8, 5)
 
 def test_relax_moves_away_never_closer():
     g = room(0.05)
