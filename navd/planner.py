@@ -45,7 +45,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import distance_transform_edt
 
 from navd import relax as R
 from navd import steps
@@ -74,7 +73,7 @@ def exit_cell(field: np.ndarray, cs: CSpace, start: tuple[int, int], nearest: tu
     pad = r + int(math.ceil(cs.radius_cells)) + 1     # the hard cells that can be nearest to the window's
     py0, py1, px0, px1 = max(0, sy - pad), min(h, sy + pad + 1), max(0, sx - pad), min(w, sx + pad + 1)
     hard = np.asarray(cs.walls[py0:py1, px0:px1]) | np.asarray(cs.objects[py0:py1, px0:px1])
-    clear = distance_transform_edt(~hard) if hard.any() else np.full(hard.shape, np.inf)
+    clear = R.distance_field(hard) if hard.any() else np.full(hard.shape, np.inf)
     need = clear[sy - py0, sx - px0] - 0.5             # no deeper into the thickening than now
     y0, y1, x0, x1 = max(0, sy - r), min(h, sy + r + 1), max(0, sx - r), min(w, sx + r + 1)
     dy, dx = np.mgrid[y0 - sy:y1 - sy, x0 - sx:x1 - sx]
