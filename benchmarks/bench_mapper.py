@@ -6,7 +6,8 @@ A 500^2 grid at 0.02 m (the paper's 10 m x 10 m map), a 361-reading 180 deg scan
 0.5 deg). The scans are ray-cast in a room with a few boxes while the laser drives a loop, with
 range noise, so endpoints wander over cells and the live list holds thousands of ageing cells, as
 on the robot. Timed after a warm-up of 300 scans (steady state), for the paper's settings, the
-static option, and with ray clearing on (which walks every cell along every ray).
+static option, with ray clearing on (which walks every cell along every ray), and with ageing in
+view only (each ageing cell is tested against the scan's nearest beam).
 """
 
 from __future__ import annotations
@@ -78,6 +79,9 @@ def main() -> None:
     run("static option (static_threshold 15)", mapper.MapperConfig(static_threshold=15.0), walls)
     run("every endpoint counts", mapper.MapperConfig(max_hits_per_scan=None), walls)
     run("ray clearing 0.5 per scan", mapper.MapperConfig(clear_along_ray=0.5), walls)
+    run("ageing in view only", mapper.MapperConfig(age_in_view_only=True), walls)
+    run("static + ageing in view (the shipped configs)",
+        mapper.MapperConfig(static_threshold=20.0, age_in_view_only=True), walls)
 
 
 if __name__ == "__main__":

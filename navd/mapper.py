@@ -37,6 +37,15 @@ dropped, so walls never become objects and never age.
 flag is dropped only when the cell stops being an object, which then needs ray clearing (or
 :meth:`ObjectMapper.clear` / :meth:`ObjectMapper.set_walls`).
 
+*Ageing in view* (``age_in_view_only``; off in the core, the paper as published, on in the shipped
+configs and the scenario runner): a cell ages only in a scan that sees it empty -- its centre lies
+in the field of view, closer than what the nearest beam by bearing hit (less two cells), or within
+range of a beam that hit nothing. Behind what the laser hit, outside its field of view or beyond its
+range a count stays as it is. So a box the robot has turned its back on stays mapped instead of
+ageing away and re-opening, a few seconds later, the way it closed (a robot that drives back to
+look again, and turns away again, is the paper's continuous backtracking); a walker's trace ages
+away as before once the robot looks at where the walker was. Cells hit this scan age as before.
+
 *No-returns*: readings that are non-finite, <= 0, <= ``min_range`` or >= ``range_max`` create no
 hit and clear nothing. Returns whose endpoint is off the grid are counted in ``off_map_hits`` and
 otherwise ignored: the robot leaving the map is an event for the caller, not an error.
@@ -72,6 +81,7 @@ SCALE = 10_000  # count units per hit: counts are exact multiples of 1e-4
 _MAX_Q = 2**31 - 1
 
 _EMPTY_CELLS = np.zeros((0, 2), dtype=np.int32)
+_NO_VIEW = np.zeros(0, dtype=np.float64)
 
 
 class MapperError(NavdValueError):
@@ -92,6 +102,7 @@ class MapperConfig:
     max_hits_per_scan: int | None = 1  # None: every endpoint in a cell counts
     min_range: float = 0.0  # readings at or below it are no-returns (e.g. the robot's own body)
     clear_along_ray: float = 0.0  # count removed from cells a return ray crosses; 0 = off
+    age_in_view_only: bool = False  # True: only cells this scan sees empty age (see "Ageing in view")
 
     def __post_init__(self) -> None:
         thr = _finite("threshold", self.threshold)
@@ -121,6 +132,8 @@ class MapperConfig:
             raise MapperError(f"min_range must be >= 0 m, got {self.min_range!r}")
         if _finite("clear_along_ray", self.clear_along_ray) < 0:
             raise MapperError(f"clear_along_ray must be >= 0, got {self.clear_along_ray!r}")
+        if not isinstance(self.age_in_view_only, bool):
+            raise MapperError(f"age_in_view_only must be true or false, got {self.age_in_view_only!r}")
 
     @property
     def cap(self) -> float:
@@ -187,6 +200,40 @@ def _floor_cell(v: float) -> int:
 
 
 @njit(cache=True)
+def _seen_empty(c: int, w: int, ox: float, oy: float, res: float, px: float, py: float, th: float,
+                view_a: np.ndarray, view_r: np.ndarray, range_max: float, min_range: float) -> bool:
+    """Does this scan see cell c empty: its centre lies in the field of view, in front of what the
+    nearest beam (by bearing) hit, or within range of a beam that hit nothing? ``view_a`` are the
+    bearings sorted ascending, ``view_r`` their ranges. Behind a hit, beyond range, outside the
+    field of view or on a beam that says nothing (NaN, 0, the body) the cell is not seen."""
+    n = view_a.shape[0]
+    if n == 0:
+        return False
+    dx = ox + ((c % w) + 0.5) * res - px
+    dy = oy + ((c // w) + 0.5) * res - py
+    d = math.sqrt(dx * dx + dy * dy)
+    tol = 2.0 * res                    # the cell's own size and a beam's offset from its centre
+    half0 = 0.5 * (view_a[1] - view_a[0]) if n > 1 else 1e-3
+    half1 = 0.5 * (view_a[n - 1] - view_a[n - 2]) if n > 1 else 1e-3
+    lo = view_a[0] - half0
+    b = math.atan2(dy, dx) - th
+    b = lo + (b - lo) % (2.0 * math.pi)
+    if b > view_a[n - 1] + half1:
+        return False
+    k = np.searchsorted(view_a, b)
+    if k >= n:
+        k = n - 1
+    elif k > 0 and b - view_a[k - 1] < view_a[k] - b:
+        k -= 1
+    r = view_r[k]
+    if r >= range_max:                 # nothing hit along this beam (inf included)
+        return bool(d < range_max - tol)
+    if not (r > 0.0 and r > min_range):  # NaN, 0 or the body: the beam says nothing
+        return False
+    return bool(d < r - tol)
+
+
+@njit(cache=True)
 def _scan(
     px: float, py: float, th: float,
     ranges: np.ndarray, angles: np.ndarray, range_max: float, min_range: float,
@@ -195,6 +242,7 @@ def _scan(
     is_live: np.ndarray, live: np.ndarray, state: np.ndarray,
     hitn: np.ndarray, clr_stamp: np.ndarray,
     age_q: int, thr_q: int, cap_q: int, static_q: int, hit_q: int, max_hits: int, clear_q: int,
+    in_view: bool, view_a: np.ndarray, view_r: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, int, int, int, int]:
     """One scan. Arrays are flat views of the [iy, ix] grids; state = [n_live, n_objects, scan_no].
 
@@ -253,10 +301,13 @@ def _scan(
             live[i] = live[n_live - 1]
             n_live -= 1
             continue
-        v = q[c] - age_q
-        if v < 0:
-            v = 0
-        q[c] = v
+        v = q[c]
+        if not in_view or hitn[c] > 0 or _seen_empty(c, w, ox, oy, res, px, py, th, view_a, view_r,
+                                                    range_max, min_range):
+            v -= age_q
+            if v < 0:
+                v = 0
+            q[c] = v
         if hitn[c] == 0 and objects[c] and v < thr_q:
             objects[c] = False
             removed[nr] = c
@@ -504,7 +555,7 @@ class ObjectMapper:
             self._static.reshape(-1), self._is_live.reshape(-1), self._live, self._state,
             self._hitn.reshape(-1), self._clr,
             self._age_q, self._thr_q, self._cap_q, self._static_q, SCALE, self._max_hits,
-            self._clear_q,
+            self._clear_q, bool(self.cfg.age_in_view_only), *self._view(a, r),
         )
         pose_off = not (0.0 <= (px - ox) / res < w and 0.0 <= (py - oy) / res < h)
         return MapUpdate(
@@ -516,6 +567,16 @@ class ObjectMapper:
             no_returns=int(no_ret),
             off_map=bool(off_map > 0 or pose_off),
         )
+
+    def _view(self, a: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The scan's bearings sorted ascending, with their ranges, for ageing in view (empty
+        arrays when that option is off: the kernel does not look at them)."""
+        if not self.cfg.age_in_view_only:
+            return _NO_VIEW, _NO_VIEW
+        if len(a) > 1 and not bool(np.all(a[1:] > a[:-1])):
+            order = np.argsort(a, kind="stable")
+            return np.ascontiguousarray(a[order]), np.ascontiguousarray(r[order])
+        return a, r
 
     def clear(self) -> MapUpdate:
         """Forget every count and object (walls stay); reports the objects removed."""

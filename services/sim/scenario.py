@@ -201,8 +201,10 @@ def daemon_config(sc: Scenario, world: Grid, endpoint: str, workdir: Path, locks
         "map": mp,
         # The paper's simulation figures: threshold 7, ageing 0.14.
         # Objects seen at full count are static (the paper's future work): in an exploration the
-        # walls found stay found instead of ageing away and re-opening paths through them.
-        "mapper": {"threshold": 7.0, "ageing": 0.14, "static_threshold": 14.0},
+        # walls found stay found instead of ageing away and re-opening paths through them. Only
+        # what the laser sees empty ages: a box behind the robot does not age away and re-open
+        # the way it closed.
+        "mapper": {"threshold": 7.0, "ageing": 0.14, "static_threshold": 14.0, "age_in_view_only": True},
         "navigator": {"cruise_speed": sc.speed},
         "planner": {"lockstep": bool(lockstep)},
         "robot": {**{k: getattr(body, k) for k in ROBOT_KEYS}, "laser_offset": sc.laser_offset},

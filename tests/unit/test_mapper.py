@@ -277,6 +277,87 @@ def test_no_clearing_by_default() -> None:
     assert len(u.removed) == 0 and m.objects[TARGET]
 
 
+# -- ageing in view -----------------------------------------------------------------------------
+
+
+def _established(cfg: MapperConfig) -> ObjectMapper:
+    m = new(cfg)
+    for k in range(12):            # count 1 + 11 * 0.9 = 10.9: an object, below the cap
+        beam(m, k=k)
+    assert m.objects[TARGET]
+    return m
+
+
+def test_age_in_view_only_ages_what_the_laser_sees_empty_and_nothing_else() -> None:
+    cfg = MapperConfig(age_in_view_only=True)
+    m = _established(cfg)
+    c0 = float(m.counts[TARGET])
+    unseen = [
+        # turned away: TARGET is 1 m behind the laser, outside a +-90 deg field of view
+        ((0.55, 1.05, math.pi), np.full(5, np.inf), np.linspace(-math.pi / 2, math.pi / 2, 5), 8.0),
+        # occluded: the beam towards it hits something 0.5 m away, in front of it
+        (POSE, np.array([0.5]), np.zeros(1), 8.0),
+        # beyond range: nothing within 0.9 m, and TARGET lies at 1.0 m
+        (POSE, np.array([np.inf]), np.zeros(1), 0.9),
+        # a beam that says nothing (NaN, 0)
+        (POSE, np.array([np.nan]), np.zeros(1), 8.0),
+        (POSE, np.array([0.0]), np.zeros(1), 8.0),
+    ]
+    for k, (pose, r, a, rmax) in enumerate(unseen):
+        u = m.update(pose, r, a, rmax, 100.0 + k)
+        assert len(u.removed) == 0
+        assert m.counts[TARGET] == pytest.approx(c0), f"case {k} aged a cell the scan could not see"
+    # seen empty: a beam through it (1.4 m; more than two cells beyond) and a beam that hits
+    # nothing within 8 m
+    m.update(POSE, np.array([1.4]), np.zeros(1), 8.0, 200.0)
+    assert m.counts[TARGET] == pytest.approx(c0 - 0.1)
+    m.update(POSE, np.array([np.inf]), np.zeros(1), 8.0, 201.0)
+    assert m.counts[TARGET] == pytest.approx(c0 - 0.2)
+    # the paper's rule (the default) ages it in every one of those scans
+    p = _established(MapperConfig())
+    for k, (pose, r, a, rmax) in enumerate(unseen):
+        p.update(pose, r, a, rmax, 100.0 + k)
+    assert p.counts[TARGET] == pytest.approx(c0 - 0.1 * len(unseen))
+
+
+def test_age_in_view_only_a_box_behind_the_robot_stays_until_it_is_looked_at() -> None:
+    # the case it is for: a box mapped, the robot turns its back on it for 30 scans, then looks again
+    ang = np.linspace(-math.pi / 2, math.pi / 2, 181)
+    out = {}
+    for in_view in (False, True):
+        m = ObjectMapper((100, 100), 0.05, (0.0, 0.0), None,
+                         MapperConfig(threshold=2.0, ageing=0.5, age_in_view_only=in_view))
+        r = np.where(np.abs(ang) < 0.1, 2.0 / np.cos(ang), np.inf)   # a face at x = 3 m
+        for k in range(6):
+            m.update((1.0, 2.5, 0.0), r, ang, 8.0, float(k))
+        n0 = m.n_objects
+        for k in range(30):
+            m.update((1.0, 2.5, math.pi), np.full(181, np.inf), ang, 8.0, 10.0 + k)
+        n1 = m.n_objects
+        for k in range(10):            # it has gone: the laser now sees through where it was
+            m.update((1.0, 2.5, 0.0), np.full(181, np.inf), ang, 8.0, 50.0 + k)
+        out[in_view] = (n0, n1, m.n_objects)
+    assert out[False][0] > 0 and out[False][1] == 0          # the paper: aged away behind the robot
+    assert out[True][0] == out[True][1] > 0 and out[True][2] == 0
+
+
+def test_age_in_view_only_takes_bearings_in_any_order() -> None:
+    ang = np.linspace(-math.pi / 2, math.pi / 2, 61)
+    rng = np.random.default_rng(3)
+    order = rng.permutation(61)
+    runs = []
+    for perm in (np.arange(61), order):
+        m = ObjectMapper((40, 40), RES, (0.0, 0.0), None,
+                         MapperConfig(threshold=2.0, ageing=0.5, age_in_view_only=True))
+        for k in range(40):
+            r = np.random.default_rng(k).uniform(0.3, 2.5, 61)
+            r[::7] = np.inf
+            th = 0.3 * k
+            m.update((2.0, 2.0, th), r[perm], ang[perm], 3.0, float(k))
+        runs.append(m.counts.copy())
+    assert np.array_equal(runs[0], runs[1])
+
+
 # -- change reports, off-map hits, no-returns ---------------------------------------------------
 
 
@@ -286,12 +367,13 @@ def test_no_clearing_by_default() -> None:
     clear=st.sampled_from([0.0, 0.7]),
     static=st.sampled_from([None, 4.0]),
     max_hits=st.sampled_from([1, None]),
+    in_view=st.booleans(),
 )
-def test_reported_changes_equal_the_diff_of_objects(seed, clear, static, max_hits) -> None:
+def test_reported_changes_equal_the_diff_of_objects(seed, clear, static, max_hits, in_view) -> None:
     rng = np.random.default_rng(seed)
     walls = rng.random((24, 30)) < 0.05
     cfg = MapperConfig(threshold=2.0, ageing=0.3, max_count=5.0, static_threshold=static,
-                       clear_along_ray=clear, max_hits_per_scan=max_hits)
+                       clear_along_ray=clear, max_hits_per_scan=max_hits, age_in_view_only=in_view)
     m = ObjectMapper((24, 30), RES, (-0.4, 0.3), walls, cfg)
     n = 61
     angles = np.linspace(-math.pi / 2, math.pi / 2, n)
@@ -457,6 +539,7 @@ def test_real_pioneer_scans_build_objects_off_the_robot_path() -> None:
         {"min_range": -1.0},
         {"clear_along_ray": -0.5},
         {"max_count": 1e9},
+        {"age_in_view_only": 1},
     ],
 )
 def test_bad_config_is_refused(kw) -> None:
