@@ -118,7 +118,8 @@ class Daemon:
                            connectivity=cfg.planner.connectivity, min_step=cfg.planner.min_step,
                            hysteresis=cfg.planner.hysteresis, unknown_is_free=cfg.map.unknown_is_free,
                            check_cheaper=cfg.planner.check_cheaper, relax=cfg.relax,
-                           narrow_safety=cfg.planner.narrow_safety if cfg.planner.narrow_retry else None)
+                           narrow_safety=cfg.planner.narrow_safety if cfg.planner.narrow_retry else None,
+                           narrow_trim_cells=cfg.planner.narrow_trim_cells)
         # Hits within one cell of a prior wall are the wall's, so the given walls never grow a fringe
         # of learned "objects" (the same rule as the scan filter's).
         om = mapper.ObjectMapper(prior.shape, prior.resolution, prior.origin, wall_snap(core.cspace.walls), cfg.mapper)

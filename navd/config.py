@@ -118,6 +118,7 @@ class PlannerSection(Section, frozen=True, kw_only=True):
     check_cheaper: bool = True         # look for clearly cheaper paths when objects vanish
     narrow_retry: bool = True          # before "no_path", retry with the safety margin cut to narrow_safety
     narrow_safety: float = 0.01        # m beyond the robot radius for that retry (the true body and a hair)
+    narrow_trim_cells: int = 1         # that retry thickens learned objects by this many cells less (a hit marks its whole cell)
     lockstep: bool = False             # the simulator waits for each command: make the run a function of the scans
     max_goal_outside: float = 10.0     # m: a goal farther than this beyond the known map is refused (within it the map grows)
 
@@ -391,6 +392,8 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("planner.hysteresis", "a fraction in (0, 1]", cfg.planner.hysteresis)
     if not (math.isfinite(cfg.planner.narrow_safety) and 0 <= cfg.planner.narrow_safety <= cfg.robot.safety):
         raise bad("planner.narrow_safety", "a number of metres in [0, robot.safety]", cfg.planner.narrow_safety)
+    if not (0 <= cfg.planner.narrow_trim_cells <= 3):
+        raise bad("planner.narrow_trim_cells", "an integer number of cells in [0, 3]", cfg.planner.narrow_trim_cells)
     if not (math.isfinite(cfg.planner.max_goal_outside) and 0 <= cfg.planner.max_goal_outside <= 1e4):
         raise bad("planner.max_goal_outside", "a number of metres in [0, 1e4]", cfg.planner.max_goal_outside)
     if not (cfg.planner.min_step >= 0):

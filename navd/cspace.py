@@ -359,7 +359,13 @@ def _check_cells(cells: np.ndarray | None, name: str, shape: tuple[int, int]) ->
 
 
 class CSpace:
-    """Walls and mapped objects thickened by (robot_radius + safety) with an exact disc."""
+    """Walls and mapped objects thickened by (robot_radius + safety) with an exact disc.
+
+    ``object_trim`` (m, default 0) thickens mapped objects by that much less than walls. A laser
+    hit marks the whole cell it falls in, and a surface on a cell's edge lights the cell in front
+    of it about half the time, so a mapped object is up to a cell fatter than the thing itself;
+    the planner's last-resort c-space (navd.planner, narrow passages) trims objects by one cell.
+    Walls of the given map are where the map says and are never trimmed."""
 
     def __init__(
         self,
@@ -368,6 +374,7 @@ class CSpace:
         *,
         robot_radius: float = 0.275,
         safety: float = 0.07,
+        object_trim: float = 0.0,
     ) -> None:
         res = float(resolution)
         if not math.isfinite(res) or res <= 0.0:
@@ -377,12 +384,18 @@ class CSpace:
             raise CSpaceError(f"robot_radius must be finite and >= 0 m, got {robot_radius!r}")
         if not math.isfinite(sf) or sf < 0.0:
             raise CSpaceError(f"safety must be finite and >= 0 m, got {safety!r}")
+        tr = float(object_trim)
+        if not math.isfinite(tr) or tr < 0.0:
+            raise CSpaceError(f"object_trim must be finite and >= 0 m, got {object_trim!r}")
         self.resolution = res
         self.robot_radius = rr
         self.safety = sf
         self.radius_cells: float = (rr + sf) / res
         self.radius_sq_cells: int = radius_squared_cells(self.radius_cells)
-        self._hw = _half_widths(self.radius_sq_cells)
+        # mapped objects may be thickened by less (object_trim): see the class doc
+        self.object_trim = tr
+        self.object_radius_cells: float = max(0.0, rr + sf - tr) / res
+        self._hw = _half_widths(radius_squared_cells(self.object_radius_cells))
         self._shape: tuple[int, int] = (0, 0)
         self._allocate(_check_mask(walls, "walls").shape)
         self.set_walls(walls)

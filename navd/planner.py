@@ -31,7 +31,12 @@ radius plus only ``narrow_safety`` (the true body and a hair): a gap that the fu
 closes but the body fits through is taken, slowly (the guard and the controller see the walls at
 close range). While such a path is followed it is checked against that narrow c-space (else the
 normal one would call it blocked at every update); every new plan tries the full margin first.
-Only when the narrow c-space has no path either does the plan fail.
+Its learned objects are thickened by ``narrow_trim_cells`` cells less (the daemon: 1): a laser hit
+marks the whole cell it falls in, so a mapped box is up to a cell fatter than the box, and a gap the
+body fits through by a few centimetres is closed by that alone (walls of the given map are exact and
+keep the full thickening). Only when the narrow c-space has no path either does the plan fail. The
+controller and the guard judge the true body against the scan, so a gap that proves too narrow
+ends in a stop and a recovery, never in contact.
 
 Waypoints come from navd.steps (the paper: steps, short ones dropped, the last cell of each), or,
 with relaxation on (the default of the daemon), from navd.relax: the path pushed away from the
@@ -115,7 +120,8 @@ class PathPlanner:
     def __init__(self, prior: Grid, *, geometry: RobotGeometry = PIONEER,
                  connectivity: int = 8, min_step: float = 0.2, hysteresis: float = 0.8,
                  unknown_is_free: bool = True, check_cheaper: bool = True,
-                 relax: R.RelaxConfig = R.RelaxConfig(enabled=False), narrow_safety: float | None = None):
+                 relax: R.RelaxConfig = R.RelaxConfig(enabled=False), narrow_safety: float | None = None,
+                 narrow_trim_cells: int = 0):
         self.relax = relax
         if not isinstance(geometry, RobotGeometry):
             raise TypeError(f"geometry must be a RobotGeometry, got {type(geometry).__name__}")
@@ -123,6 +129,9 @@ class PathPlanner:
         robot_radius, safety = geometry.radius, geometry.safety
         # None or >= safety: no narrow retry
         self.narrow_safety = narrow_safety if narrow_safety is not None and narrow_safety < safety else None
+        if isinstance(narrow_trim_cells, bool) or not isinstance(narrow_trim_cells, int) or narrow_trim_cells < 0:
+            raise ValueError(f"narrow_trim_cells must be an int >= 0, got {narrow_trim_cells!r}")
+        self.narrow_trim_cells = narrow_trim_cells
         self._narrow: CSpace | None = None        # built on the first failure, then kept in step
         self._narrow_inc: IncrementalPlanner | None = None
         self._narrow_clearance: R.Clearance | None = None
@@ -178,7 +187,8 @@ class PathPlanner:
         if self._narrow is None:
             walls = self.cspace.walls
             assert self.narrow_safety is not None
-            self._narrow = CSpace(walls, self.grid.resolution, robot_radius=self._radius, safety=self.narrow_safety)
+            self._narrow = CSpace(walls, self.grid.resolution, robot_radius=self._radius, safety=self.narrow_safety,
+                                  object_trim=self.narrow_trim_cells * self.grid.resolution)
             if self.cspace.objects.any():
                 self._narrow.set_objects(self.cspace.objects)
             self._narrow_inc = None

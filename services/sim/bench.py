@@ -319,6 +319,9 @@ def summarise(suite: str, robot: str, rows: list[dict], wall_s: float, jobs: int
         "cpu_total_s": round(sum(r.get("cpu_s") or 0.0 for r in rows), 1),
         "startup_median_s": _median(r.get("startup_s") for r in rows),
         "sim_time_median_s": _median(r.get("sim_time_s") for r in rows),
+        "still_max_median_s": _median(r.get("still_max_s") for r in rows),
+        "still_max_s": max((r["still_max_s"] for r in rows if r.get("still_max_s") is not None), default=None),
+        "runs_still_over_5s": sum((r.get("still_max_s") or 0.0) > 5.0 for r in rows),
         "by_kind": {},
         "failures": [{k: r.get(k) for k in ("name", "outcome", "reason", "png", "sim_time_s")}
                      for r in rows if r["class"] != "reached"],
@@ -387,7 +390,10 @@ def report(s: dict) -> str:
              f"  time/optimal (reached): mean {_fmt(s['time_ratio']['mean'], '.2f')} median "
              f"{_fmt(s['time_ratio']['median'], '.2f')}",
              f"  replans per metre driven: {_fmt(s['replans_per_m'], '.3f')} (median per run "
-             f"{_fmt(s['replans_per_m_median'], '.3f')}; {s['metres_driven']:.0f} m driven)"]
+             f"{_fmt(s['replans_per_m_median'], '.3f')}; {s['metres_driven']:.0f} m driven)",
+             f"  longest spell standing still (turning on the spot counts): median per run "
+             f"{_fmt(s['still_max_median_s'], '.1f')} s, max {_fmt(s['still_max_s'], '.1f')} s; "
+             f"{s['runs_still_over_5s']} runs over 5 s"]
     if "path_ratio_safe" in s:
         ps = s["path_ratio_safe"]
         lines.append(f"  path/optimal keeping the safety margin: mean {_fmt(ps['mean'], '.3f')} median "

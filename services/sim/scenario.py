@@ -216,6 +216,22 @@ def daemon_config(sc: Scenario, world: Grid, endpoint: str, workdir: Path, locks
     return C.deep_merge(base, sc.daemon)
 
 
+STILL_STEP_M = 0.002     # moved less than this in one scan period: standing still (0.02 m/s)
+
+
+def longest_still(trajectory, period: float, eps: float = STILL_STEP_M) -> float:
+    """Seconds of the longest run of scan periods in which the robot's true position moved less
+    than eps each (a turn on the spot counts as standing still; so do a wait and the start-up)."""
+    best = run = 0
+    for (x0, y0), (x1, y1) in zip(trajectory, trajectory[1:]):
+        if math.hypot(x1 - x0, y1 - y0) < eps:
+            run += 1
+            best = max(best, run)
+        else:
+            run = 0
+    return best * period
+
+
 @dataclass
 class Result:
     outcome: str
@@ -232,6 +248,7 @@ class Result:
     recording: Recording | None = field(default=None, repr=False)   # the simulator's, for comparing runs
     startup_s: float = math.nan         # wall seconds from the daemon's spawn to all its nodes alive
     trajectory: list | None = field(default=None, repr=False)   # true (x, y) per scan period, if asked
+    still_max_s: float = math.nan       # the longest spell standing still (turning on the spot included)
 
     def as_dict(self) -> dict:
         d = dict(self.__dict__)
@@ -239,7 +256,8 @@ class Result:
         d.pop("trajectory")
         if d["png"] is None:
             d.pop("png")
-        for k in ("sim_time_s", "wall_time_s", "path_length_m", "min_clearance_m", "goal_error_m", "startup_s"):
+        for k in ("sim_time_s", "wall_time_s", "path_length_m", "min_clearance_m", "goal_error_m", "startup_s",
+                  "still_max_s"):
             v = d[k]
             d[k] = None if not math.isfinite(v) else round(v, 3)
         return d
@@ -457,7 +475,8 @@ async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, 
                      avoidance_episodes=st.avoidance_episodes if st else 0,
                      goal_error_m=math.hypot(world.true_pose("r1").x - sc.goal[0], world.true_pose("r1").y - sc.goal[1]),
                      recording=rec, startup_s=startup,
-                     trajectory=list(rec.trajectory) if keep_trajectory else None)
+                     trajectory=list(rec.trajectory) if keep_trajectory else None,
+                     still_max_s=longest_still(rec.trajectory, sc.scan_period))
         if want_png:
             res.png = str(draw(png, sc, world, world_grid, snapshot, plans, rec, outcome, seen))
         return res

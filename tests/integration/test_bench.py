@@ -15,9 +15,9 @@ pytestmark = [pytest.mark.timeout(400), pytest.mark.scenario, pytest.mark.slow]
 
 FIELDS = ("suite", "robot", "runs", "jobs", "rates", "counts", "collisions", "path_ratio", "time_ratio",
           "replans_per_m", "wall_time_s", "run_wall_median_s", "run_cpu_median_s", "startup_median_s",
-          "failures", "per_run")
+          "failures", "per_run", "still_max_median_s", "still_max_s", "runs_still_over_5s")
 RUN_FIELDS = ("name", "outcome", "class", "reason", "sim_time_s", "wall_time_s", "cpu_s", "path_length_m",
-              "optimal_m", "path_ratio", "time_ratio", "replans", "replans_per_m", "collisions")
+              "optimal_m", "path_ratio", "time_ratio", "replans", "replans_per_m", "collisions", "still_max_s")
 
 
 def bench(*args, out) -> dict:

@@ -170,3 +170,14 @@ def test_office_bench_makes_each_world_for_the_robot_that_runs_it(tmp_path):
     assert facts_fast == {"optimal_m": want_fast.optimal_m, "optimal_safe_m": want_fast.optimal_safe_m}
     assert facts_paper == {"optimal_m": want_paper.optimal_m, "optimal_safe_m": want_paper.optimal_safe_m}
     assert facts_fast["optimal_m"] != facts_paper["optimal_m"]
+
+
+def test_longest_still_spell_counts_consecutive_still_periods():
+    # 3 periods moving, 4 standing (one of them a 1 mm creep), 1 moving, 2 standing
+    xs = [0.0, 0.1, 0.2, 0.3, 0.3, 0.3, 0.301, 0.301, 0.4, 0.4, 0.4]
+    traj = [(x, 1.0) for x in xs]
+    assert S.longest_still(traj, 0.1) == pytest.approx(0.4)
+    assert S.longest_still(traj[:4], 0.1) == 0.0
+    assert S.longest_still([], 0.1) == 0.0 and S.longest_still([(0.0, 0.0)], 0.1) == 0.0
+    # standing still from the first period to the last
+    assert S.longest_still([(2.0, 3.0)] * 51, 0.2) == pytest.approx(10.0)

@@ -48,9 +48,9 @@ def brute_dilate(mask: np.ndarray, r: float) -> np.ndarray:
     return out
 
 
-def reference_layers(walls: np.ndarray, objs: np.ndarray, r: float) -> dict[str, np.ndarray]:
+def reference_layers(walls: np.ndarray, objs: np.ndarray, r: float, r_obj: float | None = None) -> dict[str, np.ndarray]:
     wd = brute_dilate(walls, r)
-    od = brute_dilate(objs, r)
+    od = brute_dilate(objs, r if r_obj is None else r_obj)
     objects = objs & ~walls
     return {
         "walls": walls,
@@ -296,6 +296,31 @@ def test_zero_radius_blocks_only_the_cells() -> None:
     cs.update_objects(np.array([[2, 2]]), None)
     assert cells_set(np.argwhere(cs.blocked)) == {(0, 0), (2, 2)}
     assert not cs.wall_zone.any() and not cs.object_zone.any()
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), trim_cells=st.sampled_from([0.5, 1.0, 2.0, 9.0]))
+def test_object_trim_thickens_objects_less_and_walls_as_before(seed: int, trim_cells: float) -> None:
+    rng = np.random.default_rng(seed)
+    walls = rng.random((30, 34)) < 0.02
+    res, radius, safety = 0.05, 0.2, 0.05                  # 5 cells
+    cs = CSpace(walls, res, robot_radius=radius, safety=safety, object_trim=trim_cells * res)
+    r_obj = max(0.0, 5.0 - trim_cells)
+    assert cs.object_radius_cells == pytest.approx(r_obj) and cs.radius_cells == pytest.approx(5.0)
+    objs = np.zeros_like(walls)
+    for _ in range(4):                                        # incremental, both ways
+        add = np.argwhere(rng.random(walls.shape) < 0.02)
+        rem = np.argwhere(objs & (rng.random(walls.shape) < 0.5))
+        cs.update_objects(add, rem)
+        objs[tuple(rem.T)] = False
+        objs[tuple(add.T)] = True
+        assert_layers(cs, reference_layers(walls, objs, 5.0, r_obj))
+    plain = CSpace(walls, res, robot_radius=radius, safety=safety)
+    assert np.array_equal(cs.wall_zone, plain.wall_zone)      # walls are never trimmed
+    with pytest.raises(CSpaceError, match="object_trim"):
+        CSpace(walls, res, object_trim=-0.01)
+    with pytest.raises(CSpaceError, match="object_trim"):
+        CSpace(walls, res, object_trim=float("nan"))
 
 
 def test_layers_are_read_only_views() -> None:

@@ -185,6 +185,35 @@ def test_narrow_retry_still_refuses_a_gap_the_body_cannot_pass():
     assert isinstance(r, PlanFailure) and r.kind == "no_path"
 
 
+def test_narrow_retry_trims_learned_objects_by_a_cell_not_walls():
+    # a 4 m room split at x = 2 m by a *learned* wall (objects) with a gap of 10 free cells (0.5 m)
+    # at 5 cm: the narrow c-space (R + 0.01 = 5.7 cells, 5 cells along an axis) closes it, the
+    # same trimmed by a cell (4.7: 4 cells along an axis) leaves 2 cells open.
+    g = empty(4, 4, 0.05)
+    g.data[0, :] = g.data[-1, :] = g.data[:, 0] = g.data[:, -1] = OCCUPIED
+    gap = set(range(35, 45))
+    cells = np.array([(iy, 40) for iy in range(1, 79) if iy not in gap])
+    none = np.zeros((0, 2), np.int64)
+    for trim, found in ((0, False), (1, True)):
+        p = PathPlanner(g, narrow_safety=0.01, narrow_trim_cells=trim)
+        p.apply_objects(cells, none)
+        r = p.plan("g", (1.0, 2.0), (3.0, 2.0), reason="goal")
+        if found:
+            assert isinstance(r, PlanOk) and r.narrow
+            ys = r.points[np.abs(r.points[:, 0] - 2.025) < 0.03][:, 1]
+            assert len(ys) and np.all(np.abs(ys - 2.0) < 0.06)     # through the middle of the gap
+        else:
+            assert isinstance(r, PlanFailure) and r.kind == "no_path"
+    # the same gap in a wall of the given map is not trimmed: no path
+    w = empty(4, 4, 0.05)
+    w.data[0, :] = w.data[-1, :] = w.data[:, 0] = w.data[:, -1] = OCCUPIED
+    w.data[[iy for iy in range(1, 79) if iy not in gap], 40] = OCCUPIED
+    r = PathPlanner(w, narrow_safety=0.01, narrow_trim_cells=1).plan("g", (1.0, 2.0), (3.0, 2.0), reason="goal")
+    assert isinstance(r, PlanFailure) and r.kind == "no_path"
+    with pytest.raises(ValueError, match="narrow_trim_cells"):
+        PathPlanner(g, narrow_safety=0.01, narrow_trim_cells=-1)
+
+
 def test_full_margin_path_preferred_when_there_is_one():
     p = PathPlanner(room(), narrow_safety=0.01)
     r = p.plan("g", (2.0, 2.0), (8.0, 2.0))
