@@ -235,7 +235,8 @@ class PlannerNode:
                 self.dropped += 1
             else:
                 log.info("replan (%s) for %s: %s", getattr(res, "reason", ""), res.goal_id,
-                         "ok" if isinstance(res, PlanOk) else res.kind)
+                         ("ok (narrow: reduced safety)" if res.narrow else "ok") if isinstance(res, PlanOk)
+                         else res.kind)
                 self._publish_path(upd.stamp, res)
         self.map_stamp = upd.stamp if self.map_stamp is None else max(self.map_stamp, upd.stamp)
 
