@@ -4,7 +4,8 @@ Theory of operation
 -------------------
 Every cell keeps a count of laser hits. Each scan applies, to every cell, in this order::
 
-    c <- max(0, c - ageing)              unless the cell is protected as static (see below)
+    c <- max(0, c - ageing)              unless the cell is protected as static, or (ageing in
+                                         view only) this scan does not see it empty (see below)
     c <- max(0, c - clear_along_ray)     only if a return ray crossed the cell and no endpoint of
                                          this scan fell in it (off by default: the paper only
                                          counts hits)
