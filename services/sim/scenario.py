@@ -469,7 +469,13 @@ async def _drive(sc, world, world_grid, endpoint, proc, png, lockstep, speedup, 
             except Exception as exc:
                 log.warning("no final state: %s", exc)
             st = st or last
-        res = Result(outcome=outcome, reason=reason, sim_time_s=world.time, wall_time_s=time.monotonic() - t_wall,
+        # A daemon's outcome ends the run at the scan it was decided on (its state's stamp), not when
+        # the runner heard of it: the state message can come a scan or two after that scan's command
+        # (zenoh hands each topic over on its own thread), which made the time of the same run vary.
+        t_end = world.time
+        if final is not None and math.isfinite(final.stamp) and 0.0 <= final.stamp <= world.time:
+            t_end = final.stamp
+        res = Result(outcome=outcome, reason=reason, sim_time_s=t_end, wall_time_s=time.monotonic() - t_wall,
                      path_length_m=rec.path_length, min_clearance_m=rec.min_clearance,
                      collisions=world.collisions("r1"), replans=st.replans if st else 0,
                      avoidance_episodes=st.avoidance_episodes if st else 0,
