@@ -27,13 +27,17 @@ farther than radius + max(safety, slow_clearance) from the circle is dismissed a
 root, in a first pass that is branch-free so the compiler vectorises it, and an arc stops at its
 first touching point.
 
-A trajectory is **admissible** when nothing lies inside the disc now and the disc, grown by
+A trajectory is **admissible** when no reading lies inside the disc now and the disc, grown by
 ``contact_margin`` (a few mm: readings sample surfaces, which bulge nearer between two readings),
 touches nothing along the longer of the horizon arc and the stopping distance v*dt + v*t_stop/2 of a command held
 for one period and then braked along the same arc (t_stop = max(v / a_max, |w| / alpha_max)). A
 clear horizon is the stricter test for the paper's robot; braking binds for a fast robot with a
 short horizon. A point already inside the margin only must not come nearer, so the margin never
 traps the robot. The laser sees only ahead: the map's points (``obstacles``) cover the sides.
+A map point inside the body is held to that rule too, not taken for contact: it is a cell's centre,
+up to half a cell's diagonal into free space from the surface the cell holds, and where the laser
+looks it says whether the surface is there (office seed 101, run 18: a learned box cell 1 cm
+inside the body at 87 degrees, the box 1.8 cm clear, held the robot in "contact" for 8 s).
 
 Admissible trajectories are scored (higher is better) on the end point of their horizon arc:
 
@@ -54,8 +58,10 @@ penalty rather than a hard limit, so a robot coming in fast still finds a trajec
 a_max instead of finding none.
 
 If no admissible trajectory moves forward, the result has ``ok`` False, v = 0 (a stop, even when
-the window could not reach it in one period) and a rotation toward the carrot when turning in place
-is safe for a disc (nothing inside the body), else w = 0; the navigator's recovery acts on it.
+the window could not reach it in one period) and, when turning in place is safe for a disc (no
+reading inside the body), a rotation toward the carrot, or toward the open heading nearest it when
+the carrot's own is shut (``_open_heading``); else w = 0; the navigator acts on it (its stall
+escape, then the progress checks' recoveries).
 The same holds when standing still scores best (reason "stalled"): a robot that stands still must
 not look as if it were making its way. A path that runs into a wall ends with the robot creeping
 up to ``contact_margin`` from it (each step admits a fraction of the clear distance) and then
@@ -166,7 +172,7 @@ class ControlResult:
     clearance: float       # m between the body and the nearest point along the chosen arc (points beyond
     #                        the horizon's reach are not considered; inf if none is within it)
     reason: str            # "ok"; else "blocked" (no admissible forward arc), "stalled" (standing still
-    #                        scores best, e.g. the path runs into a wall) or "contact" (something inside the body)
+    #                        scores best, e.g. the path runs into a wall) or "contact" (a reading inside the body)
     n_admissible: int      # admissible (v, w) samples, the turn on the spot included
 
 
@@ -176,7 +182,8 @@ class ControlResult:
 
 @njit(cache=True, nogil=True)
 def _points(ranges, angles, range_max, obs, reach, out):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
-    """Valid scan and obstacle points within reach into out[0:2, :n]; returns (n, nearest)."""
+    """Valid scan and obstacle points within reach into out[0:2, :n], the scan's first; returns
+    (n, how many of them are the scan's, nearest)."""
     n = 0
     nearest = np.inf
     r2 = reach * reach
@@ -192,6 +199,7 @@ def _points(ranges, angles, range_max, obs, reach, out):  # type: ignore[no-unty
         out[0, n] = r * math.cos(a)
         out[1, n] = r * math.sin(a)
         n += 1
+    n_scan = n
     for i in range(obs.shape[0]):
         x = obs[i, 0]
         y = obs[i, 1]
@@ -206,7 +214,7 @@ def _points(ranges, angles, range_max, obs, reach, out):  # type: ignore[no-unty
         out[0, n] = x
         out[1, n] = y
         n += 1
-    return n, nearest
+    return n, n_scan, nearest
 
 
 @njit(cache=True, nogil=True, fastmath=True, error_model="numpy")
@@ -467,7 +475,7 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     # clearance matters up to the largest of the score's saturation, the speed cap's ramp and the margin
     sat = max(safety, slow_clear, hard)
     reach = max(u_hi * horizon, u_hi * dt + 0.5 * u_hi * t_stop) + radius + sat
-    n, nearest = _points(ranges, angles, range_max, obs, reach, buf)
+    n, n_scan, nearest = _points(ranges, angles, range_max, obs, reach, buf)
     # Nearest points first: a touching arc is rejected sooner, and the clearance found early lets
     # later points be skipped on their circle distance alone.
     q0 = buf[0, :n] * buf[0, :n] + buf[1, :n] * buf[1, :n]
@@ -478,19 +486,22 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     mx = buf[5, :n]  # mirrored x, for reversing
     rs = buf[6, :n]
     r2 = radius * radius
-    # A point already inside the body (a reading a hair too near, a map cell's corner) blocks every
-    # motion but one that leaves it: a point behind the centre is left by driving forward (and a
-    # disc turning on the spot sweeps nothing), so only points inside and ahead block; those behind
-    # are dropped from the forward arcs' test. Reversing is never offered then (v_min < 0 only).
+    # A reading already inside the body (a hair too near) blocks every motion but one that leaves
+    # it: a point behind the centre is left by driving forward (and a disc turning on the spot
+    # sweeps nothing), so only points inside and ahead block; those behind are dropped from the
+    # forward arcs' test. Reversing is never offered then (v_min < 0 only). A map point inside the
+    # body is no contact: the laser, which sees the surface, says whether there is one.
     inside = False
     m = 0
     for j in range(n):
         i = order[j]
         if q0[i] < r2:
-            if buf[0, i] >= 0.0 or v_min < 0.0:
-                inside = True
-            else:
+            if buf[0, i] < 0.0 and v_min >= 0.0:
                 continue
+            if i < n_scan:
+                inside = True
+            # else a map point (a cell's centre, up to half a cell's diagonal into free space from
+            # the surface it holds): only no arc may bring it nearer, as for the margin (_arc)
         xs[m] = buf[0, i]
         ys[m] = buf[1, i]
         qs[m] = q0[i]
@@ -577,7 +588,11 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     if n_fwd == 0 or (bv == 0.0 and bw == 0.0):
         if inside:
             return 0.0, 0.0, 2, nearest, nearest - radius, n_adm
-        w = min(max(1.5 * math.atan2(cy, cx), -w_max), w_max)
+        turn = bearing
+        if n_fwd == 0:
+            # blocked: turn to the open heading nearest the carrot's (see _open_heading)
+            turn = _open_heading(xs, ys, rs, n, max(a_max * dt * horizon, 2.0 * hard), radius + hard, bearing)
+        w = min(max(1.5 * turn, -w_max), w_max)
         w = min(max(w, ws[0]), ws[nw - 1])
         return 0.0, w, 1 if n_fwd == 0 else 3, nearest, nearest - radius, n_adm
     # the chosen arc's exact clearance (the scoring pass stops looking beyond sat)
@@ -592,6 +607,45 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
         _, c = _arc(xs if bv > 0.0 else mx, ys, qs, rs, n, u, bw if bv > 0.0 else -bw, u * horizon, u * horizon,
                     radius, hard, np.inf, scratch)
     return bv, bw, 0, nearest, c, n_adm
+
+
+@njit(cache=True, nogil=True)
+def _open_heading(xs, ys, rs, n, length, rh, bearing):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
+    """Blocked, the heading (rad, robot frame) to turn to on the spot: the one nearest `bearing`
+    (the carrot's) along which a straight step of `length` keeps every point at least rh from the
+    centre, or no nearer than it is (the arcs' rule); `bearing` itself when it is open or none is.
+
+    Turning toward the carrot is what a blocked robot wants when a wall stands between it and the
+    way on; but when what blocks it is a corner within the margin ahead-left and the way on lies
+    left past it (the robot came in too near the corner), every forward arc starts toward the
+    corner, and turning left to the carrot only points the body at it: the robot turns away first
+    (office seed 101, run 18). Candidates are the carrot's bearing and every 10 degrees round; of
+two as near, the one on the carrot's side."""
+    best = bearing
+    best_err = np.inf
+    for k in range(-1, 37):
+        d = bearing if k < 0 else -math.pi + k * (math.pi / 18.0)
+        c = math.cos(d)
+        s = math.sin(d)
+        ok = True
+        for i in range(n):
+            x = c * xs[i] + s * ys[i]
+            y = -s * xs[i] + c * ys[i]
+            if x <= 0.0:
+                continue                       # the step leaves it behind
+            dist = abs(y) if x < length else math.hypot(x - length, y)
+            if dist < min(rh, rs[i] - 1e-7):
+                ok = False
+                break
+        if ok:
+            err = abs((bearing - d + math.pi) % _TWO_PI - math.pi)
+            if k < 0:
+                return bearing
+            # a tie (behind: -pi and pi) turns the carrot's way
+            if err < best_err - 1e-9 or (err < best_err + 1e-9 and d * bearing > 0.0):
+                best_err = err
+                best = d
+    return best
 
 
 _REASONS = ("ok", "blocked", "contact", "stalled")

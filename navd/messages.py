@@ -98,6 +98,7 @@ class PlanReason(StrEnum):
     AVOIDED = "avoided"       # avoidance ended away from the path
     CLEAR = "clear"           # recovery: forget the learned objects near the robot, then plan
     RECOVERY = "recovery"     # recovery: plan again from where the robot now is
+    ESCAPE = "escape"         # a stall escape backed off: plan again from there (the progress checks' time runs on)
     BLOCKED = "blocked"       # the path is blocked (the planner's own replans use it too)
     CHEAPER = "cheaper"       # objects vanished: a clearly cheaper path may exist
 

@@ -191,6 +191,12 @@ class NavigatorConfig:
     recovery_backoff: float = 0.3        # m driven backwards along the driven trajectory by "backoff"
     recovery_backoff_speed: float = 0.1  # m/s
     recovery_wait_s: float = 4.0         # s standing still by "wait" (a walker may pass)
+    # A trajectory controller that finds no way forward (contact: a reading inside the body ahead;
+    # blocked with the carrot dead ahead) holds the robot still, and nothing it does by itself ends
+    # that. After stall_time_s of such answers with the robot neither moving nor turning, it backs
+    # off along the driven trail and replans ("escape"; not a rung of the ladder, which the progress
+    # checks still climb). 0: the progress checks alone.
+    stall_time_s: float = 2.0
     # Against follow/avoid thrash: avoidance starts only after this many disagreeing scans in a row,
     # and ends back on the current path when the robot is within rejoin_distance of it; only farther
     # off does it ask for a new path, and never more often than min_replan_interval_s.
@@ -207,7 +213,7 @@ class NavigatorConfig:
         for name in ("min_align_rate", "min_speed", "avoid_enter_dw", "avoid_enter_dv",
                      "settle_turn_rate", "timeout_margin_s", "max_deadline_extension",
                      "fault_grace_s", "recovery_clear_radius", "recovery_backoff", "recovery_wait_s",
-                     "rejoin_distance", "min_replan_interval_s", "goal_progress_time_s"):
+                     "rejoin_distance", "min_replan_interval_s", "goal_progress_time_s", "stall_time_s"):
             _non_negative(name, getattr(self, name))
         if not 0 < self.rotate_in_place_angle <= math.pi:
             raise NavigatorError("NavigatorConfig.rotate_in_place_angle must be in (0, pi] rad, "
@@ -395,7 +401,9 @@ class NavState:
     goal_stalls: int = 0              # times that check fired since the last progress toward the goal
     recovery_level: int = 0           # recoveries used since the last progress
     recovery: str | None = None       # RECOVERY: the one running
-    recovery_why: str | None = None   # what set the ladder's latest rung off
+    recovery_why: str | None = None   # what set the ladder's latest rung off (or the escape)
+    escape: bool = False              # RECOVERY: the running one is a stall escape, not a rung
+    stall_ref: tuple[float, float, float, float] | None = None   # (x, y, theta, since) of a stall
     recovery_ref: tuple[float, float, float, float] | None = None  # its (x, y, theta, turned/started)
     recovery_since: float | None = None
     trail: tuple[tuple[float, float], ...] = ()   # recent driven positions, newest last (for backoff)
@@ -608,7 +616,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig) ->
                  avoidance_episodes=0, outcome=None, finished_at=None, settle_count=0, aligning=False,
                  distance_remaining=None, plan_reason="goal", plan_requested_at=None,
                  plan_attempts=0, last_stamp=now, progress_ref=None, goal_ref=None, goal_stalls=0,
-                 recovery_level=0, recovery=None, recovery_why=None,
+                 recovery_level=0, recovery=None, recovery_why=None, escape=False, stall_ref=None,
                  recovery_ref=None, recovery_since=None, trail=(), enter_count=0, swerving=False, last_nav_replan=None)
     return s2, effects
 
@@ -731,7 +739,7 @@ def _request(s: NavState, pose: tuple[float, float, float], now: float,
              reason: str, attempts: int) -> tuple[NavState, tuple[Effect, ...]]:
     assert s.goal is not None
     s2 = _evolve(s, state=Phase.PLAN_PATH, plan_reason=reason, plan_requested_at=now,
-                 plan_attempts=attempts, settle_count=0)
+                 plan_attempts=attempts, settle_count=0, stall_ref=None)
     return s2, (ZERO, RequestPlan(s.goal.goal_id, pose, (s.goal.x, s.goal.y), reason))
 
 
@@ -815,6 +823,9 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
             s = _evolve(s, state=Phase.FOLLOW_PATH, settle_count=0)
         if active:
             s = _controller_episode(s, avoid, v_f, w_f, cfg)
+            s, escape = _stall_watch(s, avoid, pose, now, cfg)
+            if escape is not None:
+                return escape
             return s, (_avoid_command(avoid, cfg),)
         return s, (Command(v_f, w_f),)
 
@@ -871,6 +882,38 @@ def _path_distance(pose: tuple[float, float, float], wps: Waypoints, idx: int,
         bx, by = wps[j]
         best = min(best, _seg_dist(px, py, ax, ay, bx, by))
     return best
+
+
+_STALL_MOVE = 0.02                 # m: a robot that moved less is standing still (the stall watch)
+_STALL_TURN = math.radians(5.0)    # rad: ... and turned less
+
+
+def _stall_watch(s: NavState, avoid: AvoidInput, pose: tuple[float, float, float], now: float,
+                 cfg: NavigatorConfig) -> tuple[NavState, tuple[NavState, tuple[Effect, ...]] | None]:
+    """The trajectory controller's answers not ok (``cfg.stall_time_s``): (state, None), or
+    (state, the escape's first step) once they have held the robot still for that long.
+
+    Such an answer stops the robot (v = 0) and turns it toward the carrot only when that is safe
+    and the carrot is off the heading, so a reading inside the body ahead ("contact": readings
+    sample a surface the robot crept up to within a few mm, with noise) or a carrot dead ahead
+    behind a wall keeps it still until a progress check fires (10 s). Reversing along the trail
+    is the way out: it is where the body has just been, and the laser does not see behind. The
+    escape is not a rung of the ladder: a goal that keeps stalling gets no nearer, and the check
+    of progress toward the goal climbs the ladder as before."""
+    if cfg.stall_time_s <= 0 or avoid.ok:
+        return (s if s.stall_ref is None else _evolve(s, stall_ref=None)), None
+    ref = s.stall_ref
+    if ref is None or math.hypot(pose[0] - ref[0], pose[1] - ref[1]) > _STALL_MOVE \
+            or abs(_wrap(pose[2] - ref[2])) > _STALL_TURN:
+        return _evolve(s, stall_ref=(pose[0], pose[1], pose[2], now)), None
+    if now - ref[3] < cfg.stall_time_s or _backoff_target(s, pose, cfg) is None:
+        return s, None            # nothing driven to back along: the progress checks decide
+    why = getattr(avoid, "reason", "") or "not ok"
+    s = _evolve(s, stall_ref=None, state=Phase.RECOVERY, recovery="backoff", escape=True,
+                recovery_why=f"the local controller found no way forward for {now - ref[3]:.1f} s ({why})",
+                recovery_since=now, recovery_ref=(pose[0], pose[1], pose[2], float(len(s.trail) - 1)),
+                enter_count=0, settle_count=0)
+    return s, _recover(s, pose, now, cfg)
 
 
 def _leave_avoidance(s: NavState, pose: tuple[float, float, float], now: float, cfg: NavigatorConfig,
@@ -963,7 +1006,8 @@ def _start_recovery(s: NavState, pose: tuple[float, float, float], now: float,
         tried = ", ".join(cfg.recoveries) or "none configured"
         return _finish(s, now, OutcomeKind.STUCK, f"{why}, after the recoveries ({tried})")
     kind = cfg.recoveries[level]
-    s = _evolve(s, recovery_level=level + 1, progress_ref=None, enter_count=0, settle_count=0, recovery_why=why)
+    s = _evolve(s, recovery_level=level + 1, progress_ref=None, enter_count=0, settle_count=0, recovery_why=why,
+                escape=False, stall_ref=None)
     if kind == "clear":
         return _request(s, pose, now, "clear", 1)
     if kind == "backoff" and _backoff_target(s, pose, cfg) is None:
@@ -1021,10 +1065,20 @@ def _recover(s: NavState, pose: tuple[float, float, float], now: float,
                          <= math.hypot(trail[j - 1][0] - trail[j][0], trail[j - 1][1] - trail[j][1])):
             j -= 1         # passed: nearer the point before it than this one is
         start = len(trail) - 1
-        backed = sum(math.hypot(trail[i][0] - trail[i - 1][0], trail[i][1] - trail[i - 1][1]) for i in range(j + 1, start + 1))
+        # along the trail from its end to trail[j + 1], then along the leg being backed (to trail[j]);
+        # negative before trail[j + 1], which counts as passed up to _BACK_STEP early
+        backed = sum(math.hypot(trail[i][0] - trail[i - 1][0], trail[i][1] - trail[i - 1][1]) for i in range(j + 2, start + 1))
+        if j < start:
+            ax, ay = trail[j + 1]
+            leg = math.hypot(trail[j][0] - ax, trail[j][1] - ay)
+            if leg > 0.0:
+                backed += ((pose[0] - ax) * (trail[j][0] - ax) + (pose[1] - ay) * (trail[j][1] - ay)) / leg
         limit = 2.0 * cfg.recovery_backoff / cfg.recovery_backoff_speed + 2.0
         if j <= 0 or backed >= cfg.recovery_backoff or elapsed > limit:
-            return _request(s, pose, now, "recovery", 1)
+            # the trail ends where the robot backed to: driven forward again, it must not read as
+            # a zigzag (the next backoff would count the way out and back as metres backed)
+            s = _evolve(s, trail=trail[:max(j, 0) + 1])
+            return _request(s, pose, now, "escape" if s.escape else "recovery", 1)
         s = _evolve(s, recovery_ref=(x0, y0, th_prev, float(j)))
         goal = trail[j]
         rear = pose[2] + math.pi
@@ -1156,7 +1210,8 @@ def summary(s: NavState, cfg: NavigatorConfig | None = None) -> Summary:
     elapsed = None if s.started is None or end is None else max(0.0, end - s.started)
     reason = s.outcome.reason if s.outcome is not None else s.fault
     if reason is None and s.recovery is not None:
-        reason = f"recovery {s.recovery} ({s.recovery_level} of {len(cfg.recoveries)}): {s.recovery_why or 'no progress'}"
+        rung = "escape" if s.escape else f"{s.recovery_level} of {len(cfg.recoveries)}"
+        reason = f"recovery {s.recovery} ({rung}): {s.recovery_why or 'no progress'}"
     pose = s.last_pose
     t = target(s)
     return Summary(

@@ -509,3 +509,51 @@ def test_a_path_bending_back_behind_the_robot_is_driven_without_contact():
     assert log["reached"] and log["min_clear"] > 0.0
     first = log["results"][0]
     assert first.ok and first.v == 0.0 and first.w > 0.0      # it turns toward the way on first
+
+
+def test_blocked_by_a_corner_beside_it_turns_away_and_goes_round():
+    # Office seed 101, run 18: the robot came in beside a box, its corner 5 mm outside the margin
+    # ahead-left; the way on (a 0.81 m gap between the box and a wall) lies left past the corner.
+    # Every forward arc starts toward the corner, so none is admissible, and turning left toward the
+    # carrot only pointed the body at the corner: it stood still. It must turn away, then go round.
+    # (With the corner 35-46 degrees off the heading the turn away and the score's turn back toward
+    # the path can still alternate at a standstill; the navigator's stall escape backs off then.)
+    cfg = TrajectoryConfig()
+    th = 1.24
+    cx, cy = 0.28 * math.cos(th + 1.0), 0.28 * math.sin(th + 1.0)     # the corner, 57 deg left
+    world = World(segments=box(cx - 0.6, cy, cx, cy + 0.35) + [(cx + 0.81, -2.0, cx + 0.81, 3.0)])
+    mid = cx + 0.405
+    path = np.array([(0.0, 0.0), (mid, 0.3)] + [(mid, 0.3 + 0.1 * k) for k in range(1, 25)])
+    first = TrajectoryController(cfg)(world.scan(0.0, 0.0, th), ANGLES, to_robot(path, 0.0, 0.0, th), 0.0, 0.0)
+    assert not first.ok and first.reason == "blocked" and first.w < 0      # away from the corner
+    log = rollout(world, path, (0.0, 0.0, th), cfg, 300)
+    assert log["reached"] and log["min_clear"] > 0.0
+    still = max_run(not r.ok for r in log["results"])
+    assert still < 20                      # scans in a row without a way forward
+
+
+def test_a_map_point_inside_the_body_is_no_contact():
+    # A learned cell's centre lies up to half a cell's diagonal into free space from the surface
+    # it holds: beside a box 2 cm clear of the body, it can lie 1.5 cm inside it. The laser sees
+    # the box clear, so the robot is not in contact: it turns away from the point and drives on.
+    cfg = TrajectoryConfig()
+    world = World(segments=[(-1.0, 0.295, 3.0, 0.295)])      # a box edge beside, 2 cm clear
+    path = np.stack((np.linspace(0, 1.5, 31), np.zeros(31)), axis=1)
+    cell = (0.05, 0.26)                                        # 1.5 cm inside the body, ahead-left
+    res = TrajectoryController(cfg)(world.scan(0, 0, 0), ANGLES, path, 0.0, 0.0, obstacles=np.array([cell]))
+    assert res.reason == "blocked" and res.v == 0.0 and res.w < 0      # not contact: it turns away
+    assert res.nearest == pytest.approx(math.hypot(*cell))
+    log = rollout(world, path, (0.0, 0.0, 0.0), cfg, 200, obstacles=lambda x, y, th: to_robot([cell], x, y, th))
+    assert log["reached"] and log["min_clear"] > 0.0
+    # a reading that near is contact, as before
+    near = World(segments=[(-1.0, 0.26, 0.6, 0.26)]).scan(0, 0, 0)
+    res = TrajectoryController(cfg)(near, ANGLES, path, 0.1, 0.0)
+    assert not res.ok and res.reason == "contact" and res.v == 0.0 and res.w == 0.0
+
+
+def max_run(flags) -> int:
+    best = run = 0
+    for f in flags:
+        run = run + 1 if f else 0
+        best = max(best, run)
+    return best

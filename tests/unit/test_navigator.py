@@ -1150,3 +1150,112 @@ def test_backoff_turns_its_rear_onto_the_trail_before_reversing():
     s, eff = step(s, Tick(t + 0.1, (0.45, 0.0, math.radians(5.0)), QUIET), cfg)
     c = only(eff, Command)
     assert c.v == -cfg.recovery_backoff_speed   # nearly aligned: back along it, still steering
+
+
+@dataclass(frozen=True)
+class Stopped:
+    """A trajectory controller that found no way forward (navd.dwa's answer not ok)."""
+    v: float = 0.0
+    w: float = 0.0
+    active: bool = True
+    nearest: float = 0.27
+    controller: str = "dwa"
+    v_limit: float = math.inf
+    ok: bool = False
+    reason: str = "contact"
+
+
+def _driven(cfg, n=12, step_m=0.05):
+    """Following L_PATH after driving n * step_m east along y = 0 (the trail a backoff uses)."""
+    s = following(cfg)
+    t = 1.0
+    for i in range(n):
+        t += 0.1
+        s, _ = step(s, Tick(t, (step_m * i, 0.0, 0.0), QUIET), cfg)
+    return s, t, (step_m * (n - 1), 0.0, 0.0)
+
+
+def test_a_stall_in_contact_backs_off_at_once_without_climbing_the_ladder():
+    # Office seed 101, run 18: "contact" held the robot still for 8 s, until the displacement check
+    # (10 s) fired, and the run timed out 0.27 m from the goal.
+    cfg = NavigatorConfig(timeout_margin_s=500.0)
+    s, t, pose = _driven(cfg)
+    t0 = t
+    s, eff, t = _tick_until_change(s, cfg, t, pose, avoid=Stopped())
+    assert s.state is Phase.RECOVERY and s.recovery == "backoff" and s.escape
+    assert cfg.stall_time_s <= t - t0 < cfg.stall_time_s + 0.15
+    assert s.recovery_level == 0                           # not a rung of the ladder
+    assert only(eff, Command).v < 0                        # already reversing along the trail
+    why = summary(s, cfg).reason
+    assert "escape" in why and "no way forward" in why and "contact" in why
+    # backed 0.3 m along the trail: a plan from there, one that does not restart the progress checks
+    x = pose[0]
+    while s.state is Phase.RECOVERY:
+        t += 0.1
+        x -= 0.01
+        s, eff = step(s, Tick(t, (x, 0.0, 0.0), Stopped(reason="blocked")), cfg)
+    req = only(eff, RequestPlan)
+    assert req.reason == "escape" and pose[0] - x >= cfg.recovery_backoff - 0.06
+    ref = s.progress_ref
+    s, _ = run(s, [PlanReady(t, "g1", np.array(L_PATH), 8.0, "escape")], cfg)
+    assert s.state is Phase.FOLLOW_PATH and s.progress_ref == ref
+
+
+def test_moving_turning_or_an_ok_answer_is_no_stall():
+    cfg = NavigatorConfig(timeout_margin_s=500.0, progress_time_s=50.0, goal_progress_time_s=0.0)
+    s, t, pose = _driven(cfg)
+    th = 0.0
+    for _ in range(60):                    # blocked but turning on the spot toward the way on
+        t += 0.1
+        th += 0.05
+        s, _ = step(s, Tick(t, (pose[0], pose[1], th), Stopped(w=0.5, reason="blocked")), cfg)
+        assert s.state is Phase.FOLLOW_PATH
+    for k in range(60):                    # not ok, alternating with ok answers (creeping on)
+        t += 0.1
+        a = Stopped() if k % 10 else Drive(0.05, 0.0, True)
+        s, _ = step(s, Tick(t, (pose[0], pose[1], th), a), cfg)
+        assert s.state is Phase.FOLLOW_PATH
+    # turned off: only the progress checks
+    off = NavigatorConfig(timeout_margin_s=500.0, stall_time_s=0.0, progress_time_s=5.0)
+    s, t, pose = _driven(off)
+    t0 = t
+    s, eff, t = _tick_until_change(s, off, t, pose, avoid=Stopped())
+    assert t - t0 >= off.progress_time_s - 1.0 and s.recovery_level == 1 and not s.escape
+    with pytest.raises(NavigatorError, match="stall_time_s"):
+        NavigatorConfig(stall_time_s=-1.0)
+
+
+def test_a_stall_with_nothing_driven_is_left_to_the_progress_checks():
+    cfg = NavigatorConfig(timeout_margin_s=500.0, progress_time_s=5.0)
+    s = following(cfg)                     # no trail yet: nothing known free behind
+    s, eff, t = _tick_until_change(s, cfg, 1.0, (0.0, 0.0, 0.0), avoid=Stopped())
+    assert t - 1.0 >= cfg.progress_time_s and s.recovery_level == 1 and not s.escape
+
+
+def test_a_second_backoff_backs_along_the_trail_not_the_way_out_and_back():
+    # After a backoff the robot drives forward over the same ground again; the trail must end where
+    # it backed to, or the next backoff counts the way out and back as metres backed and ends at
+    # once (office seed 101, run 18: a backoff of 0 m, then "contact" again).
+    cfg = NavigatorConfig(timeout_margin_s=500.0)
+    s, t, pose = _driven(cfg, n=16)
+    s, eff, t = _tick_until_change(s, cfg, t, pose, avoid=Stopped())
+    x = pose[0]
+    while s.state is Phase.RECOVERY:
+        t += 0.1
+        x -= 0.01
+        s, eff = step(s, Tick(t, (x, 0.0, 0.0), Stopped()), cfg)
+    s, _ = run(s, [PlanReady(t, "g1", np.array(L_PATH), 8.0, "escape")], cfg)
+    while x < pose[0]:                      # forward again to the same place
+        t += 0.1
+        x = min(pose[0], x + 0.03)
+        s, _ = step(s, Tick(t, (x, 0.0, 0.0), Drive(0.3, 0.0, True)), cfg)
+    s, eff, t = _tick_until_change(s, cfg, t, pose, avoid=Stopped())
+    assert s.state is Phase.RECOVERY and s.escape
+    backed = 0.0
+    x = pose[0]
+    while s.state is Phase.RECOVERY:
+        t += 0.1
+        x -= 0.01
+        backed += 0.01
+        s, eff = step(s, Tick(t, (x, 0.0, 0.0), Stopped()), cfg)
+    assert backed >= cfg.recovery_backoff - 0.06
