@@ -564,6 +564,9 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
     best = -np.inf
     bv = 0.0
     bw = 0.0
+    best_f = -np.inf  # the best forward arc's
+    fv = 0.0
+    fw = 0.0
     for iv in range(nv):
         top = -np.inf
         for iw in range(nw):
@@ -577,6 +580,18 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
                 best = sc
                 bv = vs[iv]
                 bw = ws[iw]
+            if vs[iv] > 0.0 and sc > best_f:
+                best_f = sc
+                fv = vs[iv]
+                fw = ws[iw]
+    step = max(a_max * dt * horizon, 2.0 * hard)
+    if n_fwd > 0 and bv == 0.0 and bw != 0.0 and best_f > -np.inf \
+            and not _step_open(xs, ys, rs, n, step, radius + hard, bw * dt):
+        # A turn on the spot scored best, but toward a heading where no step forward is free (a
+        # corner within the margin ahead): the turn away the blocked answer makes (_open_heading)
+        # and this turn back would alternate at a standstill. Take the best forward arc instead.
+        bv = fv
+        bw = fw
     if n_fwd > 0 and bv == 0.0 and abs(bw) < 0.5 * alpha_max * dt and d0 > 1e-6 \
             and abs(bearing) > _TURN_FIRST:
         # Holding (almost) still scored best while the way on lies behind the robot's beam: on a
@@ -591,7 +606,7 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
         turn = bearing
         if n_fwd == 0:
             # blocked: turn to the open heading nearest the carrot's (see _open_heading)
-            turn = _open_heading(xs, ys, rs, n, max(a_max * dt * horizon, 2.0 * hard), radius + hard, bearing)
+            turn = _open_heading(xs, ys, rs, n, step, radius + hard, bearing)
         w = min(max(1.5 * turn, -w_max), w_max)
         w = min(max(w, ws[0]), ws[nw - 1])
         return 0.0, w, 1 if n_fwd == 0 else 3, nearest, nearest - radius, n_adm
@@ -610,6 +625,23 @@ def _control(ranges, angles, obs, path, v_now, w_now, goal_dist, par, buf, scrat
 
 
 @njit(cache=True, nogil=True)
+def _step_open(xs, ys, rs, n, length, rh, d):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
+    """Whether a straight step of `length` along heading d (rad, robot frame) keeps every point
+    at least rh from the centre, or no nearer than it is (the arcs' rule)."""
+    c = math.cos(d)
+    s = math.sin(d)
+    for i in range(n):
+        x = c * xs[i] + s * ys[i]
+        y = -s * xs[i] + c * ys[i]
+        if x <= 0.0:
+            continue                       # the step leaves it behind
+        dist = abs(y) if x < length else math.hypot(x - length, y)
+        if dist < min(rh, rs[i] - 1e-7):
+            return False
+    return True
+
+
+@njit(cache=True, nogil=True)
 def _open_heading(xs, ys, rs, n, length, rh, bearing):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
     """Blocked, the heading (rad, robot frame) to turn to on the spot: the one nearest `bearing`
     (the carrot's) along which a straight step of `length` keeps every point at least rh from the
@@ -625,19 +657,7 @@ two as near, the one on the carrot's side."""
     best_err = np.inf
     for k in range(-1, 37):
         d = bearing if k < 0 else -math.pi + k * (math.pi / 18.0)
-        c = math.cos(d)
-        s = math.sin(d)
-        ok = True
-        for i in range(n):
-            x = c * xs[i] + s * ys[i]
-            y = -s * xs[i] + c * ys[i]
-            if x <= 0.0:
-                continue                       # the step leaves it behind
-            dist = abs(y) if x < length else math.hypot(x - length, y)
-            if dist < min(rh, rs[i] - 1e-7):
-                ok = False
-                break
-        if ok:
+        if _step_open(xs, ys, rs, n, length, rh, d):
             err = abs((bearing - d + math.pi) % _TWO_PI - math.pi)
             if k < 0:
                 return bearing

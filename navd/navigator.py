@@ -193,9 +193,9 @@ class NavigatorConfig:
     recovery_wait_s: float = 4.0         # s standing still by "wait" (a walker may pass)
     # A trajectory controller that finds no way forward (contact: a reading inside the body ahead;
     # blocked with the carrot dead ahead) holds the robot still, and nothing it does by itself ends
-    # that. After stall_time_s of such answers with the robot neither moving nor turning, it backs
-    # off along the driven trail and replans ("escape"; not a rung of the ladder, which the progress
-    # checks still climb). 0: the progress checks alone.
+    # that. When the robot has stayed within 5 cm and 30 degrees of where it was for stall_time_s and
+    # the controller's answer is not ok, it backs off along the driven trail and replans ("escape";
+    # not a rung of the ladder, which the progress checks still climb). 0: the progress checks alone.
     stall_time_s: float = 2.0
     # Against follow/avoid thrash: avoidance starts only after this many disagreeing scans in a row,
     # and ends back on the current path when the robot is within rejoin_distance of it; only farther
@@ -884,14 +884,17 @@ def _path_distance(pose: tuple[float, float, float], wps: Waypoints, idx: int,
     return best
 
 
-_STALL_MOVE = 0.02                 # m: a robot that moved less is standing still (the stall watch)
-_STALL_TURN = math.radians(5.0)    # rad: ... and turned less
+_STALL_MOVE = 0.05                 # m: a robot that stays this near where it was is standing still (the stall watch)
+_STALL_TURN = math.radians(30.0)   # rad: ... and within this of the heading it had
 
 
 def _stall_watch(s: NavState, avoid: AvoidInput, pose: tuple[float, float, float], now: float,
                  cfg: NavigatorConfig) -> tuple[NavState, tuple[NavState, tuple[Effect, ...]] | None]:
-    """The trajectory controller's answers not ok (``cfg.stall_time_s``): (state, None), or
-    (state, the escape's first step) once they have held the robot still for that long.
+    """The stall watch (``cfg.stall_time_s``): (state, None), or (state, the escape's first step)
+    when the robot has stayed within _STALL_MOVE of where it was and _STALL_TURN of its heading
+    for that long and the trajectory controller's answer is not ok. Answers that are ok do not
+    end a stall: a blocked answer's turn away and the score's turn back can alternate with the
+    robot creeping a few cm in seconds (fast robot, office seed 41, run 78: 6 s).
 
     Such an answer stops the robot (v = 0) and turns it toward the carrot only when that is safe
     and the carrot is off the heading, so a reading inside the body ahead ("contact": readings
@@ -900,17 +903,17 @@ def _stall_watch(s: NavState, avoid: AvoidInput, pose: tuple[float, float, float
     is the way out: it is where the body has just been, and the laser does not see behind. The
     escape is not a rung of the ladder: a goal that keeps stalling gets no nearer, and the check
     of progress toward the goal climbs the ladder as before."""
-    if cfg.stall_time_s <= 0 or avoid.ok:
-        return (s if s.stall_ref is None else _evolve(s, stall_ref=None)), None
+    if cfg.stall_time_s <= 0:
+        return s, None
     ref = s.stall_ref
     if ref is None or math.hypot(pose[0] - ref[0], pose[1] - ref[1]) > _STALL_MOVE \
             or abs(_wrap(pose[2] - ref[2])) > _STALL_TURN:
         return _evolve(s, stall_ref=(pose[0], pose[1], pose[2], now)), None
-    if now - ref[3] < cfg.stall_time_s or _backoff_target(s, pose, cfg) is None:
-        return s, None            # nothing driven to back along: the progress checks decide
+    if avoid.ok or now - ref[3] < cfg.stall_time_s or _backoff_target(s, pose, cfg) is None:
+        return s, None            # (nothing driven to back along: the progress checks decide)
     why = getattr(avoid, "reason", "") or "not ok"
     s = _evolve(s, stall_ref=None, state=Phase.RECOVERY, recovery="backoff", escape=True,
-                recovery_why=f"the local controller found no way forward for {now - ref[3]:.1f} s ({why})",
+                recovery_why=f"standing still for {now - ref[3]:.1f} s, the local controller finding no way forward ({why})",
                 recovery_since=now, recovery_ref=(pose[0], pose[1], pose[2], float(len(s.trail) - 1)),
                 enter_count=0, settle_count=0)
     return s, _recover(s, pose, now, cfg)

@@ -511,25 +511,25 @@ def test_a_path_bending_back_behind_the_robot_is_driven_without_contact():
     assert first.ok and first.v == 0.0 and first.w > 0.0      # it turns toward the way on first
 
 
-def test_blocked_by_a_corner_beside_it_turns_away_and_goes_round():
-    # Office seed 101, run 18: the robot came in beside a box, its corner 5 mm outside the margin
+@pytest.mark.parametrize("dist, off", [(0.28, 0.6), (0.28, 0.8), (0.28, 1.0), (0.282, 0.8), (0.29, 0.6)])
+def test_blocked_by_a_corner_beside_it_turns_away_and_goes_round(dist, off):
+    # Office seed 101, run 18: the robot came in beside a box, its corner just outside the margin
     # ahead-left; the way on (a 0.81 m gap between the box and a wall) lies left past the corner.
     # Every forward arc starts toward the corner, so none is admissible, and turning left toward the
-    # carrot only pointed the body at the corner: it stood still. It must turn away, then go round.
-    # (With the corner 35-46 degrees off the heading the turn away and the score's turn back toward
-    # the path can still alternate at a standstill; the navigator's stall escape backs off then.)
+    # carrot only pointed the body at it: it stood still. It must turn away, then go round; and once
+    # a forward arc is free it must take it, not turn on the spot back toward the path into the
+    # heading the corner shuts (the turn away and that turn back alternated at a standstill).
     cfg = TrajectoryConfig()
     th = 1.24
-    cx, cy = 0.28 * math.cos(th + 1.0), 0.28 * math.sin(th + 1.0)     # the corner, 57 deg left
+    cx, cy = dist * math.cos(th + off), dist * math.sin(th + off)     # the corner, 34-57 deg left
     world = World(segments=box(cx - 0.6, cy, cx, cy + 0.35) + [(cx + 0.81, -2.0, cx + 0.81, 3.0)])
     mid = cx + 0.405
     path = np.array([(0.0, 0.0), (mid, 0.3)] + [(mid, 0.3 + 0.1 * k) for k in range(1, 25)])
     first = TrajectoryController(cfg)(world.scan(0.0, 0.0, th), ANGLES, to_robot(path, 0.0, 0.0, th), 0.0, 0.0)
-    assert not first.ok and first.reason == "blocked" and first.w < 0      # away from the corner
-    log = rollout(world, path, (0.0, 0.0, th), cfg, 300)
+    assert first.w < 0                                                   # away from the corner
+    log = rollout(world, path, (0.0, 0.0, th), cfg, 250)
     assert log["reached"] and log["min_clear"] > 0.0
-    still = max_run(not r.ok for r in log["results"])
-    assert still < 20                      # scans in a row without a way forward
+    assert max_run(not r.ok for r in log["results"]) < 20   # scans in a row without a way forward
 
 
 def test_a_map_point_inside_the_body_is_no_contact():

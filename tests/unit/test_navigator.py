@@ -1187,7 +1187,7 @@ def test_a_stall_in_contact_backs_off_at_once_without_climbing_the_ladder():
     assert s.recovery_level == 0                           # not a rung of the ladder
     assert only(eff, Command).v < 0                        # already reversing along the trail
     why = summary(s, cfg).reason
-    assert "escape" in why and "no way forward" in why and "contact" in why
+    assert "escape" in why and "standing still" in why and "no way forward (contact)" in why
     # backed 0.3 m along the trail: a plan from there, one that does not restart the progress checks
     x = pose[0]
     while s.state is Phase.RECOVERY:
@@ -1201,7 +1201,7 @@ def test_a_stall_in_contact_backs_off_at_once_without_climbing_the_ladder():
     assert s.state is Phase.FOLLOW_PATH and s.progress_ref == ref
 
 
-def test_moving_turning_or_an_ok_answer_is_no_stall():
+def test_moving_or_turning_is_no_stall_and_swaying_is():
     cfg = NavigatorConfig(timeout_margin_s=500.0, progress_time_s=50.0, goal_progress_time_s=0.0)
     s, t, pose = _driven(cfg)
     th = 0.0
@@ -1210,11 +1210,22 @@ def test_moving_turning_or_an_ok_answer_is_no_stall():
         th += 0.05
         s, _ = step(s, Tick(t, (pose[0], pose[1], th), Stopped(w=0.5, reason="blocked")), cfg)
         assert s.state is Phase.FOLLOW_PATH
-    for k in range(60):                    # not ok, alternating with ok answers (creeping on)
+    x = pose[0]
+    for _ in range(60):                    # not ok, but creeping on at 0.1 m/s
         t += 0.1
-        a = Stopped() if k % 10 else Drive(0.05, 0.0, True)
-        s, _ = step(s, Tick(t, (pose[0], pose[1], th), a), cfg)
+        x += 0.01
+        s, _ = step(s, Tick(t, (x, pose[1], th), Stopped()), cfg)
         assert s.state is Phase.FOLLOW_PATH
+    # ok answers alternating with blocked ones, the robot swaying on the spot, are a stall (fast
+    # robot, office seed 41, run 78: the blocked turn away and the score's turn back, for 6 s)
+    t0 = t
+    for k in range(40):
+        t += 0.1
+        a = Stopped(w=0.26, reason="blocked") if k % 3 else Drive(0.02, -0.34, True)
+        s, eff = step(s, Tick(t, (x, pose[1], th + 0.1 * (k % 2)), a), cfg)
+        if s.state is not Phase.FOLLOW_PATH:
+            break
+    assert s.state is Phase.RECOVERY and s.escape and t - t0 >= cfg.stall_time_s
     # turned off: only the progress checks
     off = NavigatorConfig(timeout_margin_s=500.0, stall_time_s=0.0, progress_time_s=5.0)
     s, t, pose = _driven(off)
