@@ -65,7 +65,10 @@ escape, then the progress checks' recoveries).
 The same holds when standing still scores best (reason "stalled"): a robot that stands still must
 not look as if it were making its way. A path that runs into a wall ends with the robot creeping
 up to ``contact_margin`` from it (each step admits a fraction of the clear distance) and then
-"blocked". A turn on the spot that scores best (the path lies behind) is ok.
+"blocked". A turn on the spot that scores best (the path lies behind) is ok, unless it turns
+toward a heading where a point within the margin shuts the first step while a forward arc is
+admissible: that arc is taken instead (else the blocked answer's turn away and this turn back
+alternate at a standstill).
 
 When holding (almost) still scores best (v = 0 and a turn rate below half a period's change)
 while the carrot lies more than 90 degrees off the heading, the answer is a turn toward the
@@ -652,7 +655,7 @@ def _open_heading(xs, ys, rs, n, length, rh, bearing):  # type: ignore[no-untype
     left past it (the robot came in too near the corner), every forward arc starts toward the
     corner, and turning left to the carrot only points the body at it: the robot turns away first
     (office seed 101, run 18). Candidates are the carrot's bearing and every 10 degrees round; of
-two as near, the one on the carrot's side."""
+    two as near, the one on the carrot's side."""
     best = bearing
     best_err = np.inf
     for k in range(-1, 37):

@@ -896,8 +896,8 @@ def _stall_watch(s: NavState, avoid: AvoidInput, pose: tuple[float, float, float
     end a stall: a blocked answer's turn away and the score's turn back can alternate with the
     robot creeping a few cm in seconds (fast robot, office seed 41, run 78: 6 s).
 
-    Such an answer stops the robot (v = 0) and turns it toward the carrot only when that is safe
-    and the carrot is off the heading, so a reading inside the body ahead ("contact": readings
+    Such an answer stops the robot (v = 0) and turns it toward the carrot (or the open heading
+    nearest it) only when that is safe and off the heading, so a reading inside the body ahead ("contact": readings
     sample a surface the robot crept up to within a few mm, with noise) or a carrot dead ahead
     behind a wall keeps it still until a progress check fires (10 s). Reversing along the trail
     is the way out: it is where the body has just been, and the laser does not see behind. The
