@@ -912,11 +912,9 @@ def _stall_watch(s: NavState, avoid: AvoidInput, pose: tuple[float, float, float
     if avoid.ok or now - ref[3] < cfg.stall_time_s or _backoff_target(s, pose, cfg) is None:
         return s, None            # (nothing driven to back along: the progress checks decide)
     why = getattr(avoid, "reason", "") or "not ok"
-    s = _evolve(s, stall_ref=None, state=Phase.RECOVERY, recovery="backoff", escape=True,
-                recovery_why=f"standing still for {now - ref[3]:.1f} s, the local controller finding no way forward ({why})",
-                recovery_since=now, recovery_ref=(pose[0], pose[1], pose[2], float(len(s.trail) - 1)),
-                enter_count=0, settle_count=0)
-    return s, _recover(s, pose, now, cfg)
+    return s, _begin_recovery(s, "backoff", pose, now, cfg, stall_ref=None, escape=True, enter_count=0,
+                              settle_count=0, recovery_why=f"standing still for {now - ref[3]:.1f} s, the "
+                              f"local controller finding no way forward ({why})")
 
 
 def _leave_avoidance(s: NavState, pose: tuple[float, float, float], now: float, cfg: NavigatorConfig,
@@ -1015,10 +1013,16 @@ def _start_recovery(s: NavState, pose: tuple[float, float, float], now: float,
         return _request(s, pose, now, "clear", 1)
     if kind == "backoff" and _backoff_target(s, pose, cfg) is None:
         return _request(s, pose, now, "recovery", 1)     # nothing driven to back along
+    return _begin_recovery(s, kind, pose, now, cfg)
+
+
+def _begin_recovery(s: NavState, kind: str, pose: tuple[float, float, float], now: float,
+                    cfg: NavigatorConfig, **changes: Any) -> tuple[NavState, tuple[Effect, ...]]:
+    """Enter RECOVERY running `kind` (and `changes`), and take its first step."""
     # rotate: (x, y, last theta, angle turned); backoff: (x, y, theta, trail index being backed to)
     start = float(len(s.trail) - 1) if kind == "backoff" else 0.0
     s = _evolve(s, state=Phase.RECOVERY, recovery=kind, recovery_since=now,
-                recovery_ref=(pose[0], pose[1], pose[2], start))
+                recovery_ref=(pose[0], pose[1], pose[2], start), **changes)
     return _recover(s, pose, now, cfg)
 
 
