@@ -36,7 +36,7 @@ from navd.robot import PIONEER
 
 REPO = Path(__file__).resolve().parents[2]
 BARN_DATA = REPO.parent / "shared" / "data" / "barn"
-SUITES = ("office", "barn")
+SUITES = ("office", "barn", "floorplan")
 KINDS = ("known", "known", "known", "known", "walkers", "walkers", "walkers", "explore", "explore", "explore")
 OUTCOME_CLASSES = ("reached", "collision", "timeout", "stuck", "unreachable", "other")
 RUN_WALL_CAP_S = 900.0       # a run that hangs (a daemon that stops answering) ends as "other"
@@ -75,7 +75,9 @@ class Task:
 
     @property
     def name(self) -> str:
-        return f"office_{self.index:04d}_{self.kind}" if self.suite == "office" else f"barn_{self.index:03d}"
+        if self.suite == "barn":
+            return f"barn_{self.index:03d}"
+        return f"{self.suite}_{self.index:04d}_{self.kind}"
 
 
 def barn_folder() -> Path | None:
@@ -96,13 +98,18 @@ def tasks(suite: str, *, runs: int | None = None, worlds: str | None = None, see
     if time_limit is not None and not (math.isfinite(time_limit) and time_limit > 0):
         raise BenchError("the time limit must be a positive number of seconds")
     out = str(Path(out).resolve())
-    if suite == "office":
+    if suite in ("office", "floorplan"):
         if worlds is not None:
-            raise BenchError("--worlds is for the barn suite; the office suite takes --runs N")
+            raise BenchError(f"--worlds is for the barn suite; the {suite} suite takes --runs N")
         n = 100 if runs is None else runs
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise BenchError(f"--runs must be a positive integer, got {runs!r}")
-        return [Task("office", i, seed, robot, out, time_limit, world_seed=seed * 100003 + i, kind=KINDS[i % 10],
+        if suite == "floorplan":
+            from services.sim import floorplans as F
+            if not F.data_present():
+                raise BenchError("the floorplans are not present (expected ../shared/data/stage-bitmaps and "
+                                 "../shared/data/ros-map-server-maps next to the repository)")
+        return [Task(suite, i, seed, robot, out, time_limit, world_seed=seed * 100003 + i, kind=KINDS[i % 10],
                      controller=controller)
                 for i in range(n)]
     folder = Path(barn_data) if barn_data else barn_folder()
@@ -158,6 +165,18 @@ def build(task: Task):
                       seed=task.world_seed, speed=speed, time_limit=limit, robot=dict(preset["robot"]),
                       daemon=task.daemon(), base_dir=str(worlds))
         return sc, {"optimal_m": office.optimal_m, "optimal_safe_m": office.optimal_safe_m}
+    if task.suite == "floorplan":
+        from services.sim import floorplans as F
+        radius = float(preset["robot"].get("radius", PIONEER.radius))
+        safety = float(preset["daemon"].get("robot", {}).get("safety", PIONEER.safety))
+        fr = F.generate(task.world_seed, radius=radius, margin=safety)
+        world = _save_world(F.load(fr.plan), worlds / f"floorplan_{fr.plan}.yaml")
+        limit = task.time_limit or (2.5 * fr.optimal_m / speed + 30.0)
+        sc = Scenario(name=task.name, world=world, boxes=fr.boxes, start=fr.start, goal=fr.goal,
+                      empty_map=task.kind == "explore", walkers=2 if task.kind == "walkers" else 0,
+                      seed=task.world_seed, speed=speed, time_limit=limit, robot=dict(preset["robot"]),
+                      daemon=task.daemon(), base_dir=str(worlds))
+        return sc, {"optimal_m": fr.optimal_m, "optimal_safe_m": fr.optimal_safe_m, "plan": fr.plan}
     from navd.grid import empty
     bw = B.load(task.barn_data, task.index)
     x0, y0, x1, y1 = B.EXTENT
@@ -333,6 +352,11 @@ def summarise(suite: str, robot: str, rows: list[dict], wall_s: float, jobs: int
                               "over_1.15": sum((r["path_ratio"] or 0) > 1.15 for r in rk)}
         if any(r.get("path_ratio_safe") is not None for r in rk):
             s["by_kind"][kind]["over_1.15_safe"] = sum((r.get("path_ratio_safe") or 0) > 1.15 for r in rk)
+    plans = sorted({r["plan"] for r in rows if r.get("plan")})
+    if plans:
+        s["by_plan"] = {p: {"runs": sum(r.get("plan") == p for r in rows),
+                            "reached": sum(r.get("plan") == p and r["class"] == "reached" for r in rows)}
+                        for p in plans}
     s["path_over_1.15"] = sum((r["path_ratio"] or 0) > 1.15 for r in rows)
     if any(r.get("path_ratio_safe") is not None for r in rows):
         s["path_ratio_safe"] = {"mean": _mean(r.get("path_ratio_safe") for r in rows),
@@ -407,6 +431,9 @@ def report(s: dict) -> str:
         lines.append("  path/optimal by kind (median; runs over 1.15, bare body / keeping the margin): " + "  ".join(
             f"{k} {_fmt(v['path_ratio_median'], '.3f')} ({v['over_1.15']}/{v.get('over_1.15_safe', '-')})"
             for k, v in s["by_kind"].items()))
+    if s.get("by_plan"):
+        lines.append("  reached by floorplan: " + "  ".join(f"{k} {v['reached']}/{v['runs']}"
+                                                             for k, v in s["by_plan"].items()))
     lines.append(f"  wall time: {s['wall_time_s']:.0f} s total, per run median {_fmt(s['run_wall_median_s'], '.1f')} s "
                  f"(daemon start-up median {_fmt(s['startup_median_s'], '.1f')} s; simulated median "
                  f"{_fmt(s['sim_time_median_s'], '.1f')} s)")

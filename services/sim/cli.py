@@ -108,14 +108,16 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--record", metavar="FILE.mcap", help="record every topic and the Foxglove channels (simulated time)")
     sc.add_argument("--keep", metavar="DIR", help="keep the run's files here: the daemon's log and config, its state, "
                                                   "the picture (run.png), result.json and whatever else the run wrote")
-    b = sub.add_parser("bench", help="the navigation benchmark: generated office worlds or the BARN worlds")
-    b.add_argument("suite", choices=("office", "barn"))
+    b = sub.add_parser("bench", help="the navigation benchmark: generated office worlds, the BARN "
+                                                 "worlds, or runs in real floorplans")
+    b.add_argument("suite", choices=("office", "barn", "floorplan"))
     b.add_argument("--jobs", type=int, default=1, help="runs in parallel (worker processes)")
     g = b.add_mutually_exclusive_group()
-    g.add_argument("--runs", type=int, help="office: number of generated runs (default 100); barn: the first N worlds")
+    g.add_argument("--runs", type=int, help="office, floorplan: number of generated runs (default 100); barn: the "
+                                              "first N worlds")
     g.add_argument("--worlds", help="barn: train (default; indices not a multiple of 6), test (0, 6, ..., 294), "
                                     "all, or a list such as 1,2,10-20 or 1-295:6 (every sixth)")
-    b.add_argument("--seed", type=int, default=0, help="office worlds are generated from this seed")
+    b.add_argument("--seed", type=int, default=0, help="office and floorplan runs are generated from this seed")
     b.add_argument("--out", help="folder for summary.json and failure pictures (default out/bench-SUITE)")
     b.add_argument("--robot", choices=("paper", "fast"), default="paper",
                    help="paper: the Pioneer at 0.3 m/s; fast: radius 0.33, 2 m/s, cruise 1.5 m/s, safety 0.03")

@@ -104,6 +104,74 @@ def test_office_seed_is_checked():
         O.generate(-1)
 
 
+# -- real floorplans ---------------------------------------------------------------------------
+
+
+def test_floorplans_load_at_their_metric_scale_walled_around():
+    data_path("stage-bitmaps")
+    data_path("ros-map-server-maps")
+    from navd.grid import OCCUPIED
+    from services.sim import floorplans as F
+    sizes = {"cave": (16.0, 16.0), "autolab": (20.0, 20.0), "hospital_section": (40.0, 18.0),
+             "willow": (58.25, 47.25), "turtlebot3": (19.2, 19.2)}
+    for name, (w, h) in sizes.items():
+        g = F.load(name)
+        ny, nx = g.data.shape
+        # the drawing fills its floorplan's size (+ one cell of wall each side, + rounding)
+        assert abs(nx * F.RESOLUTION - w) < 0.25 * w and abs(ny * F.RESOLUTION - h) < 0.25 * h, (name, g.data.shape)
+        occ = g.data == OCCUPIED
+        assert occ[0].all() and occ[-1].all() and occ[:, 0].all() and occ[:, -1].all()
+        assert 0.0 < occ.mean() < 0.97 and (~occ).sum() > 2000      # room to drive
+    # a ROS map's unknown (the outside) is no free space
+    tb = F.load("turtlebot3")
+    assert (tb.data == OCCUPIED).mean() > 0.8
+    with pytest.raises(F.FloorplanError):
+        F.load("atlantis")
+
+
+def test_floorplan_runs_are_deterministic_connected_and_boxes_keep_the_way_open():
+    data_path("stage-bitmaps")
+    data_path("ros-map-server-maps")
+    from navd.grid import OCCUPIED
+    from services.sim import floorplans as F
+    from services.sim.service import add_boxes
+    a = F.generate(7)
+    assert a == F.generate(7) and a != F.generate(8)
+    seen = set()
+    for seed in range(0, 30, 3):
+        r = F.generate(seed)
+        seen.add(r.plan)
+        prior = F.load(r.plan).data == OCCUPIED
+        truth = add_boxes(prior, F.RESOLUTION, (0.0, 0.0), r.boxes)
+        safe = O.octile_length(O.true_blocked(truth, 0.345, F.RESOLUTION), r.start[:2], r.goal, F.RESOLUTION)
+        bare = O.octile_length(O.true_blocked(truth, 0.275, F.RESOLUTION), r.start[:2], r.goal, F.RESOLUTION)
+        assert safe == pytest.approx(r.optimal_safe_m) and bare == pytest.approx(r.optimal_m)
+        assert F.MIN_M - 0.5 <= r.optimal_m <= safe <= F.MAX_M + 2.0     # boxes may lengthen the way
+        assert r.optimal_m >= math.dist(r.start[:2], r.goal) - 1e-9
+        for x0, y0, x1, y1 in r.boxes:       # off start and goal
+            for p in (r.start[:2], r.goal):
+                assert not (x0 - 0.3 < p[0] < x1 + 0.3 and y0 - 0.3 < p[1] < y1 + 0.3)
+    assert len(seen) >= 3
+    with pytest.raises(F.FloorplanError):
+        F.generate(-1)
+
+
+def test_floorplan_bench_builds_a_replayable_scenario(tmp_path):
+    data_path("stage-bitmaps")
+    data_path("ros-map-server-maps")
+    from services.sim import bench
+    from services.sim import floorplans as F
+    t = bench.tasks("floorplan", runs=10, seed=3, out=tmp_path)
+    assert [x.kind for x in t].count("explore") == 3 and t[0].name == "floorplan_0000_known"
+    sc, facts = bench.build(t[7])
+    want = F.generate(t[7].world_seed)
+    assert sc.empty_map and facts["plan"] == want.plan and facts["optimal_m"] == want.optimal_m
+    assert sc.start == want.start and sc.boxes == want.boxes and Path(sc.world).is_file()
+    f = tmp_path / "replay.toml"
+    f.write_text(bench.scenario_toml(dataclasses.replace(sc, world=str(Path(sc.world).resolve()))))
+    assert S.load_scenario(f).boxes == sc.boxes
+
+
 # -- BARN --------------------------------------------------------------------------------------
 
 

@@ -1,0 +1,190 @@
+"""Runs in real floorplans, for the navigation benchmark (`navd-sim bench floorplan`).
+
+Theory of operation
+-------------------
+The generated offices (services.sim.officegen) are rectangles drawn by one generator; a robot
+tuned on them can still fail in a building nobody drew for it. This suite takes the real floor
+plans in ../shared/data (Player/Stage's bitmaps, the ROS navigation maps; each folder's SOURCE.md
+gives its provenance and scale): cluttered labs, a hospital wing, a cave, the Willow Garage
+office floor. Each plan is resampled onto a 0.05 m grid (a cell is occupied when any pixel in it
+is occupied, or unknown: a ROS map's unknown is the outside of the building) with a wall around
+it (Stage's floorplan boundary).
+
+A run's seed picks the plan, a start and a goal: both well clear of the walls, connected in the
+c-space of radius + margin (the daemon's safety), and 3-14 m apart along that c-space. Then
+0-3 unknown boxes are dropped, most of them near the optimal path (where they force a detour or a
+squeeze), each kept only if the way stays open at radius + margin and it keeps off start and goal.
+The optimal length is the octile length of the wavefront path in the true c-space (radius only),
+and beside it the one keeping the margin, as in the office suite.
+
+Pure: numpy, scipy and the navd cores only; the randomness is one numpy Generator seeded from
+the seed. The plans are read from ../shared/data; without it the suite cannot be built.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+from scipy import ndimage
+
+from navd import wavefront
+from navd.errors import NavdValueError
+from navd.grid import FREE, OCCUPIED, Grid
+from services.sim.officegen import octile_length, true_blocked
+from services.sim.service import add_boxes
+
+REPO = Path(__file__).resolve().parents[2]
+DATA = REPO.parent / "shared" / "data"
+RESOLUTION = 0.05
+MIN_M, MAX_M = 3.0, 14.0      # start-goal length along the c-space of radius + margin
+
+
+class FloorplanError(NavdValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class Plan:
+    name: str
+    file: str                     # relative to ../shared/data
+    m_per_px: tuple[float, float] | None   # (x, y) for a plain image; None for a map_server YAML / PGM at 0.05
+    note: str
+
+
+# The metric scale of each Stage bitmap: the floorplan's size over the extent of its dark pixels
+# (../shared/data/stage-bitmaps/SOURCE.md); the ROS maps carry theirs.
+PLANS = (
+    Plan("cave", "stage-bitmaps/cave.png", (0.032, 0.032), "Stage's cave, 16 x 16 m"),
+    Plan("autolab", "stage-bitmaps/autolab.png", (0.0248, 0.0292), "Stage's autolab, 20 x 20 m"),
+    Plan("hospital_section", "stage-bitmaps/hospital_section.png", (0.0370, 0.0406),
+         "Stage's hospital section, 40 x 18 m"),
+    Plan("uoa_robotics_lab", "stage-bitmaps/uoa_robotics_lab.png", (0.0124, 0.0129),
+         "the University of Auckland robotics lab, 6.3 x 15.7 m"),
+    Plan("willow", "ros-map-server-maps/willow-garage/willow-full-0.05.pgm", None,
+         "the Willow Garage office floor, 58 x 47 m"),
+    Plan("turtlebot3", "ros-map-server-maps/turtlebot3/map.yaml", None, "TurtleBot3's world, 19 x 19 m"),
+)
+
+
+@dataclass(frozen=True)
+class FloorRun:
+    seed: int
+    plan: str
+    boxes: tuple[tuple[float, float, float, float], ...]
+    start: tuple[float, float, float]
+    goal: tuple[float, float]
+    optimal_m: float
+    optimal_safe_m: float
+
+
+def data_present(data: Path = DATA) -> bool:
+    return all((data / p.file).is_file() for p in PLANS)
+
+
+def _occupied_pixels(plan: Plan, data: Path) -> np.ndarray:
+    """Occupied-or-unknown pixels, row 0 at the bottom (y up)."""
+    from navd.grid import _read_image, load_map_yaml
+    path = data / plan.file
+    if not path.is_file():
+        raise FloorplanError(f"{path}: not found (the floorplan suite needs ../shared/data; see its SOURCE.md files)")
+    if path.suffix == ".yaml":
+        g = load_map_yaml(path)
+        return np.asarray(g.data != FREE)
+    img = _read_image(path)
+    if plan.m_per_px is None:
+        # map_server's rule with negate 0: occupied p > 0.65, free p < 0.196, unknown between
+        p = (255.0 - img.astype(np.float64)) / 255.0
+        return np.ascontiguousarray((p >= 0.196)[::-1])
+    return np.ascontiguousarray((img <= 127)[::-1])     # Stage: dark pixels are walls
+
+
+@lru_cache(maxsize=8)
+def load(name: str, data: str = str(DATA)) -> Grid:
+    """The plan `name` as a 0.05 m grid (origin 0, 0), walled around."""
+    plan = next((p for p in PLANS if p.name == name), None)
+    if plan is None:
+        raise FloorplanError(f"unknown floorplan {name!r} (one of {', '.join(p.name for p in PLANS)})")
+    occ_px = _occupied_pixels(plan, Path(data))
+    mx, my = plan.m_per_px or (0.05, 0.05)
+    h, w = occ_px.shape
+    nx, ny = int(math.ceil(w * mx / RESOLUTION)) + 2, int(math.ceil(h * my / RESOLUTION)) + 2
+    out = np.zeros((ny, nx), bool)
+    iy, ix = np.nonzero(occ_px)
+    # each pixel's centre falls in one cell (+1: the wall around)
+    cy = np.floor((iy + 0.5) * my / RESOLUTION).astype(np.int64) + 1
+    cx = np.floor((ix + 0.5) * mx / RESOLUTION).astype(np.int64) + 1
+    out[cy, cx] = True
+    out[0, :] = out[-1, :] = out[:, 0] = out[:, -1] = True
+    data_ = np.where(out, OCCUPIED, FREE).astype(np.int8)
+    return Grid(data_, RESOLUTION, (0.0, 0.0), source=f"floorplan:{name}")
+
+
+def _centre(cell: tuple[int, int]) -> tuple[float, float]:
+    return ((cell[1] + 0.5) * RESOLUTION, (cell[0] + 0.5) * RESOLUTION)
+
+
+def generate(seed: int, radius: float = 0.275, margin: float = 0.07, boxes: tuple[int, int] = (0, 3),
+             plans: tuple[str, ...] | None = None, data: Path = DATA, max_tries: int = 40) -> FloorRun:
+    """The run of this seed (deterministic): a plan, start, goal and boxes."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise FloorplanError(f"seed must be a non-negative integer, got {seed!r}")
+    names = plans or tuple(p.name for p in PLANS)
+    rng = np.random.default_rng([int(seed), 0xF100])
+    name = names[int(rng.integers(len(names)))]
+    grid = load(name, str(data))
+    prior = grid.data == OCCUPIED
+    check_r = radius + margin
+    safe = true_blocked(prior, check_r, RESOLUTION)
+    clear = ndimage.distance_transform_edt(~prior) * RESOLUTION
+    cand = np.argwhere(clear >= radius + 0.25)
+    if len(cand) < 2:
+        raise FloorplanError(f"{name}: no free spot clear of the walls for radius {radius}")
+    for _ in range(max_tries):
+        s = tuple(int(v) for v in cand[int(rng.integers(len(cand)))])
+        field = wavefront.propagate(safe, s, connectivity=8) * RESOLUTION
+        d = field[cand[:, 0], cand[:, 1]]
+        ok = np.nonzero((d >= MIN_M) & (d <= MAX_M))[0]
+        if len(ok) == 0:
+            continue
+        g = tuple(int(v) for v in cand[int(ok[int(rng.integers(len(ok)))])])
+        (sx, sy), (gx, gy) = _centre(s), _centre(g)
+        path = wavefront.plan(safe, s, g, connectivity=8)
+        pts = np.asarray(path.cells) if not isinstance(path, wavefront.PlanFailure) else np.zeros((0, 2))
+        placed: list[tuple[float, float, float, float]] = []
+        want = int(rng.integers(boxes[0], boxes[1] + 1))
+        for _b in range(want * 15):
+            if len(placed) >= want:
+                break
+            bw, bh = float(rng.uniform(0.3, 0.7)), float(rng.uniform(0.3, 0.7))
+            u = rng.random()
+            if u < 0.6 and len(pts):         # beside the optimal path: a detour or a squeeze
+                cx, cy = _centre(tuple(pts[int(rng.integers(len(pts)))]))
+                cx, cy = cx + float(rng.normal(0, 0.5)), cy + float(rng.normal(0, 0.5))
+            elif u < 0.8:                    # near the goal
+                cx, cy = gx + float(rng.normal(0, 1.0)), gy + float(rng.normal(0, 1.0))
+            else:                            # anywhere between
+                cx = float(rng.uniform(min(sx, gx) - 2, max(sx, gx) + 2))
+                cy = float(rng.uniform(min(sy, gy) - 2, max(sy, gy) + 2))
+            box = (round(cx - bw / 2, 2), round(cy - bh / 2, 2), round(cx + bw / 2, 2), round(cy + bh / 2, 2))
+            half = 0.5 * math.hypot(bw, bh)
+            if min(math.hypot(cx - sx, cy - sy), math.hypot(cx - gx, cy - gy)) < half + radius + 0.4:
+                continue
+            ny, nx = prior.shape
+            if not (0.1 < box[0] and box[2] < nx * RESOLUTION - 0.1 and 0.1 < box[1] and box[3] < ny * RESOLUTION - 0.1):
+                continue
+            occ = add_boxes(prior, RESOLUTION, (0.0, 0.0), [*placed, box])
+            if math.isinf(octile_length(true_blocked(occ, check_r, RESOLUTION), (sx, sy), (gx, gy), RESOLUTION)):
+                continue
+            placed.append(box)
+        truth = add_boxes(prior, RESOLUTION, (0.0, 0.0), placed) if placed else prior
+        opt = octile_length(true_blocked(truth, radius, RESOLUTION), (sx, sy), (gx, gy), RESOLUTION)
+        opt_safe = octile_length(true_blocked(truth, check_r, RESOLUTION), (sx, sy), (gx, gy), RESOLUTION)
+        if not math.isfinite(opt_safe):      # pragma: no cover - every box kept the way open
+            continue
+        th = float(rng.uniform(-math.pi, math.pi))
+        return FloorRun(seed=int(seed), plan=name, boxes=tuple(placed), start=(round(sx, 3), round(sy, 3), round(th, 3)),
+                        goal=(round(gx, 3), round(gy, 3)), optimal_m=opt, optimal_safe_m=opt_safe)
+    raise FloorplanError(f"{name}: no start and goal {MIN_M:g}-{MAX_M:g} m apart in {max_tries} tries (seed {seed})")
