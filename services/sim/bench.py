@@ -172,8 +172,12 @@ def build(task: Task):
         fr = F.generate(task.world_seed, radius=radius, margin=safety)
         world = _save_world(F.load(fr.plan), worlds / f"floorplan_{fr.plan}.yaml")
         limit = task.time_limit or (2.5 * fr.optimal_m / speed + 30.0)
+        # the walkers start around the way (a plan can be 58 m across: anywhere, they would never meet)
+        (sx, sy), (gx, gy) = fr.start[:2], fr.goal
+        area = (min(sx, gx) - 1.5, min(sy, gy) - 1.5, max(sx, gx) + 1.5, max(sy, gy) + 1.5)
         sc = Scenario(name=task.name, world=world, boxes=fr.boxes, start=fr.start, goal=fr.goal,
                       empty_map=task.kind == "explore", walkers=2 if task.kind == "walkers" else 0,
+                      walker_area=area if task.kind == "walkers" else (),
                       seed=task.world_seed, speed=speed, time_limit=limit, robot=dict(preset["robot"]),
                       daemon=task.daemon(), base_dir=str(worlds))
         return sc, {"optimal_m": fr.optimal_m, "optimal_safe_m": fr.optimal_safe_m, "plan": fr.plan}

@@ -62,6 +62,7 @@ class Scenario:
     goal: tuple[float, float] = (9.0, 9.0)
     walkers: int = 0
     walker_speed: float = 0.3
+    walker_area: tuple = ()           # x0, y0, x1, y1 (m): where the walkers start; () = anywhere free
     seed: int = 0
     speed: float = 0.3                           # cruise speed (m/s)
     robot: dict = field(default_factory=dict)    # radius, v_max, w_max, a_max, alpha_max (RobotSpec defaults)
@@ -114,7 +115,7 @@ def from_table(p: Path, data: dict, where: str) -> Scenario:
                 v = tuple(tuple(float(x) for x in row) for row in v)
             except (TypeError, ValueError):
                 raise ScenarioError(f"{where}: {k} must be a list of lists of numbers") from None
-        elif k in ("start", "goal"):
+        elif k in ("start", "goal", "walker_area"):
             try:
                 v = tuple(float(x) for x in v)
             except (TypeError, ValueError):
@@ -143,6 +144,10 @@ def check(sc: Scenario, where: str = "scenario") -> None:
         raise ScenarioError(f"{where}: speed, time_limit and scan_period must be positive")
     if sc.walkers < 0 or sc.seed < 0:
         raise ScenarioError(f"{where}: walkers and seed must be >= 0")
+    if sc.walker_area and (len(sc.walker_area) != 4 or not all(math.isfinite(v) for v in sc.walker_area)
+                           or not (sc.walker_area[0] < sc.walker_area[2] and sc.walker_area[1] < sc.walker_area[3])):
+        raise ScenarioError(f"{where}: walker_area must be [x0, y0, x1, y1] with x0 < x1 and y0 < y1, "
+                            f"got {list(sc.walker_area)}")
     for o in sc.expect:
         if o not in OUTCOMES:
             raise ScenarioError(f"{where}: expect has unknown outcome {o!r} (one of {', '.join(OUTCOMES)})")
@@ -306,7 +311,7 @@ async def run_scenario(sc: Scenario, png: str | None = None, lockstep: bool = Tr
                              origin=world_grid.origin, start=tuple(sc.start), walkers=sc.walkers,
                              people=tuple(sc.people), boxes=tuple(sc.boxes), seed=sc.seed,
                              laser=LaserSpec(**sc.laser), odom_noise=OdomNoise(**sc.odom),
-                             walker_speed=sc.walker_speed, robot=robot_spec(sc))
+                             walker_speed=sc.walker_speed, walker_area=tuple(sc.walker_area), robot=robot_spec(sc))
             world = build_world(spec)
             if devices is not None:
                 cfg = C.deep_merge(cfg, await devices.start(world))

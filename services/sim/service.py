@@ -186,6 +186,7 @@ class WorldSpec:
     odom_noise: OdomNoise = OdomNoise()
     robot: RobotSpec = RobotSpec()
     walker_speed: float = 0.3
+    walker_area: tuple[float, ...] = ()                        # x0, y0, x1, y1: where walkers start; () anywhere
 
 
 def add_boxes(occupied: np.ndarray, resolution: float, origin: tuple[float, float],
@@ -207,7 +208,9 @@ def build_world(spec: WorldSpec, robot: str = "r1") -> World:
     for row in spec.people:
         w.add_person(*row)        # (x, y) or (x, y, radius)
     for _ in range(spec.walkers):
-        w.add_walker(w.random_free_pose(radius=0.25, min_robot_distance=1.5), speed=spec.walker_speed)
+        w.add_walker(w.random_free_pose(radius=0.25, min_robot_distance=1.5,
+                                        area=tuple(spec.walker_area) if spec.walker_area else None),
+                     speed=spec.walker_speed)
     return w
 
 

@@ -515,16 +515,21 @@ class World:
         return len(self._objects) - 1
 
     def random_free_pose(self, radius: float = 0.25, margin: float = 0.1, min_robot_distance: float = 1.0,
-                         max_tries: int = 10000) -> Pose:
+                         max_tries: int = 10000, area: tuple[float, float, float, float] | None = None) -> Pose:
         """A seeded random pose on the grid where a disc of ``radius`` keeps ``margin`` from every wall,
-        body and the map edge, and whose centre is at least ``min_robot_distance`` from each robot."""
+        body and the map edge, and whose centre is at least ``min_robot_distance`` from each robot;
+        within ``area`` (x0, y0, x1, y1) when given."""
         r = _positive("radius", radius)
         m = _non_negative("margin", margin)
         dmin = _non_negative("min_robot_distance", min_robot_distance)
         x0, y0, x1, y1 = self._extent
+        if area is not None:
+            ax0, ay0, ax1, ay1 = (_finite("area", v) for v in area)
+            x0, y0, x1, y1 = max(x0, min(ax0, ax1)), max(y0, min(ay0, ay1)), min(x1, max(ax0, ax1)), min(y1, max(ay0, ay1))
         lo_x, hi_x, lo_y, hi_y = x0 + r + m, x1 - r - m, y0 + r + m, y1 - r - m
         if lo_x > hi_x or lo_y > hi_y:
-            raise PlacementError(f"the map is too small for a disc of radius {r} with margin {m}")
+            raise PlacementError(f"the {'area' if area is not None else 'map'} is too small for a disc of "
+                                 f"radius {r} with margin {m}")
         discs = self._discs()
         robots = [(b.x, b.y) for b in self._robots.values()]
         for _ in range(int(max_tries)):

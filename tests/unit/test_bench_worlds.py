@@ -40,7 +40,8 @@ def test_scenario_robot_table_sets_the_body_and_the_daemon(tmp_path):
 
 def test_scenario_robot_table_refuses_bad_keys_and_speeds(tmp_path):
     for text, word in (('[robot]\nradius = -1\n', "robot.radius"), ('[robot]\ncolour = 1\n', "colour"),
-                       ('speed = 1.0\n', "v_max"), ('people = [[1, 2, -0.1]]\n', "people")):
+                       ('speed = 1.0\n', "v_max"), ('people = [[1, 2, -0.1]]\n', "people"),
+                       ('walker_area = [3, 3, 1, 5]\n', "walker_area"), ('walker_area = [1, 2]\n', "walker_area")):
         f = tmp_path / "bad.toml"
         f.write_text(text)
         with pytest.raises(S.ScenarioError, match=word):
@@ -167,6 +168,9 @@ def test_floorplan_bench_builds_a_replayable_scenario(tmp_path):
     want = F.generate(t[7].world_seed)
     assert sc.empty_map and facts["plan"] == want.plan and facts["optimal_m"] == want.optimal_m
     assert sc.start == want.start and sc.boxes == want.boxes and Path(sc.world).is_file()
+    walk, _ = bench.build(t[4])                 # walkers start around the way, not anywhere in the plan
+    w4 = F.generate(t[4].world_seed)
+    assert walk.walkers == 2 and walk.walker_area[0] == min(w4.start[0], w4.goal[0]) - 1.5
     f = tmp_path / "replay.toml"
     f.write_text(bench.scenario_toml(dataclasses.replace(sc, world=str(Path(sc.world).resolve()))))
     assert S.load_scenario(f).boxes == sc.boxes

@@ -508,6 +508,13 @@ def test_random_free_pose_is_free_and_seeded():
         assert math.hypot(p.x - 1.0, p.y - 1.0) >= 2.0
     with pytest.raises(PlacementError):
         World(np.ones((20, 20), bool), RES, (0, 0)).random_free_pose(max_tries=50)
+    # within an area (clipped to the map), still clear of the walls
+    w = World(occ, RES, (0.0, 0.0), seed=4)
+    for p in [w.random_free_pose(area=(7.0, -3.0, 12.0, 2.5)) for _ in range(20)]:
+        assert 7.0 <= p.x <= 10.0 and 0.0 <= p.y <= 2.5
+        assert brute_wall_distance(occ, RES, (0, 0), p.x, p.y) >= 0.35
+    with pytest.raises(PlacementError, match="area"):
+        w.random_free_pose(area=(20.0, 20.0, 21.0, 21.0))
 
 
 # ------------------------------------------------------------------ determinism and errors
