@@ -219,7 +219,7 @@ def scenario_toml(sc) -> str:
     d = {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items() if v not in (None, (), {})}
     for k in ("boxes", "people"):
         if k in d:
-            d[k] = [list(r) for r in d[k]]
+            d[k] = [[float(v) for v in r] for r in d[k]]     # plain floats: numpy's would not print as TOML
     return to_toml(d)
 
 

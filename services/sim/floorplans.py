@@ -122,8 +122,8 @@ def load(name: str, data: str = str(DATA)) -> Grid:
     return Grid(data_, RESOLUTION, (0.0, 0.0), source=f"floorplan:{name}")
 
 
-def _centre(cell: tuple[int, int]) -> tuple[float, float]:
-    return ((cell[1] + 0.5) * RESOLUTION, (cell[0] + 0.5) * RESOLUTION)
+def _centre(cell) -> tuple[float, float]:
+    return (float((int(cell[1]) + 0.5) * RESOLUTION), float((int(cell[0]) + 0.5) * RESOLUTION))
 
 
 def generate(seed: int, radius: float = 0.275, margin: float = 0.07, boxes: tuple[int, int] = (0, 3),

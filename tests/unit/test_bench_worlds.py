@@ -174,6 +174,7 @@ def test_floorplan_bench_builds_a_replayable_scenario(tmp_path):
     f = tmp_path / "replay.toml"
     f.write_text(bench.scenario_toml(dataclasses.replace(sc, world=str(Path(sc.world).resolve()))))
     assert S.load_scenario(f).boxes == sc.boxes
+    assert all(type(v) is float for b in sc.boxes for v in b) and all(type(v) is float for v in sc.start)
 
 
 # -- BARN --------------------------------------------------------------------------------------
