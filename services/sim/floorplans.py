@@ -7,8 +7,8 @@ tuned on them can still fail in a building nobody drew for it. This suite takes 
 plans in ../shared/data (Player/Stage's bitmaps, the ROS navigation maps; each folder's SOURCE.md
 gives its provenance and scale): cluttered labs, a hospital wing, a cave, the Willow Garage
 office floor. Each plan is resampled onto a 0.05 m grid (a cell is occupied when any pixel in it
-is occupied, or unknown: a ROS map's unknown is the outside of the building) with a wall around
-it (Stage's floorplan boundary).
+is occupied, or unknown: a ROS map's unknown is the outside of the building), cropped to its free
+space and 0.5 m, with a wall around it (Stage's floorplan boundary).
 
 A run's seed picks the plan, a start and a goal: both well clear of the walls, connected in the
 c-space of radius + margin (the daemon's safety), and 3-14 m apart along that c-space. Then
@@ -40,6 +40,7 @@ REPO = Path(__file__).resolve().parents[2]
 DATA = REPO.parent / "shared" / "data"
 RESOLUTION = 0.05
 MIN_M, MAX_M = 3.0, 14.0      # start-goal length along the c-space of radius + margin
+CROP_MARGIN_M = 0.5
 
 
 class FloorplanError(NavdValueError):
@@ -103,7 +104,7 @@ def _occupied_pixels(plan: Plan, data: Path) -> np.ndarray:
 
 @lru_cache(maxsize=8)
 def load(name: str, data: str = str(DATA)) -> Grid:
-    """The plan `name` as a 0.05 m grid (origin 0, 0), walled around."""
+    """The plan `name` as a 0.05 m grid (origin 0, 0), cropped to its free space + 0.5 m, walled around."""
     plan = next((p for p in PLANS if p.name == name), None)
     if plan is None:
         raise FloorplanError(f"unknown floorplan {name!r} (one of {', '.join(p.name for p in PLANS)})")
@@ -111,12 +112,21 @@ def load(name: str, data: str = str(DATA)) -> Grid:
     mx, my = plan.m_per_px or (0.05, 0.05)
     h, w = occ_px.shape
     nx, ny = int(math.ceil(w * mx / RESOLUTION)) + 2, int(math.ceil(h * my / RESOLUTION)) + 2
-    out = np.zeros((ny, nx), bool)
-    iy, ix = np.nonzero(occ_px)
-    # each pixel's centre falls in one cell (+1: the wall around)
+    # each pixel's centre falls in one cell (+1: the wall around); a cell no pixel falls in is
+    # off the picture, so occupied (every plan here has pixels no larger than a cell)
+    out, seen = np.zeros((ny, nx), bool), np.zeros((ny, nx), bool)
+    iy, ix = np.indices(occ_px.shape)
     cy = np.floor((iy + 0.5) * my / RESOLUTION).astype(np.int64) + 1
     cx = np.floor((ix + 0.5) * mx / RESOLUTION).astype(np.int64) + 1
-    out[cy, cx] = True
+    seen[cy, cx] = True
+    out[cy[occ_px], cx[occ_px]] = True
+    out |= ~seen
+    # cropped to the free space and a margin: a ROS map is mostly the unknown outside
+    fy, fx = np.nonzero(~out)
+    pad = int(round(CROP_MARGIN_M / RESOLUTION))
+    y0, y1 = max(int(fy.min()) - pad, 0), min(int(fy.max()) + pad + 1, ny)
+    x0, x1 = max(int(fx.min()) - pad, 0), min(int(fx.max()) + pad + 1, nx)
+    out = np.ascontiguousarray(out[y0:y1, x0:x1])
     out[0, :] = out[-1, :] = out[:, 0] = out[:, -1] = True
     data_ = np.where(out, OCCUPIED, FREE).astype(np.int8)
     return Grid(data_, RESOLUTION, (0.0, 0.0), source=f"floorplan:{name}")

@@ -113,19 +113,19 @@ def test_floorplans_load_at_their_metric_scale_walled_around():
     data_path("ros-map-server-maps")
     from navd.grid import OCCUPIED
     from services.sim import floorplans as F
+    # the free space's extent (m) at the plan's scale: Stage's floorplan sizes, the maps' resolution
     sizes = {"cave": (16.0, 16.0), "autolab": (20.0, 20.0), "hospital_section": (40.0, 18.0),
-             "willow": (58.25, 47.25), "turtlebot3": (19.2, 19.2)}
+             "willow": (57.0, 47.0), "turtlebot3": (6.0, 6.0)}
     for name, (w, h) in sizes.items():
         g = F.load(name)
         ny, nx = g.data.shape
-        # the drawing fills its floorplan's size (+ one cell of wall each side, + rounding)
-        assert abs(nx * F.RESOLUTION - w) < 0.25 * w and abs(ny * F.RESOLUTION - h) < 0.25 * h, (name, g.data.shape)
+        assert abs(nx * F.RESOLUTION - w) < 0.15 * w and abs(ny * F.RESOLUTION - h) < 0.15 * h, (name, g.data.shape)
         occ = g.data == OCCUPIED
         assert occ[0].all() and occ[-1].all() and occ[:, 0].all() and occ[:, -1].all()
         assert 0.0 < occ.mean() < 0.97 and (~occ).sum() > 2000      # room to drive
-    # a ROS map's unknown (the outside) is no free space
+    # a ROS map's unknown (the outside) is no free space: TurtleBot3's 19 m map holds a 6 m hexagon
     tb = F.load("turtlebot3")
-    assert (tb.data == OCCUPIED).mean() > 0.8
+    assert tb.data.shape[0] * F.RESOLUTION < 7.0
     with pytest.raises(F.FloorplanError):
         F.load("atlantis")
 
