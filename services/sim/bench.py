@@ -39,7 +39,13 @@ BARN_DATA = REPO.parent / "shared" / "data" / "barn"
 SUITES = ("office", "barn", "floorplan")
 KINDS = ("known", "known", "known", "known", "walkers", "walkers", "walkers", "explore", "explore", "explore")
 OUTCOME_CLASSES = ("reached", "collision", "timeout", "stuck", "unreachable", "other")
-RUN_WALL_CAP_S = 900.0       # a run that hangs (a daemon that stops answering) ends as "other"
+RUN_WALL_CAP_S = 900.0
+# --noise: an LMS200's range noise (its data sheet: +-15 mm systematic, 5 mm statistical in mm mode;
+# 1 cm is taken) and a lost reading in 200, and a Pioneer's wheel odometry drifting (2 % of distance,
+# 2 % of rotation, calibration off by 1 %); known-map runs turn the localiser on.
+NOISE = {"laser": {"noise_std": 0.01, "dropout": 0.005},
+         "odom": {"trans_std_per_m": 0.02, "rot_std_per_rad": 0.02, "rot_std_per_m": 0.01,
+                  "trans_scale": 0.01, "rot_scale": 0.01}}       # a run that hangs (a daemon that stops answering) ends as "other"
 
 # The robots: the simulated body ([robot] of a scenario), the cruise speed and daemon overrides.
 ROBOTS = {
@@ -66,12 +72,20 @@ class Task:
     world_seed: int = 0
     kind: str = ""
     controller: str = ""              # "" = the daemon's default; dwa | fuzzy to compare the two
+    noise: bool = False               # the real sensors' noise (NOISE) instead of perfect ones
 
     def daemon(self) -> dict:
         d = {k: dict(v) if isinstance(v, dict) else v for k, v in ROBOTS[self.robot]["daemon"].items()}
         if self.controller:
             d["controller"] = {**d.get("controller", {}), "kind": self.controller}
+        if self.noise and self.kind != "explore" and self.suite != "barn":
+            # drifting odometry against a prior map: the localiser's job (an exploration has no prior)
+            d["localiser"] = {**d.get("localiser", {}), "enabled": True}
         return d
+
+    def sensors(self) -> dict:
+        """The scenario's laser and odom tables (empty: perfect sensors)."""
+        return {k: dict(v) for k, v in NOISE.items()} if self.noise else {"laser": {}, "odom": {}}
 
     @property
     def name(self) -> str:
@@ -85,7 +99,7 @@ def barn_folder() -> Path | None:
 
 
 def tasks(suite: str, *, runs: int | None = None, worlds: str | None = None, seed: int = 0, robot: str = "paper",
-          controller: str = "",
+          controller: str = "", noise: bool = False,
           out: str | Path = "out/bench", time_limit: float | None = None, barn_data: str | Path | None = None) -> list[Task]:
     if suite not in SUITES:
         raise BenchError(f"unknown suite {suite!r} (one of {', '.join(SUITES)})")
@@ -110,7 +124,7 @@ def tasks(suite: str, *, runs: int | None = None, worlds: str | None = None, see
                 raise BenchError("the floorplans are not present (expected ../shared/data/stage-bitmaps and "
                                  "../shared/data/ros-map-server-maps next to the repository)")
         return [Task(suite, i, seed, robot, out, time_limit, world_seed=seed * 100003 + i, kind=KINDS[i % 10],
-                     controller=controller)
+                     controller=controller, noise=noise)
                 for i in range(n)]
     folder = Path(barn_data) if barn_data else barn_folder()
     if folder is None or not (folder / "grid_files").is_dir():
@@ -122,7 +136,7 @@ def tasks(suite: str, *, runs: int | None = None, worlds: str | None = None, see
             raise BenchError(f"--runs must be a positive integer, got {runs!r}")
         idx = idx[:runs]
     return [Task("barn", i, seed, robot, out, time_limit, barn_data=str(folder.resolve()), world_seed=seed, kind="barn",
-                 controller=controller)
+                 controller=controller, noise=noise)
             for i in idx]
 
 
@@ -163,7 +177,7 @@ def build(task: Task):
         sc = Scenario(name=task.name, world=world, boxes=office.boxes, start=office.start, goal=office.goal,
                       empty_map=task.kind == "explore", walkers=2 if task.kind == "walkers" else 0,
                       seed=task.world_seed, speed=speed, time_limit=limit, robot=dict(preset["robot"]),
-                      daemon=task.daemon(), base_dir=str(worlds))
+                      daemon=task.daemon(), **task.sensors(), base_dir=str(worlds))
         return sc, {"optimal_m": office.optimal_m, "optimal_safe_m": office.optimal_safe_m}
     if task.suite == "floorplan":
         from services.sim import floorplans as F
@@ -179,7 +193,7 @@ def build(task: Task):
                       empty_map=task.kind == "explore", walkers=2 if task.kind == "walkers" else 0,
                       walker_area=area if task.kind == "walkers" else (),
                       seed=task.world_seed, speed=speed, time_limit=limit, robot=dict(preset["robot"]),
-                      daemon=task.daemon(), base_dir=str(worlds))
+                      daemon=task.daemon(), **task.sensors(), base_dir=str(worlds))
         return sc, {"optimal_m": fr.optimal_m, "optimal_safe_m": fr.optimal_safe_m, "plan": fr.plan}
     from navd.grid import empty
     bw = B.load(task.barn_data, task.index)
@@ -188,7 +202,7 @@ def build(task: Task):
     radius = float(preset["robot"].get("radius", PIONEER.radius))
     sc = Scenario(name=task.name, world=world, people=bw.discs(), start=B.START, goal=B.GOAL, empty_map=True,
                   seed=task.world_seed, speed=speed, time_limit=task.time_limit or B.TIME_LIMIT,
-                  success_radius=B.SUCCESS_RADIUS, robot=dict(preset["robot"]), daemon=task.daemon(),
+                  success_radius=B.SUCCESS_RADIUS, robot=dict(preset["robot"]), daemon=task.daemon(), **task.sensors(),
                   base_dir=str(worlds))
     return sc, {"optimal_m": barn_optimal(bw, radius), "t_opt": bw.t_opt}
 
@@ -454,7 +468,8 @@ def main_bench(args) -> int:
     out = Path(args.out or f"out/bench-{args.suite}")
     try:
         tl = tasks(args.suite, runs=args.runs, worlds=args.worlds, seed=args.seed, robot=args.robot, out=out,
-                   time_limit=args.time_limit, controller=args.controller or "")
+                   time_limit=args.time_limit, controller=args.controller or "",
+                   noise=bool(getattr(args, "noise", False)))
     except (BenchError, B.BarnError) as exc:
         print(f"navd-sim bench: {exc}", file=sys.stderr)
         return 2
@@ -468,6 +483,7 @@ def main_bench(args) -> int:
     rows = run_suite(tl, jobs=args.jobs, progress=None if args.quiet else progress)
     s = summarise(args.suite, args.robot, rows, time.monotonic() - t0, args.jobs)
     s["seed"] = args.seed
+    s["noise"] = bool(getattr(args, "noise", False))
     (out / "summary.json").write_text(json.dumps(s, indent=1))
     if args.json:
         print(json.dumps(s))

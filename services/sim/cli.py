@@ -124,6 +124,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--controller", choices=("dwa", "fuzzy"),
                    help="the local controller (default: the daemon's, dwa); fuzzy = the paper's avoider")
     b.add_argument("--time-limit", type=float, dest="time_limit", help="simulated seconds per run (override)")
+    b.add_argument("--noise", action="store_true", help="real sensors: laser range noise (1 cm) and dropout, drifting "
+                                                        "odometry; the localiser on where there is a prior map")
     b.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     b.add_argument("--quiet", action="store_true", help="no progress line per run")
     sv = sub.add_parser("serve", help="simulate a robot on the bus (odom, scan; obeys cmd_vel)")

@@ -232,6 +232,21 @@ def test_bench_tasks_are_checked(tmp_path):
     assert [x.kind for x in t[:10]].count("known") == 4 and t[7].kind == "explore" and t[5].world_seed == 2 * 100003 + 5
 
 
+def test_noise_gives_real_sensors_and_the_localiser_where_there_is_a_prior(tmp_path):
+    from services.sim import bench
+    plain = bench.tasks("office", runs=10, seed=4, out=tmp_path)
+    noisy = bench.tasks("office", runs=10, seed=4, out=tmp_path, noise=True)
+    sc0, _ = bench.build(plain[0])
+    sc, _ = bench.build(noisy[0])
+    assert sc0.laser == {} and sc0.odom == {} and "localiser" not in sc0.daemon
+    assert sc.laser["noise_std"] > 0 and sc.odom["trans_std_per_m"] > 0 and sc.daemon["localiser"]["enabled"]
+    explore, _ = bench.build(noisy[7])
+    assert explore.empty_map and explore.laser["noise_std"] > 0 and "localiser" not in explore.daemon
+    S.check(sc)                               # a valid scenario: the simulator takes these tables
+    build_world(WorldSpec(occupied=np.zeros((40, 40), bool), resolution=0.05, origin=(0.0, 0.0),
+                          start=(1.0, 1.0, 0.0), laser=S.LaserSpec(**sc.laser), odom_noise=S.OdomNoise(**sc.odom)))
+
+
 def test_office_bench_makes_each_world_for_the_robot_that_runs_it(tmp_path):
     from services.sim import bench as Bm
     fast = Bm.tasks("office", runs=1, seed=11, robot="fast", out=str(tmp_path))[0]
