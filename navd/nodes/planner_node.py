@@ -82,6 +82,9 @@ class PlannerNode:
         self._dirty = True
         self._stamp = 0.0
         self._static = np.zeros(core.grid.shape, dtype=np.bool_)   # objects the mapper said are static (worker)
+        # growths made in the worker and not yet announced: announced even when the work that grew
+        # the map then failed (a lost announcement would leave the mapper and avoider on the old grid)
+        self._grown: list[m.MapGeometry] = []
         self._pool: ThreadPoolExecutor | None = None
         self._updates: collections.deque[m.MapUpdate] = collections.deque()
         self._request: tuple[int, m.PlanRequest] | None = None   # the newest request not yet run
@@ -111,8 +114,10 @@ class PlannerNode:
         self.core.grow(*pads)
         g = self.core.grid
         log.info("map grown by %s cells to %dx%d (version %d)", pads, g.width, g.height, self.core.version)
-        return m.MapGeometry(stamp=stamp, version=self.core.version, resolution=g.resolution,
-                             origin_x=g.origin[0], origin_y=g.origin[1], width=g.width, height=g.height, grow=pads)
+        geometry = m.MapGeometry(stamp=stamp, version=self.core.version, resolution=g.resolution,
+                                 origin_x=g.origin[0], origin_y=g.origin[1], width=g.width, height=g.height, grow=pads)
+        self._grown.append(geometry)
+        return geometry
 
     def _work_update(self, upd: m.MapUpdate, pose: tuple[float, float] | None, check: bool):
         geometry = None
@@ -145,8 +150,12 @@ class PlannerNode:
         if not upd.static:
             return False
         cells = np.asarray(upd.static, dtype=np.int64).reshape(-1, 2)
+        if 0 <= upd.version < self.core.version:
+            # cells of the geometry the mapper was on: this very update may just have grown the map
+            cells = cells + np.subtract(self.core.offsets[-1], self.core.offsets[upd.version])
         h, w = st.shape
-        if upd.version != self.core.version or (cells < 0).any() or (cells[:, 0] >= h).any() or (cells[:, 1] >= w).any():
+        if upd.version > self.core.version or upd.version < 0 or (cells < 0).any() or (cells[:, 0] >= h).any() \
+                or (cells[:, 1] >= w).any():
             raise ValueError(f"map_update: static cells off the {w}x{h} grid of version {self.core.version} "
                              f"(update of version {upd.version})")
         st[cells[:, 0], cells[:, 1]] = True
@@ -206,8 +215,10 @@ class PlannerNode:
         self._path_pub.put(msg)
         self.paths += 1
 
-    def _announce(self, geometry: m.MapGeometry | None) -> None:
-        if geometry is not None:
+    def _announce(self) -> None:
+        """Publish the growths the worker made (in order), whatever became of the work after them."""
+        grown, self._grown = self._grown, []
+        for geometry in grown:
             self._dirty = True
             self._geometry_pub.put(geometry)
 
@@ -224,8 +235,16 @@ class PlannerNode:
         # A request stamped after this update will replan anyway: its plan supersedes the check's.
         check = not (self._request is not None and self._request[1].stamp > upd.stamp)
         seq = self._seq
-        geometry, changed, res, error, self.version = await self._in_worker(self._work_update, upd, pose, check)
-        self._announce(geometry)
+        try:
+            _, changed, res, error, self.version = await self._in_worker(self._work_update, upd, pose, check)
+        except BOUNDARY_ERRORS:
+            # a bad update (reported at the node's boundary) is still one handled: lockstep must
+            # not wait for it, and the geometry is what the core now holds
+            self.version = self.core.version
+            self.map_stamp = upd.stamp if self.map_stamp is None else max(self.map_stamp, upd.stamp)
+            raise
+        finally:
+            self._announce()
         if error is not None:
             self.bus.report_error(self.name, "invalid", error)
         if changed:
@@ -242,13 +261,14 @@ class PlannerNode:
 
     async def _handle_request(self, seq: int, req: m.PlanRequest) -> None:
         try:
-            geometry, res, ms, self.version = await self._in_worker(self._work_request, req)
+            _, res, ms, self.version = await self._in_worker(self._work_request, req)
         except BOUNDARY_ERRORS as exc:
             # the navigator waits for an answer: give it a typed failure, not silence
             self._publish_path(req.stamp, PlanFailure(req.goal_id, "no_path",
                                                     f"planner error: {type(exc).__name__}: {exc}"[:m.MAX_REASON]))
             raise
-        self._announce(geometry)
+        finally:
+            self._announce()
         status = ("ok (narrow: reduced safety)" if res.narrow else "ok") if isinstance(res, PlanOk) else res.kind
         if seq != self._seq:
             self.dropped += 1

@@ -83,3 +83,30 @@ def test_cells_of_an_older_geometry_are_moved_not_lost():
     assert p.cspace.objects[1, 2]
     with pytest.raises(ValueError):
         p.apply_objects(np.array([[1, 2]]), np.zeros((0, 2), int), version=3)
+
+
+def test_an_update_that_grows_the_map_keeps_its_static_cells_and_its_announcement():
+    """Exploration with drifting odometry: one update both grows the map (hits beyond its edge)
+    and reports static cells on the old grid. Those were refused once the growth had happened, and
+    the error lost the growth's announcement: the mapper and avoider waited for a geometry that
+    never came, a second per scan in lockstep."""
+    from navd import messages as m
+    from navd.nodes.planner_node import PlannerNode
+    core = PathPlanner(empty(5, 5, 0.1))
+    node = PlannerNode(None, core)
+    sent = []
+    node._geometry_pub = type("P", (), {"put": lambda self, g: sent.append(g)})()
+    upd = m.MapUpdate(stamp=1.0, version=0, added=[(10, 30)], static=[(10, 30)], off_map_hits=1,
+                      off_map_box=(-0.5, 1.0, 0.2, 1.2))
+    geometry, changed, _res, error, version = node._work_update(upd, None, False)
+    assert geometry is not None and version == 1 and changed and error is None
+    dy, dx = core.offsets[-1]
+    assert dx > 0 and core.cspace.objects[10 + dy, 30 + dx] and node._static_layer()[10 + dy, 30 + dx]
+    node._announce()
+    assert [g.version for g in sent] == [1]
+    # a bad update after a growth: the error reaches the node's boundary, the growth is announced
+    bad = m.MapUpdate(stamp=2.0, version=7, static=[(1, 1)], off_map_hits=1, off_map_box=(-8.0, 1.0, -7.0, 1.2))
+    with pytest.raises(ValueError, match="static cells"):
+        node._work_update(bad, None, False)
+    node._announce()
+    assert [g.version for g in sent] == [1, 2] and core.version == 2
