@@ -632,13 +632,15 @@ class World:
             return False
         return self._gap(x, y, r, discs, margin) >= margin
 
-    def _free_run(self, ob: _Disc, heading: float, discs: np.ndarray, lookahead: float) -> float:
-        """How far ahead (up to lookahead) the walker's disc stays ``walker_margin`` clear."""
+    def _free_run(self, ob: _Disc, heading: float, discs: np.ndarray, lookahead: float,
+                  margin: float | None = None) -> float:
+        """How far ahead (up to lookahead) the walker's disc stays ``walker_margin`` (or `margin`) clear."""
         c, s = math.cos(heading), math.sin(heading)
+        mg = self.walker_margin if margin is None else margin
         n = max(1, math.ceil(lookahead / (0.5 * ob.radius)))
         for k in range(1, n + 1):
             d = lookahead * k / n
-            if not self._walker_ok(ob.x + d * c, ob.y + d * s, ob.radius, discs, self.walker_margin):
+            if not self._walker_ok(ob.x + d * c, ob.y + d * s, ob.radius, discs, mg):
                 return lookahead * (k - 1) / n
         return lookahead
 
@@ -651,12 +653,22 @@ class World:
         look = max(0.5, 1.5 * ob.speed)
         heading = _wrap(ob.heading + self.walker_turn_noise * math.sqrt(dt) * noise)
         if self._free_run(ob, heading, discs, look) < look:
-            # turn away: a random clear heading, else the one with the longest clear run
+            # turn away: the clear heading nearest the one it had (a person turns along a wall or
+            # out of a corner, not back and forth on the spot: a random pick kept reversing in a
+            # pocket), else the one with the longest clear run
             k = self.walker_candidates
             cands = heading + rng.uniform(0.0, 2 * math.pi) + np.arange(k) * (2 * math.pi / k)
             runs = np.array([self._free_run(ob, float(h), discs, look) for h in cands])
             clear = np.flatnonzero(runs >= look)
-            pick = int(rng.choice(clear)) if clear.size else int(np.argmax(runs))
+            if not clear.size:
+                # in a place it entered through a gap tighter than its margin: out the same way
+                runs = np.array([self._free_run(ob, float(h), discs, look, 0.0) for h in cands])
+                clear = np.flatnonzero(runs >= look)
+            if clear.size:
+                turn = np.abs((cands[clear] - ob.heading + math.pi) % (2 * math.pi) - math.pi)
+                pick = int(clear[int(np.argmin(turn + 0.3 * rng.random(clear.size)))])
+            else:
+                pick = int(np.argmax(runs))
             heading = _wrap(float(cands[pick]))
             if not clear.size and runs[pick] <= 0.0:
                 ob.heading = heading  # boxed in: turn only

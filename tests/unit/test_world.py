@@ -455,6 +455,31 @@ def test_clearance_matches_brute_force(x, y):
 # ------------------------------------------------------------------ walkers
 
 
+def test_a_walker_leaves_a_pocket_whose_way_out_is_tighter_than_its_margin():
+    """A walker placed at random can start in a pocket whose way out is tighter than its disc plus
+    the margin it keeps when it picks a heading. It used to stay there for good, jittering on the
+    spot (in TurtleBot3's world, by the goal, keeping the robot out for the whole run)."""
+    occ = room(6.0, 6.0)
+    # a pocket 0.9 m across inside (walls 2 cells thick) whose opening, in its top wall, is 0.6 m:
+    # less than the disc (0.5 m) plus its margin each side (0.7 m)
+    occ[40:62, 40:42] = True
+    occ[40:62, 60:62] = True
+    occ[40:42, 40:62] = True
+    occ[60:62, 40:45] = True
+    occ[60:62, 57:62] = True
+    w = World(occ, RES, (0.0, 0.0), seed=5)
+    i = w.add_walker(Pose(2.55, 2.5, 0.3), radius=0.25, speed=0.3)
+    out = False
+    for _ in range(1200):                    # 120 s
+        w.step(0.1)
+        x, y = w.objects()[i][:2]
+        assert brute_wall_distance(occ, RES, (0, 0), x, y) >= 0.25 - 1e-9
+        if y > 3.6:
+            out = True
+            break
+    assert out
+
+
 def test_walkers_never_enter_walls_or_bodies():
     occ = room(10.0, 10.0)
     occ[60:80, 30:50] = True  # boxes
