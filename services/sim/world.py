@@ -653,9 +653,7 @@ class World:
         look = max(0.5, 1.5 * ob.speed)
         heading = _wrap(ob.heading + self.walker_turn_noise * math.sqrt(dt) * noise)
         if self._free_run(ob, heading, discs, look) < look:
-            # turn away: the clear heading nearest the one it had (a person turns along a wall or
-            # out of a corner, not back and forth on the spot: a random pick kept reversing in a
-            # pocket), else the one with the longest clear run
+            # turn away: a random clear heading, else the one with the longest clear run
             k = self.walker_candidates
             cands = heading + rng.uniform(0.0, 2 * math.pi) + np.arange(k) * (2 * math.pi / k)
             runs = np.array([self._free_run(ob, float(h), discs, look) for h in cands])
@@ -664,11 +662,7 @@ class World:
                 # in a place it entered through a gap tighter than its margin: out the same way
                 runs = np.array([self._free_run(ob, float(h), discs, look, 0.0) for h in cands])
                 clear = np.flatnonzero(runs >= look)
-            if clear.size:
-                turn = np.abs((cands[clear] - ob.heading + math.pi) % (2 * math.pi) - math.pi)
-                pick = int(clear[int(np.argmin(turn + 0.3 * rng.random(clear.size)))])
-            else:
-                pick = int(np.argmax(runs))
+            pick = int(rng.choice(clear)) if clear.size else int(np.argmax(runs))
             heading = _wrap(float(cands[pick]))
             if not clear.size and runs[pick] <= 0.0:
                 ob.heading = heading  # boxed in: turn only
