@@ -49,6 +49,7 @@ ROOT = Path(__file__).resolve().parents[1]
 MAP = ROOT / "configs" / "maps" / "office_500.yaml"
 GOALS = [(8.5, 8.8), (1.5, 8.5), (8.5, 1.5), (1.0, 1.5), (5.0, 8.5), (5.0, 1.5), (7.5, 5.0), (2.5, 5.0)]
 NODES = {"navigator", "planner", "mapper", "avoider"}
+PLAN_WINDOW_S = 0.3
 
 
 def _env(daemon_src: str | None) -> dict:
@@ -169,6 +170,7 @@ async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_ever
         cpu0 = wall0 = None
         next_goal = warmup
         gi = 0
+        goal_times: list[float] = []           # world time of each goal sent (the planner busy after it)
         t_next = time.perf_counter()
         for k in range(steps):
             if k == measure_from:
@@ -179,6 +181,7 @@ async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_ever
                 gx, gy = GOALS[gi % len(GOALS)]
                 gi += 1
                 bus.publish(T.GOAL, m.Goal(id=f"g{gi}", x=gx, y=gy))
+                goal_times.append(t)
                 next_goal += goal_every
             pose, v, w = world.odom("r1")
             odom = m.Odom(stamp=t, x=pose.x, y=pose.y, theta=pose.theta, v=v, w=w)
@@ -225,6 +228,17 @@ async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_ever
     print(f"  scans {len(stamps)}  commands missing {missing}")
     if lat:
         print(f"  latency ms: median {statistics.median(lat):.2f}  p99 {pct(lat, 0.99):.2f}  max {max(lat):.2f}")
+        if goal_times and not floor:
+            # the scans of the PLAN_WINDOW_S after each goal (its plan running in the planner's thread)
+            # against the rest: where the tail comes from
+            near = [1e3 * (got[s] - sent[s]) for s in stamps if s in got
+                    and any(0.0 <= s - g < PLAN_WINDOW_S for g in goal_times)]
+            rest = [1e3 * (got[s] - sent[s]) for s in stamps if s in got
+                    and not any(0.0 <= s - g < PLAN_WINDOW_S for g in goal_times)]
+            if near and rest:
+                print(f"    the {len(near)} scans within {PLAN_WINDOW_S:g} s of a new goal: median "
+                      f"{statistics.median(near):.2f}  max {max(near):.2f};  the other {len(rest)}: median "
+                      f"{statistics.median(rest):.2f}  p99 {pct(rest, 0.99):.2f}  max {max(rest):.2f}")
     if not floor:
         print(f"  plans published {len(plans)} (ok {sum(p.status == 'ok' for p in plans)}); "
               f"plan time in the daemon ms: median {statistics.median(plan_ms) if plan_ms else float('nan'):.1f}  "
