@@ -50,6 +50,9 @@ NOISE = {"laser": {"noise_std": 0.01, "dropout": 0.005},
 # The robots: the simulated body ([robot] of a scenario), the cruise speed and daemon overrides.
 ROBOTS = {
     "paper": {"robot": {}, "speed": 0.3, "daemon": {}},
+    # between the two: a compact base (r 0.22 m) at 0.7 m/s, to check nothing is tuned to one size
+    "mid": {"robot": {"radius": 0.22, "v_max": 1.0, "w_max": 2.0, "a_max": 1.0, "alpha_max": 3.0},
+            "speed": 0.7, "daemon": {"robot": {"safety": 0.05}, "navigator": {"max_turn_rate": 2.0}}},
     "fast": {"robot": {"radius": 0.33, "v_max": 2.0, "w_max": 3.0, "a_max": 2.0, "alpha_max": 6.0},
              "speed": 1.5, "daemon": {"robot": {"safety": 0.03}, "navigator": {"max_turn_rate": 3.0},
                                       "controller": {"horizon_s": 0.6}}},

@@ -119,8 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
                                     "all, or a list such as 1,2,10-20 or 1-295:6 (every sixth)")
     b.add_argument("--seed", type=int, default=0, help="office and floorplan runs are generated from this seed")
     b.add_argument("--out", help="folder for summary.json and failure pictures (default out/bench-SUITE)")
-    b.add_argument("--robot", choices=("paper", "fast"), default="paper",
-                   help="paper: the Pioneer at 0.3 m/s; fast: radius 0.33, 2 m/s, cruise 1.5 m/s, safety 0.03")
+    b.add_argument("--robot", choices=("paper", "mid", "fast"), default="paper",
+                   help="paper: the Pioneer at 0.3 m/s; mid: radius 0.22, 1 m/s, cruise 0.7 m/s, safety 0.05; "
+                        "fast: radius 0.33, 2 m/s, cruise 1.5 m/s, safety 0.03")
     b.add_argument("--controller", choices=("dwa", "fuzzy"),
                    help="the local controller (default: the daemon's, dwa); fuzzy = the paper's avoider")
     b.add_argument("--time-limit", type=float, dest="time_limit", help="simulated seconds per run (override)")
