@@ -153,13 +153,15 @@ def generate(seed: int, radius: float = 0.275, margin: float = 0.07, boxes: tupl
     if len(cand) < 2:
         raise FloorplanError(f"{name}: no free spot clear of the walls for radius {radius}")
     for _ in range(max_tries):
-        s = tuple(int(v) for v in cand[int(rng.integers(len(cand)))])
+        c = cand[int(rng.integers(len(cand)))]
+        s = (int(c[0]), int(c[1]))
         field = wavefront.propagate(safe, s, connectivity=8) * RESOLUTION
         d = field[cand[:, 0], cand[:, 1]]
         ok = np.nonzero((d >= MIN_M) & (d <= MAX_M))[0]
         if len(ok) == 0:
             continue
-        g = tuple(int(v) for v in cand[int(ok[int(rng.integers(len(ok)))])])
+        c = cand[int(ok[int(rng.integers(len(ok)))])]
+        g = (int(c[0]), int(c[1]))
         (sx, sy), (gx, gy) = _centre(s), _centre(g)
         path = wavefront.plan(safe, s, g, connectivity=8)
         pts = np.asarray(path.cells) if not isinstance(path, wavefront.PlanFailure) else np.zeros((0, 2))
