@@ -1,4 +1,5 @@
-"""`navd-sim bench SUITE`: the navigation benchmark over generated office worlds and the BARN worlds.
+"""`navd-sim bench SUITE`: the navigation benchmark over generated office worlds, the BARN worlds
+and runs in real floor plans (services.sim.floorplans).
 
 Every run is an ordinary scenario run (services.sim.scenario.run_scenario: the daemon as a child
 process, the simulator in lockstep), so the benchmark measures the real daemon. Runs go to a pool
@@ -39,13 +40,13 @@ BARN_DATA = REPO.parent / "shared" / "data" / "barn"
 SUITES = ("office", "barn", "floorplan")
 KINDS = ("known", "known", "known", "known", "walkers", "walkers", "walkers", "explore", "explore", "explore")
 OUTCOME_CLASSES = ("reached", "collision", "timeout", "stuck", "unreachable", "other")
-RUN_WALL_CAP_S = 900.0
+RUN_WALL_CAP_S = 900.0       # a run that hangs (a daemon that stops answering) ends as "other"
 # --noise: an LMS200's range noise (its data sheet: +-15 mm systematic, 5 mm statistical in mm mode;
 # 1 cm is taken) and a lost reading in 200, and a Pioneer's wheel odometry drifting (2 % of distance,
 # 2 % of rotation, calibration off by 1 %); known-map runs turn the localiser on.
 NOISE = {"laser": {"noise_std": 0.01, "dropout": 0.005},
          "odom": {"trans_std_per_m": 0.02, "rot_std_per_rad": 0.02, "rot_std_per_m": 0.01,
-                  "trans_scale": 0.01, "rot_scale": 0.01}}       # a run that hangs (a daemon that stops answering) ends as "other"
+                  "trans_scale": 0.01, "rot_scale": 0.01}}
 
 # The robots: the simulated body ([robot] of a scenario), the cruise speed and daemon overrides.
 ROBOTS = {

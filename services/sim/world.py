@@ -659,7 +659,7 @@ class World:
             runs = np.array([self._free_run(ob, float(h), discs, look) for h in cands])
             clear = np.flatnonzero(runs >= look)
             if not clear.size:
-                # in a place it entered through a gap tighter than its margin: out the same way
+                # boxed in with its margin (placed in a pocket whose way out is tighter): look again without it
                 runs = np.array([self._free_run(ob, float(h), discs, look, 0.0) for h in cands])
                 clear = np.flatnonzero(runs >= look)
             pick = int(rng.choice(clear)) if clear.size else int(np.argmax(runs))
