@@ -125,8 +125,9 @@ def tasks(suite: str, *, runs: int | None = None, worlds: str | None = None, see
         if suite == "floorplan":
             from services.sim import floorplans as F
             if not F.data_present():
-                raise BenchError("the floorplans are not present (expected ../shared/data/stage-bitmaps and "
-                                 "../shared/data/ros-map-server-maps next to the repository)")
+                raise BenchError("the floorplans are not present (expected ../shared/data/stage-bitmaps, "
+                                 "../shared/data/ros-map-server-maps and ../shared/data/carmen-radish-corrected "
+                                 "next to the repository)")
         return [Task(suite, i, seed, robot, out, time_limit, world_seed=seed * 100003 + i, kind=KINDS[i % 10],
                      controller=controller, noise=noise)
                 for i in range(n)]

@@ -19,6 +19,17 @@ and beside it the one keeping the margin, as in the office suite.
 
 Pure: numpy, scipy and the navd cores only; the randomness is one numpy Generator seeded from
 the seed. The plans are read from ../shared/data; without it the suite cannot be built.
+
+Two plans are not drawn but measured: the Freiburg 079 building and the Intel Research Lab, from
+the real laser logs of ../shared/data/carmen-radish-corrected (SLAM-corrected poses,
+SICK scans from Pioneers). Their map is built here from the scans alone (``carmen_pixels``): each
+beam is traced on the 0.05 m grid; the cells it crosses count as seen free, the cell it ends in as
+hit. A cell is a wall when it was hit at least twice and in at least a quarter of the looks that
+reached it (a person walking by is hit a few times and seen through many more: not a wall);
+unseen cells are outside, so walls too, except small unseen holes inside free space (between far
+beams), which are floor. The maps keep what real data has: clutter, chairs, door gaps, glass
+seen through. (Freiburg 101's log is left out: 292 scans 2.6 s apart see its rooms only as fans
+through their doors.)
 """
 from __future__ import annotations
 
@@ -28,6 +39,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from navd import wavefront
@@ -52,7 +64,7 @@ class Plan:
     name: str
     file: str                     # relative to ../shared/data
     m_per_px: tuple[float, float] | None   # (x, y) for a plain image; None for a map_server YAML / PGM at 0.05
-    note: str
+    note: str                              # or a CARMEN log (.log.gz: a map built from its scans)
 
 
 # The metric scale of each Stage bitmap: the floorplan's size over the extent of its dark pixels
@@ -67,7 +79,14 @@ PLANS = (
     Plan("willow", "ros-map-server-maps/willow-garage/willow-full-0.05.pgm", None,
          "the Willow Garage office floor, 58 x 47 m"),
     Plan("turtlebot3", "ros-map-server-maps/turtlebot3/map.yaml", None, "TurtleBot3's world, 19 x 19 m"),
+    Plan("fr079", "carmen-radish-corrected/freiburg-079-corrected.log.gz", None,
+         "Freiburg building 079, from 4 791 real scans, 45 x 17 m"),
+    Plan("intel", "carmen-radish-corrected/intel-corrected.log.gz", None,
+         "the Intel Research Lab, Seattle, from 910 real scans, 34 x 35 m"),
 )
+CARMEN_TRACE_M = 12.0         # beams are traced this far at most (farther, their angle spreads them thin)
+CARMEN_MAX_RANGE = 80.0       # and a reading at the SICK's maximum (81.9 m) is no return
+CARMEN_HOLE_M2 = 0.5          # unseen pockets smaller than this inside free space are floor
 
 
 @dataclass(frozen=True)
@@ -85,12 +104,110 @@ def data_present(data: Path = DATA) -> bool:
     return all((data / p.file).is_file() for p in PLANS)
 
 
+def read_carmen(path: Path) -> list[tuple[float, float, float, np.ndarray]]:
+    """The FLASER lines of a CARMEN log (gzip): (x, y, theta, ranges) of each, the laser's pose."""
+    import gzip
+    out = []
+    try:
+        with gzip.open(path, "rt") as f:
+            for k, line in enumerate(f, 1):
+                if not line.startswith("FLASER"):
+                    continue
+                t = line.split()
+                try:
+                    n = int(t[1])
+                    r = np.array(t[2:2 + n], dtype=np.float64)
+                    x, y, th = (float(v) for v in t[2 + n:5 + n])
+                except (IndexError, ValueError) as exc:
+                    raise FloorplanError(f"{path}:{k}: not a FLASER line ({exc})") from None
+                if len(r) != n or not (math.isfinite(x) and math.isfinite(y) and math.isfinite(th)):
+                    raise FloorplanError(f"{path}:{k}: a FLASER line of {len(r)} ranges for {n}, or a pose not finite")
+                out.append((x, y, th, r))
+    except (OSError, EOFError, UnicodeDecodeError) as exc:
+        raise FloorplanError(f"{path}: not a gzip CARMEN log ({exc})") from None
+    if not out:
+        raise FloorplanError(f"{path}: no FLASER line (not a CARMEN log)")
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _trace(x0, y0, ex, ey, free, hit, ends):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
+    """One beam from cell (x0, y0) to (ex, ey) (Bresenham): +1 free on the cells before the end,
+    +1 hit on the end cell when the beam `ends` there (not cut short at the trace length)."""
+    dx, dy = abs(ex - x0), -abs(ey - y0)
+    sx = 1 if x0 < ex else -1
+    sy = 1 if y0 < ey else -1
+    err = dx + dy
+    x, y = x0, y0
+    h, w = free.shape
+    while x != ex or y != ey:
+        if 0 <= x < w and 0 <= y < h:
+            free[y, x] += 1
+        e2 = 2 * err
+        if e2 >= dy:
+            err += dy
+            x += sx
+        if e2 <= dx:
+            err += dx
+            y += sy
+    if ends and 0 <= ex < w and 0 <= ey < h:
+        hit[ey, ex] += 1
+
+
+@njit(cache=True, nogil=True)
+def _trace_scans(poses, ranges, angles, x0, y0, res, trace_m, max_range, free, hit):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
+    for k in range(poses.shape[0]):
+        px, py, th = poses[k, 0], poses[k, 1], poses[k, 2]
+        cx, cy = int(math.floor((px - x0) / res)), int(math.floor((py - y0) / res))
+        for b in range(ranges.shape[1]):
+            r = ranges[k, b]
+            if not (r > 0.0) or r >= max_range:
+                continue                       # no return: nothing known along it
+            a = th + angles[b]
+            d = min(r, trace_m)
+            ex = int(math.floor((px + d * math.cos(a) - x0) / res))
+            ey = int(math.floor((py + d * math.sin(a) - y0) / res))
+            _trace(cx, cy, ex, ey, free, hit, r <= trace_m)
+
+
+def carmen_pixels(path: Path, res: float = RESOLUTION) -> np.ndarray:
+    """The walls-or-unseen cells of the building a CARMEN log's scans saw (see the module doc),
+    on a grid of `res` m, row 0 at the bottom (y up)."""
+    scans = read_carmen(path)
+    n = len(scans[0][3])
+    scans = [s for s in scans if len(s[3]) == n]
+    poses = np.array([s[:3] for s in scans], dtype=np.float64)
+    ranges = np.array([s[3] for s in scans], dtype=np.float64)
+    # beam i at -90 deg + i * 180 / n (the CARMEN convention for a front SICK)
+    angles = np.deg2rad(-90.0 + 180.0 * np.arange(n) / n)
+    pad = CARMEN_TRACE_M + 1.0
+    x0, y0 = poses[:, 0].min() - pad, poses[:, 1].min() - pad
+    w = int(math.ceil((poses[:, 0].max() + pad - x0) / res))
+    h = int(math.ceil((poses[:, 1].max() + pad - y0) / res))
+    free, hit = np.zeros((h, w), np.int32), np.zeros((h, w), np.int32)
+    _trace_scans(poses, ranges, angles, x0, y0, res, CARMEN_TRACE_M, CARMEN_MAX_RANGE, free, hit)
+    wall = (hit >= 2) & (4 * hit >= hit + free)
+    seen_free = (free > 0) & ~wall
+    unseen = ~seen_free & ~wall
+    lab, k = ndimage.label(unseen)
+    if k:
+        size = np.bincount(lab.ravel())
+        small = size <= CARMEN_HOLE_M2 / (res * res)
+        small[0] = False
+        edge = np.unique(np.concatenate([lab[0], lab[-1], lab[:, 0], lab[:, -1]]))
+        small[edge] = False                    # the outside is never a hole
+        unseen &= ~small[lab]
+    return np.ascontiguousarray(wall | unseen)
+
+
 def _occupied_pixels(plan: Plan, data: Path) -> np.ndarray:
     """Occupied-or-unknown pixels, row 0 at the bottom (y up)."""
     from navd.grid import _read_image, load_map_yaml
     path = data / plan.file
     if not path.is_file():
         raise FloorplanError(f"{path}: not found (the floorplan suite needs ../shared/data; see its SOURCE.md files)")
+    if plan.file.endswith(".log.gz"):
+        return carmen_pixels(path)
     if path.suffix == ".yaml":
         g = load_map_yaml(path)
         return np.asarray(g.data != FREE)

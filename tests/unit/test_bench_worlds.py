@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from navd import config as C
 from services.sim import barn as B
@@ -108,14 +109,18 @@ def test_office_seed_is_checked():
 # -- real floorplans ---------------------------------------------------------------------------
 
 
+def _floorplan_data() -> None:
+    for d in ("stage-bitmaps", "ros-map-server-maps", "carmen-radish-corrected"):
+        data_path(d)
+
+
 def test_floorplans_load_at_their_metric_scale_walled_around():
-    data_path("stage-bitmaps")
-    data_path("ros-map-server-maps")
+    _floorplan_data()
     from navd.grid import OCCUPIED
     from services.sim import floorplans as F
     # the free space's extent (m) at the plan's scale: Stage's floorplan sizes, the maps' resolution
     sizes = {"cave": (16.0, 16.0), "autolab": (20.0, 20.0), "hospital_section": (40.0, 18.0),
-             "willow": (57.0, 47.0), "turtlebot3": (6.0, 6.0)}
+             "willow": (57.0, 47.0), "turtlebot3": (6.0, 6.0), "fr079": (45.0, 17.0), "intel": (34.0, 35.0)}
     for name, (w, h) in sizes.items():
         g = F.load(name)
         ny, nx = g.data.shape
@@ -130,9 +135,39 @@ def test_floorplans_load_at_their_metric_scale_walled_around():
         F.load("atlantis")
 
 
+def test_a_building_is_mapped_from_its_real_scans():
+    """Freiburg 079 and the Intel lab are built from their CARMEN logs: the robot's own track lies in
+    free space, the scans end on walls, and what was never seen is no floor."""
+    _floorplan_data()
+    from services.sim import floorplans as F
+    for name, log in (("fr079", "freiburg-079-corrected.log.gz"), ("intel", "intel-corrected.log.gz")):
+        path = F.DATA / "carmen-radish-corrected" / log
+        scans = F.read_carmen(path)
+        px = F.carmen_pixels(path)
+        poses = np.array([s[:3] for s in scans])
+        # the grid's frame: the poses' minimum less the pad
+        x0, y0 = poses[:, 0].min() - F.CARMEN_TRACE_M - 1.0, poses[:, 1].min() - F.CARMEN_TRACE_M - 1.0
+        cx = np.floor((poses[:, 0] - x0) / F.RESOLUTION).astype(int)
+        cy = np.floor((poses[:, 1] - y0) / F.RESOLUTION).astype(int)
+        assert (~px[cy, cx]).mean() > 0.97, name          # where the robot drove is floor
+        n = len(scans[0][3])
+        ang = np.deg2rad(-90.0 + 180.0 * np.arange(n) / n)
+        near_wall, total = 0, 0
+        grown = ndimage.binary_dilation(px, iterations=1)
+        for x, y, th, r in scans[:: max(1, len(scans) // 200)]:
+            ok = (r > 0) & (r < F.CARMEN_TRACE_M)
+            ex = np.floor((x + r[ok] * np.cos(th + ang[ok]) - x0) / F.RESOLUTION).astype(int)
+            ey = np.floor((y + r[ok] * np.sin(th + ang[ok]) - y0) / F.RESOLUTION).astype(int)
+            near_wall += int(grown[ey, ex].sum())
+            total += int(ok.sum())
+        assert near_wall / total > 0.9, (name, near_wall / total)   # a scan ends on a wall
+        assert px[0].all() and px[-1].all() and px[:, 0].all() and px[:, -1].all()   # the unseen outside
+    with pytest.raises(F.FloorplanError):
+        F.read_carmen(F.DATA / "stage-bitmaps" / "SOURCE.md")
+
+
 def test_floorplan_runs_are_deterministic_connected_and_boxes_keep_the_way_open():
-    data_path("stage-bitmaps")
-    data_path("ros-map-server-maps")
+    _floorplan_data()
     from navd.grid import OCCUPIED
     from services.sim import floorplans as F
     from services.sim.service import add_boxes
@@ -158,8 +193,7 @@ def test_floorplan_runs_are_deterministic_connected_and_boxes_keep_the_way_open(
 
 
 def test_floorplan_bench_builds_a_replayable_scenario(tmp_path):
-    data_path("stage-bitmaps")
-    data_path("ros-map-server-maps")
+    _floorplan_data()
     from services.sim import bench
     from services.sim import floorplans as F
     t = bench.tasks("floorplan", runs=10, seed=3, out=tmp_path)
