@@ -119,6 +119,8 @@ class PlannerSection(Section, frozen=True, kw_only=True):
     narrow_retry: bool = True          # before "no_path", retry with the safety margin cut to narrow_safety
     narrow_safety: float = 0.01        # m beyond the robot radius for that retry (the true body and a hair)
     narrow_trim_cells: int = 1         # that retry thickens learned objects by this many cells less (a hit marks its whole cell)
+    squeeze_ratio: float = 1.4         # take that c-space's path past learned objects when the full margin's is longer
+    squeeze_slack: float = 2.0         # than ratio x it + slack (m); ratio 0: never (navd.planner)
     lockstep: bool = False             # the simulator waits for each command: make the run a function of the scans
     max_goal_outside: float = 10.0     # m: a goal farther than this beyond the known map is refused (within it the map grows)
 
@@ -392,6 +394,11 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("planner.hysteresis", "a fraction in (0, 1]", cfg.planner.hysteresis)
     if not (math.isfinite(cfg.planner.narrow_safety) and 0 <= cfg.planner.narrow_safety <= cfg.robot.safety):
         raise bad("planner.narrow_safety", "a number of metres in [0, robot.safety]", cfg.planner.narrow_safety)
+    sq = cfg.planner.squeeze_ratio
+    if not (math.isfinite(sq) and (sq == 0 or 1 <= sq <= 100)):
+        raise bad("planner.squeeze_ratio", "0 (no squeeze) or a ratio in [1, 100]", sq)
+    if not (math.isfinite(cfg.planner.squeeze_slack) and 0 <= cfg.planner.squeeze_slack <= 1e4):
+        raise bad("planner.squeeze_slack", "a number of metres in [0, 1e4]", cfg.planner.squeeze_slack)
     if not (0 <= cfg.planner.narrow_trim_cells <= 3):
         raise bad("planner.narrow_trim_cells", "an integer number of cells in [0, 3]", cfg.planner.narrow_trim_cells)
     if not (math.isfinite(cfg.planner.max_goal_outside) and 0 <= cfg.planner.max_goal_outside <= 1e4):

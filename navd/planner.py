@@ -38,6 +38,17 @@ keep the full thickening). Only when the narrow c-space has no path either does 
 controller and the guard judge the true body against the scan, so a gap that proves too narrow
 ends in a stop and a recovery, never in contact.
 
+A *squeeze* (``squeeze_ratio``; the daemon: 1.4, with ``squeeze_slack`` 2 m) takes the narrow
+c-space's path even when the full margin has one, if the full one is longer than ratio x the narrow
+one + slack and the narrow one keeps the full margin from the given map's walls (it passes closer
+only to learned objects). A learned object is up to a cell fatter than what the laser hit (a hit
+marks its whole cell), so in a learned map a door the robot passes with its whole margin can look a
+few centimetres too narrow, and without this the robot explores the whole building for a way round
+it. The given map's walls are exact: their margin is the operator's (the paper's Fig. 12: with a
+safety of 0.15 m the robot takes the long way round a 0.75 m gap), and a squeeze never cuts it.
+While a squeeze is followed, a way with the full margin that something freed up replaces it only
+when that way is no longer the long way round.
+
 Waypoints come from navd.steps (the paper: steps, short ones dropped, the last cell of each), or,
 with relaxation on (the default of the daemon), from navd.relax: the path pushed away from the
 thickened obstacles and simplified with a clearance check, so the legs between waypoints never
@@ -121,7 +132,7 @@ class PathPlanner:
                  connectivity: int = 8, min_step: float = 0.2, hysteresis: float = 0.8,
                  unknown_is_free: bool = True, check_cheaper: bool = True,
                  relax: R.RelaxConfig = R.RelaxConfig(enabled=False), narrow_safety: float | None = None,
-                 narrow_trim_cells: int = 0):
+                 narrow_trim_cells: int = 0, squeeze_ratio: float | None = None, squeeze_slack: float = 2.0):
         self.relax = relax
         if not isinstance(geometry, RobotGeometry):
             raise TypeError(f"geometry must be a RobotGeometry, got {type(geometry).__name__}")
@@ -132,6 +143,12 @@ class PathPlanner:
         if isinstance(narrow_trim_cells, bool) or not isinstance(narrow_trim_cells, int) or narrow_trim_cells < 0:
             raise ValueError(f"narrow_trim_cells must be an int >= 0, got {narrow_trim_cells!r}")
         self.narrow_trim_cells = narrow_trim_cells
+        if squeeze_ratio is not None and not (math.isfinite(squeeze_ratio) and squeeze_ratio >= 1.0):
+            raise ValueError(f"squeeze_ratio must be a number >= 1 or None, got {squeeze_ratio!r}")
+        if not (math.isfinite(squeeze_slack) and squeeze_slack >= 0.0):
+            raise ValueError(f"squeeze_slack must be a number of metres >= 0, got {squeeze_slack!r}")
+        self.squeeze_ratio, self.squeeze_slack = squeeze_ratio, squeeze_slack
+        self._squeezed = False       # the current (narrow) path is a squeeze past learned objects
         self._narrow: CSpace | None = None        # built on the first failure, then kept in step
         self._narrow_inc: IncrementalPlanner | None = None
         self._narrow_clearance: R.Clearance | None = None
@@ -168,7 +185,12 @@ class PathPlanner:
     def plan(self, goal_id: str, start_xy: tuple[float, float], goal_xy: tuple[float, float],
              reason: str = "requested") -> PlanOk | PlanFailure:
         self.narrow_mode = False
+        self._squeezed = False
         res = self._plan_on(False, goal_id, start_xy, goal_xy, reason)
+        if isinstance(res, PlanOk) and self.narrow_safety is not None and self.squeeze_ratio is not None:
+            squeezed = self._squeeze(res, start_xy, goal_xy, reason)
+            if squeezed is not None:
+                return squeezed
         if isinstance(res, PlanFailure) and res.kind == FailureKind.NO_PATH.value and self.narrow_safety is not None:
             self._ensure_narrow()
             self.narrow_mode = True
@@ -182,6 +204,39 @@ class PathPlanner:
             self._cells = None
             self._cum = None
         return res
+
+    def _squeeze(self, full: PlanOk, start_xy: tuple[float, float], goal_xy: tuple[float, float],
+                 reason: str) -> PlanOk | None:
+        """The narrow c-space's path instead of `full` (just planned and adopted) when it saves a long
+        way round and passes closer than the margin to learned objects only; else None, with `full`
+        still the current path."""
+        assert self.squeeze_ratio is not None
+        self._ensure_narrow()
+        g = self.grid
+        start, goal = g.world_to_cell(*start_xy), g.world_to_cell(*goal_xy)
+        assert self._narrow is not None
+        blocked = self._narrow.blocked
+        if not (g.in_bounds(*start) and g.in_bounds(*goal)) or blocked[goal] or blocked[start]:
+            return None
+        if self._narrow_inc is None or self._narrow_inc.goal != goal:
+            self._narrow_inc = IncrementalPlanner(blocked, goal, self.connectivity)
+        short = float(self._narrow_inc.value(start)) * g.resolution
+        if not (math.isfinite(short) and full.cost > self.squeeze_ratio * short + self.squeeze_slack):
+            return None
+        kept = (self._cells, self._cum, self._progress, self._freed_since_plan, self.plans)
+        self.narrow_mode = True
+        res = self._plan_on(True, full.goal_id, start_xy, goal_xy, reason)
+        if isinstance(res, PlanOk):
+            cells = self._cells
+            assert cells is not None
+            iy, ix = cells[1:, 0], cells[1:, 1]
+            if not (self.cspace.walls[iy, ix].any() or self.cspace.wall_zone[iy, ix].any()):
+                self._squeezed = True
+                return PlanOk(res.goal_id, res.waypoints, res.points, res.cost, res.reason, narrow=True)
+        # the gap is narrowed by the given map's walls: their margin is the operator's, kept
+        self.narrow_mode = False
+        self._cells, self._cum, self._progress, self._freed_since_plan, self.plans = kept
+        return None
 
     def _ensure_narrow(self) -> None:
         if self._narrow is None:
@@ -293,6 +348,7 @@ class PathPlanner:
 
     def clear_goal(self) -> None:
         self.narrow_mode = False
+        self._squeezed = False
         self.goal_id = None
         self.goal_xy = None
         self._cells = None
@@ -436,11 +492,15 @@ class PathPlanner:
         if self.path_blocked(pose_xy):
             return self.plan(self.goal_id or "", pose_xy, self.goal_xy, reason="blocked")
         if self._freed_since_plan and self.narrow_mode:
-            # a narrow path is a last resort: once something freed up, switch if the full margin has a path
+            # a narrow path is a last resort: once something freed up, switch if the full margin has a
+            # path (a squeeze only if that path is no longer the long way round)
             self._freed_since_plan = False
             start = self.grid.world_to_cell(*pose_xy)
-            if self._inc is not None and self.grid.in_bounds(*start) and np.isfinite(self._inc.value(start)):
-                return self.plan(self.goal_id or "", pose_xy, self.goal_xy, reason="cheaper")
+            if self._inc is not None and self.grid.in_bounds(*start):
+                full = float(self._inc.value(start)) * self.grid.resolution
+                if math.isfinite(full) and not (self._squeezed and self.squeeze_ratio is not None and full >
+                                                 self.squeeze_ratio * self.remaining_cost(pose_xy) + self.squeeze_slack):
+                    return self.plan(self.goal_id or "", pose_xy, self.goal_xy, reason="cheaper")
             return None
         if self.check_cheaper and self._freed_since_plan and self._inc is not None:
             self._freed_since_plan = False

@@ -32,6 +32,8 @@ def test_defaults_are_the_papers():
     ("[bus]\nmode = 'router2'\n", "bus.mode"),
     ("colour = 1\n", "colour"),
     ("[navigator]\ncruise_speed = 0\n", "cruise_speed"),
+    ("[planner]\nsqueeze_ratio = 0.5\n", "planner.squeeze_ratio"),
+    ("[planner]\nsqueeze_slack = -1\n", "planner.squeeze_slack"),
 ])
 def test_bad_keys_and_values_name_file_and_key(tmp_path, text, key):
     f = tmp_path / "bad.toml"

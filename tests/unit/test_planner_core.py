@@ -262,3 +262,49 @@ def test_clearance_field_is_scipys_exact_euclidean_distance_transform():
             gy, gx = R._gradient(d)
             ey, ex = np.gradient(d)
             assert np.allclose(gy, ey) and np.allclose(gx, ex)
+
+
+def _split_room(learned: bool, gap: float = 0.62, res: float = 0.02):
+    """A 6 m x 4 m room split at x = 2 m by a wall from y = 0 up to 3.2 m with one gap of `gap` m
+    centred at y = 1 (the short way) and a wide way round above it; the wall is the given map's or
+    learned objects. Returns (planner, the wall's cells)."""
+    g = empty(6, 4, res)
+    g.data[0, :] = g.data[-1, :] = g.data[:, 0] = g.data[:, -1] = OCCUPIED
+    n, top = int(2 / res), int(3.2 / res)
+    lo, hi = int(round((1 - gap / 2) / res)), int(round((1 + gap / 2) / res))
+    cells = np.array([(iy, ix) for iy in range(1, top) if not lo <= iy < hi for ix in range(n, n + 5)])
+    if not learned:
+        g.data[cells[:, 0], cells[:, 1]] = OCCUPIED
+    return g, cells
+
+
+def test_a_squeeze_past_learned_objects_saves_the_long_way_round():
+    """0.62 m: closed by the full margin (0.69), open to the body + 1 cm (0.57). Learned, the gap is
+    taken when the way round is 40 % + 2 m longer; a wall of the given map keeps its margin."""
+    none = np.zeros((0, 2), np.int64)
+    g, cells = _split_room(learned=True)
+    plain = PathPlanner(g, narrow_safety=0.01)
+    plain.apply_objects(cells, none)
+    long = plain.plan("g", (1.0, 1.0), (3.0, 1.0), reason="goal")
+    assert isinstance(long, PlanOk) and not long.narrow and long.cost > 6.0       # up and round the wall
+    p = PathPlanner(g, narrow_safety=0.01, squeeze_ratio=1.4, squeeze_slack=2.0)
+    p.apply_objects(cells, none)
+    r = p.plan("g", (1.0, 1.0), (3.0, 1.0), reason="goal")
+    assert isinstance(r, PlanOk) and r.narrow and p.narrow_mode and r.cost < 2.5
+    assert np.all(r.points[:, 1] < 1.5)                                            # through the gap
+    assert not p.path_blocked((1.0, 1.0)) and p.check((1.0, 1.0)) is None
+    # something freed far away: the full margin's way is still the long one, the squeeze stays
+    p.apply_objects(none, cells[-1:])
+    assert p.check((1.0, 1.0)) is None and p.narrow_mode
+    # a goal where the way round is not much longer: the full margin
+    r = p.plan("g2", (1.8, 3.5), (2.5, 1.0), reason="goal")
+    assert isinstance(r, PlanOk) and not r.narrow and not p.narrow_mode
+    # the same gap in the given map's wall: its margin is kept, the long way round (Fig. 12)
+    w, _ = _split_room(learned=False)
+    q = PathPlanner(w, narrow_safety=0.01, squeeze_ratio=1.4, squeeze_slack=2.0)
+    r = q.plan("g", (1.0, 1.0), (3.0, 1.0), reason="goal")
+    assert isinstance(r, PlanOk) and not r.narrow and r.cost > 6.0 and not q.narrow_mode
+    # and the path kept is the full margin's, followed and checked as such
+    assert not q.path_blocked((1.0, 1.0)) and np.allclose(r.points[-1], q.grid.cell_to_world(*q._cells[-1]))
+    with pytest.raises(ValueError, match="squeeze_ratio"):
+        PathPlanner(g, narrow_safety=0.01, squeeze_ratio=0.5)
