@@ -46,8 +46,13 @@ marks its whole cell), so in a learned map a door the robot passes with its whol
 few centimetres too narrow, and without this the robot explores the whole building for a way round
 it. The given map's walls are exact: their margin is the operator's (the paper's Fig. 12: with a
 safety of 0.15 m the robot takes the long way round a 0.75 m gap), and a squeeze never cuts it.
-While a squeeze is followed, a way with the full margin that something freed up replaces it only
-when that way is no longer the long way round.
+The objects it passes closer than the margin must have been reported ``squeeze_age`` (2 s) ago or
+more: a person walking through a door is waited for or gone round, not brushed past; when a squeeze
+is refused for that alone, it is looked at again once those objects are old enough. A squeeze is
+taken at most twice at one place for one goal: taken anew there a third time, the robot has come
+back from it (the controller, judging the true body against the scan, found no way through and the
+recoveries moved it off), so the long way round it is. While a squeeze is followed, a way with the
+full margin that something freed up replaces it only when that way is no longer the long way round.
 
 Waypoints come from navd.steps (the paper: steps, short ones dropped, the last cell of each), or,
 with relaxation on (the default of the daemon), from navd.relax: the path pushed away from the
@@ -127,12 +132,17 @@ class PlanFailure:
     nearest_free: tuple[float, float] | None = None
 
 
+SQUEEZE_TRIES = 2        # a squeeze is taken at most this many times at one place for one goal
+SQUEEZE_SPOT_M = 1.0     # squeezes whose tight cells centre within this are at one place
+
+
 class PathPlanner:
     def __init__(self, prior: Grid, *, geometry: RobotGeometry = PIONEER,
                  connectivity: int = 8, min_step: float = 0.2, hysteresis: float = 0.8,
                  unknown_is_free: bool = True, check_cheaper: bool = True,
                  relax: R.RelaxConfig = R.RelaxConfig(enabled=False), narrow_safety: float | None = None,
-                 narrow_trim_cells: int = 0, squeeze_ratio: float | None = None, squeeze_slack: float = 2.0):
+                 narrow_trim_cells: int = 0, squeeze_ratio: float | None = None, squeeze_slack: float = 2.0,
+                 squeeze_age: float = 2.0):
         self.relax = relax
         if not isinstance(geometry, RobotGeometry):
             raise TypeError(f"geometry must be a RobotGeometry, got {type(geometry).__name__}")
@@ -147,8 +157,13 @@ class PathPlanner:
             raise ValueError(f"squeeze_ratio must be a number >= 1 or None, got {squeeze_ratio!r}")
         if not (math.isfinite(squeeze_slack) and squeeze_slack >= 0.0):
             raise ValueError(f"squeeze_slack must be a number of metres >= 0, got {squeeze_slack!r}")
-        self.squeeze_ratio, self.squeeze_slack = squeeze_ratio, squeeze_slack
+        if not (math.isfinite(squeeze_age) and squeeze_age >= 0.0):
+            raise ValueError(f"squeeze_age must be a number of seconds >= 0, got {squeeze_age!r}")
+        self.squeeze_ratio, self.squeeze_slack, self.squeeze_age = squeeze_ratio, squeeze_slack, squeeze_age
         self._squeezed = False       # the current (narrow) path is a squeeze past learned objects
+        self._squeeze_due: float | None = None   # a squeeze refused for young objects: look again then
+        self._now = -math.inf        # the newest map update's stamp (s)
+        self._squeeze_spots: list[list[float]] = []   # this goal's squeezes: [x, y, times taken]
         self._narrow: CSpace | None = None        # built on the first failure, then kept in step
         self._narrow_inc: IncrementalPlanner | None = None
         self._narrow_clearance: R.Clearance | None = None
@@ -160,6 +175,7 @@ class PathPlanner:
         self._radius, self._safety = robot_radius, safety
         walls = prior.occupied() if unknown_is_free else (prior.occupied() | prior.unknown())
         self.cspace = CSpace(walls, prior.resolution, robot_radius=robot_radius, safety=safety)
+        self._born = np.full(prior.shape, -math.inf)   # when each learned object cell was reported (s)
         self.connectivity = connectivity
         self.min_step = min_step
         self.hysteresis = hysteresis
@@ -184,11 +200,17 @@ class PathPlanner:
     # -- planning ------------------------------------------------------------------------------
     def plan(self, goal_id: str, start_xy: tuple[float, float], goal_xy: tuple[float, float],
              reason: str = "requested") -> PlanOk | PlanFailure:
+        # the planner's own replans of a squeeze being followed keep it; any other plan (a recovery,
+        # a stall escape, an avoidance's end) that takes it again is one more try of it
+        again = self._squeezed and goal_id == self.goal_id and reason in ("blocked", "cheaper")
+        if goal_id != self.goal_id:
+            self._squeeze_spots = []
         self.narrow_mode = False
         self._squeezed = False
+        self._squeeze_due = None
         res = self._plan_on(False, goal_id, start_xy, goal_xy, reason)
         if isinstance(res, PlanOk) and self.narrow_safety is not None and self.squeeze_ratio is not None:
-            squeezed = self._squeeze(res, start_xy, goal_xy, reason)
+            squeezed = self._squeeze(res, start_xy, goal_xy, reason, again)
             if squeezed is not None:
                 return squeezed
         if isinstance(res, PlanFailure) and res.kind == FailureKind.NO_PATH.value and self.narrow_safety is not None:
@@ -206,10 +228,10 @@ class PathPlanner:
         return res
 
     def _squeeze(self, full: PlanOk, start_xy: tuple[float, float], goal_xy: tuple[float, float],
-                 reason: str) -> PlanOk | None:
+                 reason: str, again: bool) -> PlanOk | None:
         """The narrow c-space's path instead of `full` (just planned and adopted) when it saves a long
         way round and passes closer than the margin to learned objects only; else None, with `full`
-        still the current path."""
+        still the current path. `again`: the path this replaces was a squeeze (the same one, kept)."""
         assert self.squeeze_ratio is not None
         self._ensure_narrow()
         g = self.grid
@@ -231,12 +253,55 @@ class PathPlanner:
             assert cells is not None
             iy, ix = cells[1:, 0], cells[1:, 1]
             if not (self.cspace.walls[iy, ix].any() or self.cspace.wall_zone[iy, ix].any()):
-                self._squeezed = True
-                return PlanOk(res.goal_id, res.waypoints, res.points, res.cost, res.reason, narrow=True)
+                tight = cells[1:][self.cspace.blocked[iy, ix]]
+                young = self._young_near(tight)
+                if young is not None:
+                    self._squeeze_due = young + self.squeeze_age     # a walker, most likely: look again then
+                elif again or self._spot_tries(tight):
+                    self._squeezed = True
+                    return PlanOk(res.goal_id, res.waypoints, res.points, res.cost, res.reason, narrow=True)
         # the gap is narrowed by the given map's walls: their margin is the operator's, kept
         self.narrow_mode = False
         self._cells, self._cum, self._progress, self._freed_since_plan, self.plans = kept
         return None
+
+    def _spot_tries(self, tight: np.ndarray) -> bool:
+        """Count a squeeze taken anew at the place of the cells `tight`; False when it has been taken
+        there SQUEEZE_TRIES times for this goal already (the robot came back: the body did not pass)."""
+        if not len(tight):
+            return True
+        g = self.grid
+        my, mx = tight.mean(axis=0)
+        c = (g.origin[0] + (mx + 0.5) * g.resolution, g.origin[1] + (my + 0.5) * g.resolution)   # map frame
+        for spot in self._squeeze_spots:
+            if math.hypot(spot[0] - c[0], spot[1] - c[1]) < SQUEEZE_SPOT_M:
+                if spot[2] >= SQUEEZE_TRIES:
+                    return False
+                spot[2] += 1
+                return True
+        self._squeeze_spots.append([float(c[0]), float(c[1]), 1])
+        return True
+
+    def _young_near(self, tight: np.ndarray) -> float | None:
+        """The newest report time among the object cells within the full thickening of the path
+        cells `tight` (those the full margin blocks), if that is under squeeze_age ago; else None."""
+        if not len(tight):
+            return None
+        young = self.cspace.objects & (self._born > self._now - self.squeeze_age)
+        r = int(math.ceil((self._radius + self._safety) / self.grid.resolution))
+        y0, x0 = np.maximum(tight.min(axis=0) - r, 0)
+        y1, x1 = tight.max(axis=0) + r + 1
+        found = np.argwhere(young[y0:y1, x0:x1]) + np.array([y0, x0])
+        if not len(found):
+            return None
+        lim = (self._radius + self._safety) / self.grid.resolution
+        newest = -math.inf
+        for k in range(0, len(tight), 256):             # bounded memory: 256 x young cells at a time
+            d2 = ((tight[k:k + 256, None, :] - found[None, :, :]) ** 2).sum(axis=2)
+            near = (d2 <= lim * lim).any(axis=0)
+            if near.any():
+                newest = max(newest, float(self._born[found[near, 0], found[near, 1]].max()))
+        return newest if math.isfinite(newest) else None
 
     def _ensure_narrow(self) -> None:
         if self._narrow is None:
@@ -349,6 +414,7 @@ class PathPlanner:
     def clear_goal(self) -> None:
         self.narrow_mode = False
         self._squeezed = False
+        self._squeeze_due = None
         self.goal_id = None
         self.goal_xy = None
         self._cells = None
@@ -392,6 +458,7 @@ class PathPlanner:
         new cells are unknown; learned objects keep their world positions; the field is rebuilt
         at the next plan, the current path is kept (shifted)."""
         objects = np.pad(self.cspace.objects, ((bottom, top), (left, right)))
+        self._born = np.pad(self._born, ((bottom, top), (left, right)), constant_values=-math.inf)
         self.grid = self.grid.padded(bottom, left, top, right)
         walls = self.grid.occupied() if self._unknown_is_free else (self.grid.occupied() | self.grid.unknown())
         self.cspace = CSpace(walls, self.grid.resolution, robot_radius=self._radius, safety=self._safety)
@@ -420,10 +487,14 @@ class PathPlanner:
         return len(self._offsets) - 1
 
     # -- map changes ---------------------------------------------------------------------------
-    def apply_objects(self, added: np.ndarray, removed: np.ndarray, version: int | None = None) -> Change | None:
+    def apply_objects(self, added: np.ndarray, removed: np.ndarray, version: int | None = None,
+                      stamp: float | None = None) -> Change | None:
         """Feed the mapper's object changes through c-space into the field; None when there were none.
         Cells of an older geometry `version` (a mapper that has not grown yet) are moved by the
-        growth since, so removals are never lost."""
+        growth since, so removals are never lost. `stamp` (s): when the mapper reported them (a
+        squeeze passes only objects some seconds old)."""
+        if stamp is not None and math.isfinite(stamp):
+            self._now = max(self._now, float(stamp))
         if not len(added) and not len(removed):
             return None
         if version is not None and version != self.version:
@@ -434,6 +505,9 @@ class PathPlanner:
             removed = np.asarray(removed, dtype=np.int64).reshape(-1, 2) + shift
         change = self.cspace.update_objects(np.asarray(added, dtype=np.int64).reshape(-1, 2),
                                             np.asarray(removed, dtype=np.int64).reshape(-1, 2))
+        if len(added):
+            a = np.asarray(added, dtype=np.int64).reshape(-1, 2)
+            self._born[a[:, 0], a[:, 1]] = self._now     # update_objects has checked them
         if self._inc is not None and (len(change.newly_blocked) or len(change.newly_freed)):
             self._inc.update(change.newly_blocked, change.newly_freed)
         if len(change.newly_freed):
@@ -491,6 +565,10 @@ class PathPlanner:
             return None
         if self.path_blocked(pose_xy):
             return self.plan(self.goal_id or "", pose_xy, self.goal_xy, reason="blocked")
+        if self._squeeze_due is not None and self._now >= self._squeeze_due and not self.narrow_mode:
+            # a squeeze was refused for objects just reported: if they are still there, it is taken now
+            self._squeeze_due = None
+            return self.plan(self.goal_id or "", pose_xy, self.goal_xy, reason="cheaper")
         if self._freed_since_plan and self.narrow_mode:
             # a narrow path is a last resort: once something freed up, switch if the full margin has a
             # path (a squeeze only if that path is no longer the long way round)

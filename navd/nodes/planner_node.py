@@ -127,7 +127,7 @@ class PlannerNode:
         # a ValueError (cells of an unknown geometry, ...) reaches the node's boundary: counted, reported
         change = self.core.apply_objects(np.asarray(upd.added, dtype=np.int64).reshape(-1, 2),
                                          np.asarray(upd.removed, dtype=np.int64).reshape(-1, 2),
-                                         version=upd.version)
+                                         version=upd.version, stamp=upd.stamp)
         changed = change is not None and bool(len(change.newly_blocked) or len(change.newly_freed))
         changed |= self._mark_static(upd)
         res = self.core.check(pose) if check and pose is not None else None

@@ -34,6 +34,7 @@ def test_defaults_are_the_papers():
     ("[navigator]\ncruise_speed = 0\n", "cruise_speed"),
     ("[planner]\nsqueeze_ratio = 0.5\n", "planner.squeeze_ratio"),
     ("[planner]\nsqueeze_slack = -1\n", "planner.squeeze_slack"),
+    ("[planner]\nsqueeze_age = nan\n", "planner.squeeze_age"),
 ])
 def test_bad_keys_and_values_name_file_and_key(tmp_path, text, key):
     f = tmp_path / "bad.toml"

@@ -308,3 +308,37 @@ def test_a_squeeze_past_learned_objects_saves_the_long_way_round():
     assert not q.path_blocked((1.0, 1.0)) and np.allclose(r.points[-1], q.grid.cell_to_world(*q._cells[-1]))
     with pytest.raises(ValueError, match="squeeze_ratio"):
         PathPlanner(g, narrow_safety=0.01, squeeze_ratio=0.5)
+
+
+def test_a_squeeze_waits_until_the_objects_it_passes_have_stood_a_while():
+    """Objects just reported (a person in the doorway, most likely) are not brushed past: the long
+    way round, then the squeeze once they have stood squeeze_age seconds."""
+    none = np.zeros((0, 2), np.int64)
+    g, cells = _split_room(learned=True)
+    p = PathPlanner(g, narrow_safety=0.01, squeeze_ratio=1.4, squeeze_slack=2.0, squeeze_age=2.0)
+    p.apply_objects(cells, none, stamp=10.0)
+    r = p.plan("g", (1.0, 1.0), (3.0, 1.0), reason="goal")
+    assert isinstance(r, PlanOk) and not r.narrow and r.cost > 6.0
+    assert p.check((1.0, 1.0)) is None                       # not yet
+    p.apply_objects(none, none, stamp=11.0)
+    assert p.check((1.0, 1.0)) is None
+    p.apply_objects(none, none, stamp=12.0)                  # they have stood 2 s: looked at again
+    r = p.check((1.0, 1.0))
+    assert isinstance(r, PlanOk) and r.narrow and r.reason == "cheaper" and r.cost < 2.5
+    # objects far from the gap may be young: they do not narrow it
+    q = PathPlanner(g, narrow_safety=0.01, squeeze_ratio=1.4, squeeze_slack=2.0, squeeze_age=2.0)
+    q.apply_objects(cells, none, stamp=0.0)
+    q.apply_objects(np.array([[180, 250]]), none, stamp=5.0)   # (5.0 m, 3.6 m): far away
+    r = q.plan("g", (1.0, 1.0), (3.0, 1.0), reason="goal")
+    assert isinstance(r, PlanOk) and r.narrow
+    # taken anew at one place: twice; the third time (the robot came back from it) the long way round
+    for k in range(3):
+        r = q.plan("g", (1.0, 1.0), (3.0, 1.0), reason="recovery")
+        assert isinstance(r, PlanOk) and r.narrow == (k < 1), k       # (the first plan above was one)
+        if k == 0:      # the planner's own replans of the squeeze being followed do not count
+            assert all(q.plan("g", (1.0, 1.0), (3.0, 1.0), reason="blocked").narrow for _ in range(3))
+    assert r.cost > 6.0 and not q.narrow_mode
+    r = q.plan("g3", (1.0, 1.0), (3.0, 1.0), reason="goal")                 # a new goal: tried again
+    assert isinstance(r, PlanOk) and r.narrow
+    with pytest.raises(ValueError, match="squeeze_age"):
+        PathPlanner(g, narrow_safety=0.01, squeeze_ratio=1.4, squeeze_age=-1.0)
