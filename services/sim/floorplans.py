@@ -131,7 +131,7 @@ def read_carmen(path: Path) -> list[tuple[float, float, float, np.ndarray]]:
 
 
 @njit(cache=True, nogil=True)
-def _trace(x0, y0, ex, ey, free, hit, ends):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
+def _trace(x0, y0, ex, ey, free, hit, ends):  # numba kernel: typed at compile time
     """One beam from cell (x0, y0) to (ex, ey) (Bresenham): +1 free on the cells before the end,
     +1 hit on the end cell when the beam `ends` there (not cut short at the trace length)."""
     dx, dy = abs(ex - x0), -abs(ey - y0)
@@ -155,7 +155,7 @@ def _trace(x0, y0, ex, ey, free, hit, ends):  # type: ignore[no-untyped-def]  # 
 
 
 @njit(cache=True, nogil=True)
-def _trace_scans(poses, ranges, angles, x0, y0, res, trace_m, max_range, free, hit):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
+def _trace_scans(poses, ranges, angles, x0, y0, res, trace_m, max_range, free, hit):  # numba kernel: typed at compile time
     for k in range(poses.shape[0]):
         px, py, th = poses[k, 0], poses[k, 1], poses[k, 2]
         cx, cy = int(math.floor((px - x0) / res)), int(math.floor((py - y0) / res))
