@@ -46,8 +46,11 @@ Timeout (the paper's future work: "a timeout for unreachable goals")
   waiting for the map does not eat the budget. Each later plan (a detour round a new object) may
   move the deadline to ``now + budget(new length)`` but never earlier than it was and never past
   the cap, so a destination surrounded by objects cannot keep the robot busy for ever; neither
-  can a replan loop: more than ``max_replans`` replans end the goal unreachable("too many
-  replans"). Replans that only resume after estop/fault are not counted.
+  can a replan loop: more than ``max_replans`` replans while the robot gets no nearer the goal
+  (``progress_distance`` along the path left, as the progress check below measures it) end the
+  goal unreachable ("too many replans without progress"). An exploration of a large building
+  replans at every wall it discovers, and that is progress, not a loop: the count starts again at
+  each progress_distance gained. Replans that only resume after estop/fault are not counted.
 
 Path following (``follow``)
   Pure pursuit: the target is the point ``lookahead`` metres along the path from the robot's
@@ -173,7 +176,7 @@ class NavigatorConfig:
     timeout_factor: float = 3.0
     timeout_margin_s: float = 20.0
     max_deadline_extension: float = 1.0  # replans may stretch the deadline by this x first budget
-    max_replans: int = 100               # a guard against endless replanning (the deadline is the main one)
+    max_replans: int = 100               # replans without progress toward the goal that end it (the deadline is the main guard)
     stale_after_s: float = 0.5
     fault_grace_s: float = 10.0
     plan_timeout_s: float = 5.0
@@ -381,6 +384,7 @@ class NavState:
     deadline: float | None = None
     deadline_cap: float | None = None
     replans: int = 0
+    replans_stalled: int = 0          # replans since the robot last got progress_distance nearer the goal
     avoidance_episodes: int = 0
     estopped: bool = False
     fault: str | None = None
@@ -612,7 +616,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig) ->
             return None     # the same goal sent again: keep going
         s, effects = _finish(s, now, OutcomeKind.PREEMPTED, f"preempted by goal {gid}")
     s2 = _evolve(s, state=Phase.PREPARE_MAP, goal=goal, waypoints=(), tails=(), wp_index=0,
-                 path_cost=None, started=now, deadline=None, deadline_cap=None, replans=0,
+                 path_cost=None, started=now, deadline=None, deadline_cap=None, replans=0, replans_stalled=0,
                  avoidance_episodes=0, outcome=None, finished_at=None, settle_count=0, aligning=False,
                  distance_remaining=None, plan_reason="goal", plan_requested_at=None,
                  plan_attempts=0, last_stamp=now, progress_ref=None, goal_ref=None, goal_stalls=0,
@@ -673,11 +677,12 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
     first = not s.waypoints
     counted = not first and s.plan_reason != "resume"
     replans = s.replans + (1 if counted else 0)
+    stalled = s.replans_stalled + (1 if counted else 0)
     s = _evolve(s, last_stamp=now)
-    if replans > cfg.max_replans:
-        s = _evolve(s, replans=replans)
+    if stalled > cfg.max_replans:
+        s = _evolve(s, replans=replans, replans_stalled=stalled)
         return _finish(s, now, OutcomeKind.UNREACHABLE,
-                       f"too many replans ({replans} > {cfg.max_replans})")
+                       f"too many replans without progress ({stalled} > {cfg.max_replans})")
     length = max(cost, path_length(wps, s.last_pose))
     budget = _budget(length, cfg)
     if first or s.deadline is None or s.deadline_cap is None:
@@ -692,7 +697,7 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
     # re-routing a robot which never moves would hide it from the progress check.
     restart = first or s.plan_reason in ("clear", "recovery", "resume", "goal")
     s2 = _evolve(s, state=state, waypoints=wps, tails=_tails(wps), wp_index=0, path_cost=cost,
-                 deadline=deadline, deadline_cap=cap, replans=replans, aligning=False,
+                 deadline=deadline, deadline_cap=cap, replans=replans, replans_stalled=stalled, aligning=False,
                  settle_count=s.settle_count if state is Phase.AVOID_OBSTACLES else 0,
                  distance_remaining=path_length(wps, s.last_pose), plan_reason=None,
                  plan_requested_at=None, plan_attempts=0, recovery=None, recovery_ref=None,
@@ -942,7 +947,10 @@ def _progress(s: NavState, pose: tuple[float, float, float], now: float,
     if ref is None:
         return _evolve(s, progress_ref=(px, py, now), trail=trail), None
     if math.hypot(px - ref[0], py - ref[1]) >= cfg.progress_distance:
-        return _evolve(s, progress_ref=(px, py, now), trail=trail, recovery_level=0), None
+        # (without the check toward the goal, displacement is what resets the replan count)
+        stalled = s.replans_stalled if cfg.goal_progress_time_s > 0 else 0
+        return _evolve(s, progress_ref=(px, py, now), trail=trail, recovery_level=0,
+                       replans_stalled=stalled), None
     s = _evolve(s, trail=trail)
     if now - ref[2] <= cfg.progress_time_s:
         return s, None
@@ -976,7 +984,7 @@ def _goal_progress(s: NavState, pose: tuple[float, float, float], remaining: flo
         last = _follow((lx, ly, 0.0), s.waypoints, 0, cfg, s.tails)[3]
     credit += last - remaining
     if credit >= cfg.progress_distance:
-        return _evolve(s, goal_ref=(0.0, now) + here, goal_stalls=0), None
+        return _evolve(s, goal_ref=(0.0, now) + here, goal_stalls=0, replans_stalled=0), None
     if now - since <= cfg.goal_progress_time_s:
         return _evolve(s, goal_ref=(credit, since) + here), None
     s = _evolve(s, recovery_level=max(s.recovery_level, s.goal_stalls), goal_stalls=s.goal_stalls + 1,

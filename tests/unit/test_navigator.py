@@ -348,8 +348,29 @@ def test_too_many_replans_is_unreachable():
         s, eff = run(s, [PlanReady(2.0 + i, "g1", np.array(L_PATH), 8.0, "blocked")], cfg)
         assert eff == [] and s.replans == i + 1
     s, eff = run(s, [PlanReady(5.0, "g1", np.array(L_PATH), 8.0, "blocked")], cfg)
-    assert eff == [ZERO, Finished("g1", Outcome(OutcomeKind.UNREACHABLE, "too many replans (3 > 2)"))]
+    assert eff == [ZERO, Finished("g1", Outcome(OutcomeKind.UNREACHABLE,
+                                                "too many replans without progress (3 > 2)"))]
     assert s.state is Phase.STOP
+
+
+def test_replans_while_getting_nearer_the_goal_are_no_loop():
+    """An exploration replans at every wall it finds: as long as the path left keeps shrinking,
+    the count starts again at each progress_distance gained; the total is still reported."""
+    cfg = NavigatorConfig(max_replans=2)
+    line = [(2.0, 0.0), (8.0, 0.0)]
+    s = following(cfg, wps=line)
+    x, t = 0.0, 2.0
+    for i in range(6):
+        s, eff = run(s, [PlanReady(t, "g1", np.array([(x + 0.5, 0.0), (8.0, 0.0)]), 8.0 - x, "blocked")], cfg)
+        assert eff == [], i
+        for _ in range(3):            # then drives 0.6 m along it
+            x, t = x + 0.2, t + 0.5
+            s, _ = run(s, [Tick(t, (x, 0.0, 0.0), QUIET)], cfg)
+    assert s.replans == 6 and s.replans_stalled <= 1 and s.state is Phase.FOLLOW_PATH
+    # standing still, the same replans end it
+    for k in range(3):
+        s, eff = run(s, [PlanReady(t + k * 0.1, "g1", np.array([(x + 0.5, 0.0), (8.0, 0.0)]), 8.0 - x, "blocked")], cfg)
+    assert s.state is Phase.STOP and "without progress" in s.outcome.reason
 
 
 # -- timeout ----------------------------------------------------------------------------------
