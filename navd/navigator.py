@@ -45,7 +45,11 @@ Timeout (the paper's future work: "a timeout for unreachable goals")
   max_deadline_extension). The clock starts at the first plan, not at the goal, so time spent
   waiting for the map does not eat the budget. Each later plan (a detour round a new object) may
   move the deadline to ``now + budget(new length)`` but never earlier than it was and never past
-  the cap, so a destination surrounded by objects cannot keep the robot busy for ever; neither
+  the cap, so a destination surrounded by objects cannot keep the robot busy for ever. A plan
+  with a larger budget than any before moves the cap as if the first plan had had it: the first
+  plan of an exploration, or one past unknown boxes, goes through what looked open, and the way
+  found can be several times longer (the Willow Garage floor: 8 m planned, 74 m the true way);
+  a robot circling a surrounded goal on ways of about one length gets no more time; neither
   can a replan loop: more than ``max_replans`` replans while the robot gets no nearer the goal
   (``progress_distance`` along the path left, as the progress check below measures it) end the
   goal unreachable ("too many replans without progress"). An exploration of a large building
@@ -175,7 +179,7 @@ class NavigatorConfig:
     settle_scans: int = 3
     timeout_factor: float = 3.0
     timeout_margin_s: float = 20.0
-    max_deadline_extension: float = 1.0  # replans may stretch the deadline by this x first budget
+    max_deadline_extension: float = 1.0  # replans may stretch the deadline by this x the largest plan's budget
     max_replans: int = 100               # replans without progress toward the goal that end it (the deadline is the main guard)
     stale_after_s: float = 0.5
     fault_grace_s: float = 10.0
@@ -383,6 +387,7 @@ class NavState:
     started: float | None = None      # stamp of the goal
     deadline: float | None = None
     deadline_cap: float | None = None
+    budget_max: float = 0.0           # the largest budget of this goal's plans (s)
     replans: int = 0
     replans_stalled: int = 0          # replans since the robot last got progress_distance nearer the goal
     avoidance_episodes: int = 0
@@ -616,7 +621,8 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig) ->
             return None     # the same goal sent again: keep going
         s, effects = _finish(s, now, OutcomeKind.PREEMPTED, f"preempted by goal {gid}")
     s2 = _evolve(s, state=Phase.PREPARE_MAP, goal=goal, waypoints=(), tails=(), wp_index=0,
-                 path_cost=None, started=now, deadline=None, deadline_cap=None, replans=0, replans_stalled=0,
+                 path_cost=None, started=now, deadline=None, deadline_cap=None, budget_max=0.0, replans=0,
+                 replans_stalled=0,
                  avoidance_episodes=0, outcome=None, finished_at=None, settle_count=0, aligning=False,
                  distance_remaining=None, plan_reason="goal", plan_requested_at=None,
                  plan_attempts=0, last_stamp=now, progress_ref=None, goal_ref=None, goal_stalls=0,
@@ -688,8 +694,13 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
     if first or s.deadline is None or s.deadline_cap is None:
         deadline = now + budget
         cap = now + budget * (1.0 + cfg.max_deadline_extension)
+        budget_max = budget
     else:
-        cap = s.deadline_cap
+        # a way found longer than any before (the first plan's was through what looked open) moves
+        # the cap as if the goal's first plan had been that long; a robot circling a surrounded
+        # goal on ways of about one length does not
+        budget_max = max(s.budget_max, budget)
+        cap = s.deadline_cap + (budget_max - s.budget_max) * (1.0 + cfg.max_deadline_extension)
         deadline = min(cap, max(s.deadline, now + budget))
     state = Phase.AVOID_OBSTACLES if s.state is Phase.AVOID_OBSTACLES else Phase.FOLLOW_PATH
     # A plan the navigator asked for after a recovery (or the first one) restarts the progress
@@ -697,7 +708,8 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
     # re-routing a robot which never moves would hide it from the progress check.
     restart = first or s.plan_reason in ("clear", "recovery", "resume", "goal")
     s2 = _evolve(s, state=state, waypoints=wps, tails=_tails(wps), wp_index=0, path_cost=cost,
-                 deadline=deadline, deadline_cap=cap, replans=replans, replans_stalled=stalled, aligning=False,
+                 deadline=deadline, deadline_cap=cap, budget_max=budget_max, replans=replans,
+                 replans_stalled=stalled, aligning=False,
                  settle_count=s.settle_count if state is Phase.AVOID_OBSTACLES else 0,
                  distance_remaining=path_length(wps, s.last_pose), plan_reason=None,
                  plan_requested_at=None, plan_attempts=0, recovery=None, recovery_ref=None,

@@ -38,10 +38,10 @@ class SlowCore(PathPlanner):
             assert self.release.wait(30), "the test never released the plan"
         return super().plan(goal_id, start_xy, goal_xy, reason)
 
-    def apply_objects(self, added, removed, version=None):
+    def apply_objects(self, added, removed, version=None, stamp=None):
         self.threads.add(threading.get_ident())
         self.calls.append(f"update {len(added)}")
-        return super().apply_objects(added, removed, version)
+        return super().apply_objects(added, removed, version, stamp)
 
 
 async def until(pred, what: str, tries: int = 500) -> None:
@@ -98,7 +98,9 @@ async def test_the_loop_keeps_serving_while_a_plan_runs(node):
 
     core.release.set()
     await until(lambda: pn.request_stamp == 1.2, "the newest request is planned")
-    got = paths.drain()
+    got = [await paths.next(timeout=10)]          # (it crosses zenoh: not there at once on a busy machine)
+    await asyncio.sleep(0.3)
+    got += paths.drain()                          # and nothing after it
     # The blocked plan's result is stale (newer requests came): dropped. The middle request was
     # superseded before it started. The update went in before the newest plan.
     assert [(p.status, p.waypoints[-1]) for p in got] == [("ok", (0.5, 3.5))]

@@ -398,13 +398,27 @@ def test_deadline_extension_on_replan_is_monotone_and_capped():
     # a short replan early never pulls the deadline in
     s, _ = run(s, [PlanReady(10.0, "g1", np.array([[4.0, 4.0]]), 0.5, "cheaper")])
     assert s.deadline == pytest.approx(budget)
-    # a long detour late pushes it out: 80 + 3 * 10 / 0.3 + 20 = 200 = the cap
-    s, _ = run(s, [PlanReady(80.0, "g1", np.array(L_PATH), 10.0, "blocked")])
-    assert s.deadline == pytest.approx(200.0)
-    s, _ = run(s, [PlanReady(90.0, "g1", np.array(L_PATH), 20.0, "blocked")])
+    # a detour late pushes it out: 80 + 100 = 180; later ones of the same length up to the cap
+    s, _ = run(s, [PlanReady(80.0, "g1", np.array(L_PATH), 8.0, "blocked")])
+    assert s.deadline == pytest.approx(180.0)
+    s, _ = run(s, [PlanReady(150.0, "g1", np.array(L_PATH), 8.0, "blocked")])
     assert s.deadline == pytest.approx(2 * budget)                # capped
     s, eff = run(s, [Tick(2 * budget + 0.1, (0, 0, 0), QUIET)])
     assert only(eff, Finished).outcome.kind is OutcomeKind.TIMEOUT
+
+
+def test_a_way_longer_than_the_first_plan_moves_the_cap():
+    """The first plan went through what looked open (8 m); the way found is 20 m: the cap moves as
+    if the first plan had been 20 m long (2 x 220 s from t0), and no further for ways no longer."""
+    s = following(cost=8.0, t=0.0)
+    s, _ = run(s, [PlanReady(50.0, "g1", np.array(L_PATH), 20.0, "blocked")])
+    long_budget = 3.0 * 20.0 / 0.3 + 20.0                          # 220 s
+    assert s.deadline_cap == pytest.approx(2 * long_budget)
+    assert s.deadline == pytest.approx(50.0 + long_budget)
+    s, _ = run(s, [PlanReady(200.0, "g1", np.array(L_PATH), 20.0, "blocked")])
+    assert s.deadline == pytest.approx(200.0 + long_budget)
+    s, _ = run(s, [PlanReady(250.0, "g1", np.array(L_PATH), 20.0, "blocked")])
+    assert s.deadline == pytest.approx(2 * long_budget)            # capped again
 
 
 def test_time_waiting_for_the_map_does_not_count():
