@@ -77,6 +77,7 @@ class Task:
     kind: str = ""
     controller: str = ""              # "" = the daemon's default; dwa | fuzzy to compare the two
     noise: bool = False               # the real sensors' noise (NOISE) instead of perfect ones
+    plans: tuple[str, ...] = ()       # floorplan: the plans the seed picks among (empty: all of them)
 
     def daemon(self) -> dict:
         d = {k: dict(v) if isinstance(v, dict) else v for k, v in ROBOTS[self.robot]["daemon"].items()}
@@ -103,7 +104,7 @@ def barn_folder() -> Path | None:
 
 
 def tasks(suite: str, *, runs: int | None = None, worlds: str | None = None, seed: int = 0, robot: str = "paper",
-          controller: str = "", noise: bool = False,
+          controller: str = "", noise: bool = False, plans: tuple[str, ...] | None = None,
           out: str | Path = "out/bench", time_limit: float | None = None, barn_data: str | Path | None = None) -> list[Task]:
     if suite not in SUITES:
         raise BenchError(f"unknown suite {suite!r} (one of {', '.join(SUITES)})")
@@ -122,15 +123,24 @@ def tasks(suite: str, *, runs: int | None = None, worlds: str | None = None, see
         n = 100 if runs is None else runs
         if isinstance(n, bool) or not isinstance(n, int) or n < 1:
             raise BenchError(f"--runs must be a positive integer, got {runs!r}")
+        if plans and suite != "floorplan":
+            raise BenchError("--plans is for the floorplan suite")
         if suite == "floorplan":
             from services.sim import floorplans as F
-            if not F.data_present():
+            known = [p.name for p in F.PLANS]
+            bad = [p for p in plans or () if p not in known]
+            if bad or (plans is not None and not plans):
+                raise BenchError(f"--plans: unknown floorplan {', '.join(map(repr, bad)) or '(none given)'} "
+                                 f"(a comma list of {', '.join(known)})")
+            if not F.data_present(names=tuple(plans or ())):
                 raise BenchError("the floorplans are not present (expected ../shared/data/stage-bitmaps, "
                                  "../shared/data/ros-map-server-maps and ../shared/data/carmen-radish-corrected "
                                  "next to the repository)")
         return [Task(suite, i, seed, robot, out, time_limit, world_seed=seed * 100003 + i, kind=KINDS[i % 10],
-                     controller=controller, noise=noise)
+                     controller=controller, noise=noise, plans=tuple(plans or ()))
                 for i in range(n)]
+    if plans:
+        raise BenchError("--plans is for the floorplan suite")
     folder = Path(barn_data) if barn_data else barn_folder()
     if folder is None or not (folder / "grid_files").is_dir():
         raise BenchError("the BARN data is not present (expected ../shared/data/barn next to the repository; "
@@ -188,7 +198,7 @@ def build(task: Task):
         from services.sim import floorplans as F
         radius = float(preset["robot"].get("radius", PIONEER.radius))
         safety = float(preset["daemon"].get("robot", {}).get("safety", PIONEER.safety))
-        fr = F.generate(task.world_seed, radius=radius, margin=safety)
+        fr = F.generate(task.world_seed, radius=radius, margin=safety, plans=task.plans or None)
         world = _save_world(F.load(fr.plan), worlds / f"floorplan_{fr.plan}.yaml")
         limit = task.time_limit or (2.5 * fr.optimal_m / speed + 30.0)
         # the walkers start around the way (a plan can be 58 m across: anywhere, they would never meet)
@@ -474,7 +484,9 @@ def main_bench(args) -> int:
     try:
         tl = tasks(args.suite, runs=args.runs, worlds=args.worlds, seed=args.seed, robot=args.robot, out=out,
                    time_limit=args.time_limit, controller=args.controller or "",
-                   noise=bool(getattr(args, "noise", False)))
+                   noise=bool(getattr(args, "noise", False)),
+                   plans=None if getattr(args, "plans", None) is None else
+                   tuple(x.strip() for x in args.plans.split(",") if x.strip()))
     except (BenchError, B.BarnError) as exc:
         print(f"navd-sim bench: {exc}", file=sys.stderr)
         return 2
@@ -489,6 +501,8 @@ def main_bench(args) -> int:
     s = summarise(args.suite, args.robot, rows, time.monotonic() - t0, args.jobs)
     s["seed"] = args.seed
     s["noise"] = bool(getattr(args, "noise", False))
+    if getattr(args, "plans", None):
+        s["plans"] = args.plans
     (out / "summary.json").write_text(json.dumps(s, indent=1))
     if args.json:
         print(json.dumps(s))

@@ -125,6 +125,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--controller", choices=("dwa", "fuzzy"),
                    help="the local controller (default: the daemon's, dwa); fuzzy = the paper's avoider")
     b.add_argument("--time-limit", type=float, dest="time_limit", help="simulated seconds per run (override)")
+    b.add_argument("--plans", help="floorplan: the plans a run's seed picks among, a comma list (default all; "
+                                   "cave,autolab,hospital_section,uoa_robotics_lab,willow,turtlebot3 gives the "
+                                   "runs of the six plans before fr079 and intel came)")
     b.add_argument("--noise", action="store_true", help="real sensors: laser range noise (1 cm) and dropout, drifting "
                                                         "odometry; the localiser on where there is a prior map")
     b.add_argument("--json", action="store_true", help="print the summary as one JSON object")

@@ -100,8 +100,9 @@ class FloorRun:
     optimal_safe_m: float
 
 
-def data_present(data: Path = DATA) -> bool:
-    return all((data / p.file).is_file() for p in PLANS)
+def data_present(data: Path = DATA, names: tuple[str, ...] | None = None) -> bool:
+    """The files of the plans `names` (default all) are there."""
+    return all((data / p.file).is_file() for p in PLANS if not names or p.name in names)
 
 
 def read_carmen(path: Path) -> list[tuple[float, float, float, np.ndarray]]:

@@ -211,6 +211,27 @@ def test_floorplan_bench_builds_a_replayable_scenario(tmp_path):
     assert all(type(v) is float for b in sc.boxes for v in b) and all(type(v) is float for v in sc.start)
 
 
+def test_floorplan_plans_choose_what_a_seed_picks_among(tmp_path):
+    _floorplan_data()
+    from services.sim import bench
+    from services.sim import floorplans as F
+    six = ("cave", "autolab", "hospital_section", "uoa_robotics_lab", "willow", "turtlebot3")
+    t = bench.tasks("floorplan", runs=12, seed=5, out=tmp_path, plans=("intel", "cave"))
+    assert {F.generate(x.world_seed, plans=x.plans).plan for x in t} == {"intel", "cave"}
+    sc, facts = bench.build(t[3])
+    assert facts["plan"] in ("intel", "cave") and Path(sc.world).is_file()
+    # the six plans before the two buildings came: their runs, seed for seed (seed 1 run 0 as
+    # measured then: the hospital section, 4.453 m)
+    assert all(F.generate(s, plans=six).plan in six for s in range(10))
+    old = F.generate(1 * 100003 + 0, plans=six)
+    assert old.plan == "hospital_section" and old.optimal_m == pytest.approx(4.453, abs=1e-3)
+    for bad in (("atlantis",), ()):
+        with pytest.raises(bench.BenchError, match="--plans"):
+            bench.tasks("floorplan", runs=2, seed=0, out=tmp_path, plans=bad)
+    with pytest.raises(bench.BenchError, match="--plans"):
+        bench.tasks("office", runs=2, seed=0, out=tmp_path, plans=("cave",))
+
+
 # -- BARN --------------------------------------------------------------------------------------
 
 
