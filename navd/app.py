@@ -121,7 +121,7 @@ class Daemon:
                            narrow_safety=cfg.planner.narrow_safety if cfg.planner.narrow_retry else None,
                            narrow_trim_cells=cfg.planner.narrow_trim_cells,
                            squeeze_ratio=cfg.planner.squeeze_ratio or None, squeeze_slack=cfg.planner.squeeze_slack,
-                           squeeze_age=cfg.planner.squeeze_age)
+                           squeeze_age=cfg.planner.squeeze_age, walker_hold=cfg.planner.walker_hold)
         # Hits within one cell of a prior wall are the wall's, so the given walls never grow a fringe
         # of learned "objects" (the same rule as the scan filter's).
         om = mapper.ObjectMapper(prior.shape, prior.resolution, prior.origin, wall_snap(core.cspace.walls), cfg.mapper)

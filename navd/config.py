@@ -122,6 +122,7 @@ class PlannerSection(Section, frozen=True, kw_only=True):
     squeeze_ratio: float = 1.4         # take that c-space's path past learned objects when the full margin's is longer
     squeeze_slack: float = 2.0         # than ratio x it + slack (m); ratio 0: never (navd.planner)
     squeeze_age: float = 2.0           # s: and the objects it passes closer than the margin are this old (no walker)
+    walker_hold: float = 8.0           # s: a path a walker blocks is kept while the robot gains 0.5 m in this; 0: replan at once
     lockstep: bool = False             # the simulator waits for each command: make the run a function of the scans
     max_goal_outside: float = 10.0     # m: a goal farther than this beyond the known map is refused (within it the map grows)
 
@@ -402,6 +403,8 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("planner.squeeze_slack", "a number of metres in [0, 1e4]", cfg.planner.squeeze_slack)
     if not (math.isfinite(cfg.planner.squeeze_age) and 0 <= cfg.planner.squeeze_age <= 3600):
         raise bad("planner.squeeze_age", "a number of seconds in [0, 3600]", cfg.planner.squeeze_age)
+    if not (math.isfinite(cfg.planner.walker_hold) and 0 <= cfg.planner.walker_hold <= 600):
+        raise bad("planner.walker_hold", "a number of seconds in [0, 600]", cfg.planner.walker_hold)
     if not (0 <= cfg.planner.narrow_trim_cells <= 3):
         raise bad("planner.narrow_trim_cells", "an integer number of cells in [0, 3]", cfg.planner.narrow_trim_cells)
     if not (math.isfinite(cfg.planner.max_goal_outside) and 0 <= cfg.planner.max_goal_outside <= 1e4):

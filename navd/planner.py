@@ -54,6 +54,16 @@ back from it (the controller, judging the true body against the scan, found no w
 recoveries moved it off), so the long way round it is. While a squeeze is followed, a way with the
 full margin that something freed up replaces it only when that way is no longer the long way round.
 
+A *hold for a walker* (``walker_hold``; the daemon: 8 s). A person crossing a doorway or pacing a
+corridor is mapped like any object, and closes the way in the c-space; replanning at once sends the
+robot the long way round (a walker at the goal's corridor: 35 m for 5). When the objects that block
+the current path look like a walker (see ``_holding``: compact, where the given map is free, clear
+of its walls, new or moving) and the way round is long, ``check`` keeps the path: the controller stops before the person
+or follows them, and the path goes on when they have moved off. The hold ends with a replan when
+the robot has gained less than 0.5 m along the path in walker_hold seconds, or as soon as the
+objects stand still or grow into a wall; while it lasts, even a quiet map's empty updates reach the
+core, so its time goes on.
+
 Waypoints come from navd.steps (the paper: steps, short ones dropped, the last cell of each), or,
 with relaxation on (the default of the daemon), from navd.relax: the path pushed away from the
 thickened obstacles and simplified with a clearance check, so the legs between waypoints never
@@ -134,6 +144,11 @@ class PlanFailure:
 
 SQUEEZE_TRIES = 2        # a squeeze is taken at most this many times at one place for one goal
 SQUEEZE_SPOT_M = 1.0     # squeezes whose tight cells centre within this are at one place
+WALKER_EXTENT_M = 1.5    # a hold is for objects no wider than this (a person or two, not a wall)
+HOLD_PROGRESS_M = 0.5    # m of path gained that gives a hold its patience again
+WALKER_NEW_S = 1.0       # s: objects all this new may be a walker before anything showed them move
+WALKER_MOVED_S = 4.0     # s: a walker is where cells were reported gone this lately (it moved)
+LONG_WAY = (1.4, 2.0)    # a hold's "long way round" (ratio, slack m) when the squeeze is off
 
 
 class PathPlanner:
@@ -142,7 +157,7 @@ class PathPlanner:
                  unknown_is_free: bool = True, check_cheaper: bool = True,
                  relax: R.RelaxConfig = R.RelaxConfig(enabled=False), narrow_safety: float | None = None,
                  narrow_trim_cells: int = 0, squeeze_ratio: float | None = None, squeeze_slack: float = 2.0,
-                 squeeze_age: float = 2.0):
+                 squeeze_age: float = 2.0, walker_hold: float = 0.0):
         self.relax = relax
         if not isinstance(geometry, RobotGeometry):
             raise TypeError(f"geometry must be a RobotGeometry, got {type(geometry).__name__}")
@@ -160,6 +175,12 @@ class PathPlanner:
         if not (math.isfinite(squeeze_age) and squeeze_age >= 0.0):
             raise ValueError(f"squeeze_age must be a number of seconds >= 0, got {squeeze_age!r}")
         self.squeeze_ratio, self.squeeze_slack, self.squeeze_age = squeeze_ratio, squeeze_slack, squeeze_age
+        if not (math.isfinite(walker_hold) and walker_hold >= 0.0):
+            raise ValueError(f"walker_hold must be a number of seconds >= 0, got {walker_hold!r}")
+        self.walker_hold = walker_hold
+        self._hold: list[float] | None = None     # holding for a walker: [until (s), fewest metres left]
+        self._hold_spots: list[tuple[float, float]] = []   # this goal's holds that ran out of patience
+        self.holds = 0               # holds begun (for the node's log and the tests)
         self._squeezed = False       # the current (narrow) path is a squeeze past learned objects
         self._squeeze_due: float | None = None   # a squeeze refused for young objects: look again then
         self._now = -math.inf        # the newest map update's stamp (s)
@@ -176,6 +197,10 @@ class PathPlanner:
         walls = prior.occupied() if unknown_is_free else (prior.occupied() | prior.unknown())
         self.cspace = CSpace(walls, prior.resolution, robot_radius=robot_radius, safety=safety)
         self._born = np.full(prior.shape, -math.inf)   # when each learned object cell was reported (s)
+        self._gone = np.full(prior.shape, -math.inf)   # when each was last reported gone (s): what moves
+        # where the given map says free (a map without a single wall, an empty one, says nothing):
+        # only there may new objects be a walker; elsewhere they are most likely the world found
+        self._known_free = prior.free() if prior.occupied().any() else np.zeros(prior.shape, dtype=np.bool_)
         self.connectivity = connectivity
         self.min_step = min_step
         self.hysteresis = hysteresis
@@ -205,6 +230,8 @@ class PathPlanner:
         again = self._squeezed and goal_id == self.goal_id and reason in ("blocked", "cheaper")
         if goal_id != self.goal_id:
             self._squeeze_spots = []
+            self._hold_spots = []
+        self._hold = None
         self.narrow_mode = False
         self._squeezed = False
         self._squeeze_due = None
@@ -412,6 +439,7 @@ class PathPlanner:
         return PlanOk(self.goal_id or "", wps, points, cost_cells * g.resolution, reason)
 
     def clear_goal(self) -> None:
+        self._hold = None
         self.narrow_mode = False
         self._squeezed = False
         self._squeeze_due = None
@@ -459,6 +487,8 @@ class PathPlanner:
         at the next plan, the current path is kept (shifted)."""
         objects = np.pad(self.cspace.objects, ((bottom, top), (left, right)))
         self._born = np.pad(self._born, ((bottom, top), (left, right)), constant_values=-math.inf)
+        self._gone = np.pad(self._gone, ((bottom, top), (left, right)), constant_values=-math.inf)
+        self._known_free = np.pad(self._known_free, ((bottom, top), (left, right)), constant_values=False)
         self.grid = self.grid.padded(bottom, left, top, right)
         walls = self.grid.occupied() if self._unknown_is_free else (self.grid.occupied() | self.grid.unknown())
         self.cspace = CSpace(walls, self.grid.resolution, robot_radius=self._radius, safety=self._safety)
@@ -508,6 +538,9 @@ class PathPlanner:
         if len(added):
             a = np.asarray(added, dtype=np.int64).reshape(-1, 2)
             self._born[a[:, 0], a[:, 1]] = self._now     # update_objects has checked them
+        if len(removed):
+            r = np.asarray(removed, dtype=np.int64).reshape(-1, 2)
+            self._gone[r[:, 0], r[:, 1]] = self._now
         if self._inc is not None and (len(change.newly_blocked) or len(change.newly_freed)):
             self._inc.update(change.newly_blocked, change.newly_freed)
         if len(change.newly_freed):
@@ -564,7 +597,10 @@ class PathPlanner:
         if self._cells is None or self.goal_xy is None:
             return None
         if self.path_blocked(pose_xy):
+            if self._holding(pose_xy):
+                return None
             return self.plan(self.goal_id or "", pose_xy, self.goal_xy, reason="blocked")
+        self._hold = None              # the way cleared (a walker passed): the path goes on
         if self._squeeze_due is not None and self._now >= self._squeeze_due and not self.narrow_mode:
             # a squeeze was refused for objects just reported: if they are still there, it is taken now
             self._squeeze_due = None
@@ -589,6 +625,95 @@ class PathPlanner:
                 if np.isfinite(new) and new < self.hysteresis * old:
                     return self.plan(self.goal_id or "", pose_xy, self.goal_xy, reason="cheaper")
         return None
+
+
+    # -- holding for a walker ------------------------------------------------------------------
+    @property
+    def holding(self) -> bool:
+        """The current path is blocked by what looks like a walker, and kept (see _holding)."""
+        return self._hold is not None
+
+    def _holding(self, pose_xy: tuple[float, float]) -> bool:
+        """Keep a blocked path instead of replanning, while it is blocked only by a walker and the
+        way round is long (longer than squeeze_ratio x the path left + squeeze_slack): True while
+        held. A walker is what a person crossing or pacing a corridor leaves in the map: learned
+        objects no wider than WALKER_EXTENT_M, on cells the given map says are free (a map with no
+        wall at all says nothing: exploring, what appears is the world), clear of the given map's
+        walls' thickening, and
+        either all reported in the last WALKER_NEW_S, or with cells reported gone around them in the
+        last WALKER_MOVED_S (it moves: a box that stands still has none). The controller, which
+        judges the body against the scan, drives up to it and waits, or follows it; the hold lasts
+        while the robot gains HOLD_PROGRESS_M along the path every walker_hold seconds, and ends as
+        soon as the objects look like something else (they stood still, or grew into a wall). A
+        hold that ran out of patience is not begun again at that place for this goal."""
+        if self.walker_hold <= 0.0 or self._cells is None:
+            return False
+        cs = self._active
+        i = self._advance(pose_xy)
+        rest = self._cells[i + 1:]
+        hit = rest[cs.blocked[rest[:, 0], rest[:, 1]]] if len(rest) else rest
+        blob = self._walker_blob(hit, cs)
+        left = self.remaining_cost(pose_xy)
+        h = self._hold
+        if h is not None:
+            if blob is not None and self._now < h[0]:
+                if left < h[1] - HOLD_PROGRESS_M:
+                    h[0], h[1] = self._now + self.walker_hold, left
+                return True
+            if blob is not None:          # out of patience: the long way round it is
+                self._hold_spots.append(blob)
+            self._hold = None
+            return False
+        if blob is None or any(math.hypot(blob[0] - x, blob[1] - y) < SQUEEZE_SPOT_M for x, y in self._hold_spots):
+            return False
+        ratio, slack = (self.squeeze_ratio, self.squeeze_slack) if self.squeeze_ratio is not None else LONG_WAY
+        inc = self._narrow_inc if self.narrow_mode else self._inc
+        start = self.grid.world_to_cell(*pose_xy)
+        way = float(inc.value(start)) * self.grid.resolution \
+            if inc is not None and self.grid.in_bounds(*start) else math.inf
+        if way <= ratio * left + slack:
+            return False                  # the way round is not long: take it
+        self._hold = [self._now + self.walker_hold, left]
+        self.holds += 1
+        return True
+
+    def _walker_blob(self, hit: np.ndarray, cs: CSpace) -> tuple[float, float] | None:
+        """Where the objects that block the path cells `hit` are (map frame), if they look like a
+        walker (see _holding); else None."""
+        if not len(hit):
+            return None
+        if bool((cs.walls[hit[:, 0], hit[:, 1]] | cs.wall_zone[hit[:, 0], hit[:, 1]]).any()):
+            return None                   # a wall's thickening: nothing that walks away
+        r = cs.object_radius_cells
+        ri = int(math.ceil(r))
+        h, w = cs.shape
+        y0, x0 = np.maximum(hit.min(axis=0) - ri, 0)
+        y1, x1 = np.minimum(hit.max(axis=0) + ri + 1, (h, w))
+        found = np.argwhere(cs.objects[y0:y1, x0:x1]) + np.array([y0, x0])
+        if not len(found):
+            return None
+        near = np.zeros(len(found), dtype=np.bool_)
+        for k in range(0, len(hit), 256):              # bounded memory: 256 x found cells at a time
+            d2 = ((hit[k:k + 256, None, :] - found[None, :, :]) ** 2).sum(axis=2)
+            near |= (d2 <= r * r + 1e-9).any(axis=0)
+        cells = found[near]
+        if not len(cells):
+            return None
+        res = self.grid.resolution
+        if float((cells.max(axis=0) - cells.min(axis=0) + 1).max()) * res > WALKER_EXTENT_M:
+            return None
+        if not bool(self._known_free[cells[:, 0], cells[:, 1]].all()):
+            return None                   # in unknown space (exploring): the world being found
+        if not bool((self._born[cells[:, 0], cells[:, 1]] > self._now - WALKER_NEW_S).all()):
+            # not all just seen: a walker only if what is around them keeps changing (cells reported
+            # gone within WALKER_EXTENT_M in the last WALKER_MOVED_S), a thing that stands still else
+            m = int(math.ceil(WALKER_EXTENT_M / self.grid.resolution))
+            (cy0, cx0), (cy1, cx1) = np.maximum(cells.min(axis=0) - m, 0), cells.max(axis=0) + m + 1
+            if not bool((self._gone[cy0:cy1, cx0:cx1] > self._now - WALKER_MOVED_S).any()):
+                return None
+        my, mx = cells.mean(axis=0)
+        g = self.grid
+        return (g.origin[0] + (mx + 0.5) * res, g.origin[1] + (my + 0.5) * res)
 
 
 def objects_near(objects: np.ndarray, grid: Grid, xy: tuple[float, float], radius: float) -> np.ndarray:

@@ -6,6 +6,7 @@ announces the new geometry and the mapper grows the same way, so indices stay in
 from __future__ import annotations
 
 import asyncio
+import math
 import logging
 import time
 
@@ -25,6 +26,8 @@ log = logging.getLogger("navd.mapper")
 
 
 STATIC_PERIOD_S = 1.0     # scan time between reports of objects that became static
+QUIET_UPDATE_S = 0.5      # scan time after which a quiet map still sends an (empty) update: the
+                          # planner's time goes on (a hold for a walker is judged again, navd.planner)
 
 
 class MapperNode:
@@ -40,6 +43,7 @@ class MapperNode:
         # In lockstep every scan gets a map update, empty or not, so the planner can acknowledge
         # each scan and the navigator knows when the map the scan caused is in.
         self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
+        self._last_put = -math.inf     # scan time of the last update sent
         self.laser_offset = geometry.laser_offset     # hits are cast from the laser, not the centre
         self.bus = bus
         self.mapper = mapper
@@ -189,7 +193,9 @@ class MapperNode:
             x0, y0, x1, y1 = (min(wb, max(-wb, v)) for v in box)
             box = (x0, y0, x1, y1)
         static = self._newly_static(now)
-        if len(upd.added) or len(upd.removed) or len(static) or box is not None or self.lockstep:
+        if len(upd.added) or len(upd.removed) or len(static) or box is not None or self.lockstep \
+                or not now - self._last_put < QUIET_UPDATE_S:
+            self._last_put = now
             # in pieces the schema accepts (ageing may free a great many cells at once)
             n = m.MAX_POINTS
             added, removed, static = upd.added.tolist(), upd.removed.tolist(), static.tolist()

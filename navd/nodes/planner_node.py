@@ -130,7 +130,12 @@ class PlannerNode:
                                          version=upd.version, stamp=upd.stamp)
         changed = change is not None and bool(len(change.newly_blocked) or len(change.newly_freed))
         changed |= self._mark_static(upd)
+        held = self.core.holding
         res = self.core.check(pose) if check and pose is not None else None
+        if self.core.holding and not held:
+            log.info("path kept: a walker blocks it and the way round is long (the robot waits or follows)")
+        elif held and not self.core.holding:
+            log.info("hold for a walker over: %s", "a new plan" if res is not None else "the way cleared")
         return geometry, changed or geometry is not None, res, None, self.core.version
 
     def _static_layer(self) -> np.ndarray:
@@ -223,8 +228,9 @@ class PlannerNode:
             self._geometry_pub.put(geometry)
 
     async def _handle_update(self, upd: m.MapUpdate, odoms) -> None:
-        if not (upd.added or upd.removed or upd.static or upd.off_map_box is not None):
-            # Lockstep's empty update of a quiet scan: nothing for the core, no trip to the worker.
+        if not (upd.added or upd.removed or upd.static or upd.off_map_box is not None or self.core.holding):
+            # An empty update of a quiet scan (lockstep's, or a quiet map's): nothing for the core, no
+            # trip to the worker, unless it holds a path for a walker (its time must go on).
             self.map_stamp = upd.stamp if self.map_stamp is None else max(self.map_stamp, upd.stamp)
             return
         if self.lockstep:

@@ -93,3 +93,44 @@ async def test_static_objects_reach_the_planners_map_by_message():
     finally:
         await client.close()
         await bus.close()
+
+
+async def test_a_quiet_map_still_sends_an_update_every_half_second_of_scan_time():
+    """Nothing changes (no returns): the mapper sends an empty update each 0.5 s of scan time, so
+    the planner's time goes on (a hold for a walker ends when due, navd.planner)."""
+    ep = loopback_endpoint()
+    bus = await Bus.open("r1", listen=[ep])
+    client = await Bus.open("r1", connect=[ep])
+    try:
+        prior = empty(6.0, 6.0, 0.05)
+        om = mapper.ObjectMapper(prior.shape, prior.resolution, prior.origin, np.zeros(prior.shape, bool),
+                                 mapper.MapperConfig.simulation())
+        node = MapperNode(bus, om)
+        async with asyncio.TaskGroup() as tg:
+            started = asyncio.Event()
+            task = tg.create_task(node.run(started))
+            await started.wait()
+            updates = client.subscribe(T.MAP_UPDATE, latest_only=False)
+            await asyncio.sleep(0.3)
+            odom, scan = client.publisher(T.ODOM), client.publisher(T.SCAN)
+            got: list = []
+            for k in range(31):                        # 3 s of scan time
+                t = 0.1 * (k + 1)
+                odom.put(m.Odom(stamp=t, x=3.0, y=3.0, theta=0.0))
+                await asyncio.sleep(0.01)
+                scan.put(m.Scan(stamp=t, angle_min=float(ANGLES[0]), angle_increment=float(ANGLES[1] - ANGLES[0]),
+                                range_max=8.0, ranges=[8.0] * len(ANGLES)))
+                await asyncio.sleep(0.03)
+                got += updates.drain()
+            await asyncio.sleep(0.2)
+            got += updates.drain()
+            assert all(not (u.added or u.removed or u.static) for u in got)
+            stamps = [u.stamp for u in got]
+            assert len(stamps) >= 5, stamps
+            assert all(0.5 - 1e-6 <= b - a <= 0.6 + 1e-6 for a, b in zip(stamps, stamps[1:])), stamps
+            task.cancel()
+    except* asyncio.CancelledError:
+        pass
+    finally:
+        await client.close()
+        await bus.close()

@@ -35,6 +35,8 @@ def test_defaults_are_the_papers():
     ("[planner]\nsqueeze_ratio = 0.5\n", "planner.squeeze_ratio"),
     ("[planner]\nsqueeze_slack = -1\n", "planner.squeeze_slack"),
     ("[planner]\nsqueeze_age = nan\n", "planner.squeeze_age"),
+    ("[planner]\nwalker_hold = -1\n", "planner.walker_hold"),
+    ("[planner]\nwalker_hold = inf\n", "planner.walker_hold"),
 ])
 def test_bad_keys_and_values_name_file_and_key(tmp_path, text, key):
     f = tmp_path / "bad.toml"

@@ -1,6 +1,7 @@
 """The planning service's pure core: typed failures in metres, incremental map changes, replan rules."""
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -342,3 +343,112 @@ def test_a_squeeze_waits_until_the_objects_it_passes_have_stood_a_while():
     assert isinstance(r, PlanOk) and r.narrow
     with pytest.raises(ValueError, match="squeeze_age"):
         PathPlanner(g, narrow_safety=0.01, squeeze_ratio=1.4, squeeze_age=-1.0)
+
+
+def _disc_cells(x: float, y: float, r: float = 0.2, res: float = 0.02) -> np.ndarray:
+    """The cells whose centres lie within r of (x, y): a walker's footprint as the mapper reports it."""
+    n = int(math.ceil(r / res)) + 1
+    cy, cx = int(y / res), int(x / res)
+    return np.array([(iy, ix) for iy in range(cy - n, cy + n + 1) for ix in range(cx - n, cx + n + 1)
+                     if math.hypot((ix + 0.5) * res - x, (iy + 0.5) * res - y) <= r], dtype=np.int64)
+
+
+def _walker_room(hold: float = 8.0) -> PathPlanner:
+    """The split room with a 1 m gap (open to the full margin) and the short way through it planned
+    from (0.5, 1) to (4.5, 1); the way round above the wall is the long way (7 m: over 1.4 x 4 + 0.5)."""
+    g, _ = _split_room(learned=False, gap=1.0)
+    p = PathPlanner(g, narrow_safety=0.01, squeeze_ratio=1.4, squeeze_slack=0.5, squeeze_age=2.0, walker_hold=hold)
+    p.apply_objects(np.zeros((0, 2), np.int64), np.zeros((0, 2), np.int64), stamp=10.0)
+    r = p.plan("g", (0.5, 1.0), (4.5, 1.0), reason="goal")
+    assert isinstance(r, PlanOk) and r.cost < 4.5
+    return p
+
+
+def test_a_walker_on_the_short_way_is_waited_for_not_gone_round():
+    """A person (a compact blob of new learned objects) stepping into the doorway the path goes
+    through, when the way round is long: the path is kept (the controller stops before the person
+    or follows), and goes on when the person has walked off; the long way only when the person
+    stays there, after the patience."""
+    none = np.zeros((0, 2), np.int64)
+    p = _walker_room()
+    at = (0.5, 1.0)
+    w1 = _disc_cells(2.05, 1.0)
+    p.apply_objects(w1, none, stamp=10.5)
+    assert p.path_blocked(at) and p.check(at) is None and p.holding and p.holds == 1
+    w2 = _disc_cells(2.1, 1.05)                  # it walks on: cells reported gone and new ones
+    p.apply_objects(w2, w1, stamp=12.0)
+    assert p.check(at) is None and p.holding
+    p.apply_objects(none, w2, stamp=13.0)         # out of the doorway: the path goes on
+    assert p.check(at) is None and not p.holding
+    # one that steps to and fro in the doorway and never lets the robot by: the long way after 8 s
+    # without progress (its moves keep it a walker: new cells, and cells gone around it)
+    p.apply_objects(w1, none, stamp=14.0)
+    assert p.check(at) is None and p.holding
+    t, cur = 14.0, w1
+    while t < 21.5:
+        t += 0.5
+        nxt = _disc_cells(2.05 + 0.04 * ((t * 2) % 2), 1.0)
+        p.apply_objects(nxt, cur, stamp=t)
+        cur = nxt
+        assert p.check(at) is None and p.holding, t
+    p.apply_objects(none, none, stamp=22.1)
+    r = p.check(at)
+    assert isinstance(r, PlanOk) and r.reason == "blocked" and r.cost > 6.0 and not p.holding
+    # it leaves: the short way again; back at the same place, it is gone round at once this time
+    p.apply_objects(none, cur, stamp=23.0)
+    r = p.check(at)
+    assert isinstance(r, PlanOk) and r.reason == "cheaper" and r.cost < 4.5
+    p.apply_objects(w1, none, stamp=24.0)
+    r = p.check(at)
+    assert isinstance(r, PlanOk) and r.reason == "blocked" and r.cost > 6.0 and not p.holding
+    # progress along the path gives the hold its patience again (following a walker down a corridor)
+    q = _walker_room()
+    q.apply_objects(w1, none, stamp=10.5)
+    assert q.check((0.5, 1.0)) is None and q.holding
+    cur = w1
+    for k, (t, x) in enumerate(((14.0, 0.8), (18.0, 1.1), (22.0, 1.3), (25.5, 1.65), (30.0, 1.7))):
+        nxt = _disc_cells(2.05 + 0.02 * (k % 2), 1.0)
+        q.apply_objects(nxt, cur, stamp=t)
+        cur = nxt
+        assert q.check((x, 1.0)) is None and q.holding, t
+
+
+def test_a_thing_that_stands_still_or_is_wide_is_gone_round_as_before():
+    none = np.zeros((0, 2), np.int64)
+    at = (0.5, 1.0)
+    # a box (compact, but nothing around it changes): held only while all of it is new (1 s)
+    p = _walker_room()
+    p.apply_objects(_disc_cells(2.05, 1.0), none, stamp=10.5)
+    assert p.check(at) is None and p.holding
+    p.apply_objects(none, none, stamp=12.6)
+    r = p.check(at)
+    assert isinstance(r, PlanOk) and r.reason == "blocked" and r.cost > 6.0 and not p.holding
+    # a wall across the way (wider than a person or two): the long way at once
+    p = _walker_room()
+    wall = np.array([(iy, ix) for iy in range(1, 100) for ix in range(150, 153)], dtype=np.int64)
+    p.apply_objects(wall, none, stamp=10.5)
+    r = p.check(at)
+    assert isinstance(r, PlanOk) and r.reason == "blocked" and not p.holding
+    # the hold off (walker_hold = 0): the long way at once, as before
+    p = _walker_room(hold=0.0)
+    p.apply_objects(_disc_cells(2.05, 1.0), none, stamp=10.5)
+    assert isinstance(p.check(at), PlanOk) and not p.holding
+    # a way round that is not long: taken at once (a walker in a wide hall is simply gone round)
+    g = empty(6, 4, 0.02)
+    g.data[0, :] = g.data[-1, :] = g.data[:, 0] = g.data[:, -1] = OCCUPIED
+    p = PathPlanner(g, squeeze_ratio=1.4, walker_hold=8.0)
+    assert isinstance(p.plan("g", (1.0, 2.0), (4.5, 2.0), reason="goal"), PlanOk)
+    p.apply_objects(_disc_cells(3.0, 2.0), none, stamp=1.0)
+    r = p.check((1.0, 2.0))
+    assert isinstance(r, PlanOk) and r.reason == "blocked" and r.cost < 4.5 and not p.holding
+    # exploring (a given map without a single wall says nothing of where is free): what appears in
+    # the way is most likely the world being found: gone round at once
+    _, split = _split_room(learned=True, gap=1.0)
+    p = PathPlanner(empty(6, 4, 0.02), squeeze_ratio=1.4, squeeze_slack=0.5, walker_hold=8.0)
+    p.apply_objects(split, none, stamp=0.0)
+    assert isinstance(p.plan("g", (0.5, 1.0), (4.5, 1.0), reason="goal"), PlanOk)
+    p.apply_objects(_disc_cells(2.05, 1.0), none, stamp=10.5)
+    r = p.check(at)
+    assert isinstance(r, PlanOk) and r.reason == "blocked" and r.cost > 6.0 and not p.holding
+    with pytest.raises(ValueError, match="walker_hold"):
+        PathPlanner(g, walker_hold=-1.0)
