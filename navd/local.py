@@ -182,7 +182,13 @@ class LocalControl:
         ctl = self.controller
         assert ctl is not None
         if pose is None or target is None or path is None or path.goal_id != target[0]:
-            return LocalAnswer(v=0.0, w=0.0, active=False, nearest=math.inf, controller="dwa", ok=False)
+            # No path for the target (not yet, or a target or path that is not the daemon's): the
+            # navigator's follower drives, and the collision guard's cap on every reading still
+            # holds it (a controller off must never mean driving blind).
+            finite = r[np.isfinite(r)]
+            return LocalAnswer(v=0.0, w=0.0, active=False, nearest=float(finite.min()) if len(finite) else math.inf,
+                               v_limit=float(guard.limit(r, a, self.geometry.radius, self.guard_cfg)),
+                               controller="dwa", ok=False)
         local, left = path.ahead(pose, self.reach)
         obstacles = None
         if self.known_walls is not None:

@@ -35,6 +35,8 @@ from navd.clock import SourceClock
 log = logging.getLogger("navd.navigator")
 
 RESULTS_KEPT = 64          # goal results the goal_result queryable can still answer
+ODOMETRY = "odometry"      # the fault's device name when odometry stops while scans go on
+ODOMETRY_GRACE_S = 1.0     # s of wall clock at least before that fault (odometry may come at 10 Hz)
 
 
 def goal_id_of(payload: bytes) -> str | None:
@@ -93,6 +95,8 @@ class NavigatorNode:
         self._last_scan_wall = time.monotonic()
         self._watchdog_fault = False
         self._device_faults: dict[str, str] = {}
+        self._odom_seen: m.Odom | None = None     # the last odometry message ticked with, and when
+        self._odom_wall = time.monotonic()        # (wall clock) a new one came: a stuck pose is a fault
         self._pose: tuple[float, float, float] | None = None
         self._target: tuple[float, float] | None = None
         self.commands = 0
@@ -394,6 +398,7 @@ class NavigatorNode:
             else:
                 self._put_cmd(cmd)
             return
+        self._odometry_watch(odom)
         self._pose = (odom.x, odom.y, odom.theta)
         if self._watchdog_fault:
             self._watchdog_fault = False
@@ -405,6 +410,26 @@ class NavigatorNode:
             log.debug("tick %.2f pose (%.2f, %.2f, %.2f) avoid v=%.2f w=%.2f active=%s nearest=%.2f "
                       "v_limit=%.2f %s -> %s wp %d", a.stamp, *self._pose, a.v, a.w, a.active, a.nearest,
                       a.v_limit if a.v_limit is not None else -1, a.reason, self.s.state.value, self.s.wp_index)
+
+    def _odometry_watch(self, odom: m.Odom) -> None:
+        """Scans that go on while odometry stops (a dead base link, a driver hung) would drive the
+        robot on a frozen pose: after scan_timeout_s (wall clock, real time only: in lockstep each scan
+        comes with its pose) without a new odometry message, a fault stops it until one comes."""
+        now = time.monotonic()
+        if odom is not self._odom_seen:
+            self._odom_seen, self._odom_wall = odom, now
+            if self._device_faults.pop(ODOMETRY, None) is not None:
+                log.info("odometry is back")
+                if not self._device_faults and not self._watchdog_fault:
+                    self._apply(nav.FaultCleared(stamp=self._last_stamp))
+            return
+        silent = now - self._odom_wall
+        if self.lockstep or silent <= max(self.scan_timeout_s, ODOMETRY_GRACE_S) or ODOMETRY in self._device_faults:
+            return
+        why = f"no new odometry for {silent:.1f} s while scans go on: stopping"
+        log.warning("%s", why)
+        self._device_faults[ODOMETRY] = f"{ODOMETRY}: {why}"
+        self._apply(nav.Fault(stamp=self._last_stamp, reason=f"{ODOMETRY}: {why}"))
 
     async def _watchdog(self):
         resent = 0.0

@@ -92,6 +92,13 @@ def test_trajectory_controller_follows_the_path_of_the_target_goal_only():
     other = ctl.step(ranges, ANGLES, pose, 0.2, 0.0, ("h", 4.0, 1.0), path)   # a path of another goal
     assert not other.active and not other.ok and other.v == 0.0
     assert not ctl.step(ranges, ANGLES, None, target=("g", 4.0, 1.0), path=path).active   # no pose yet
+    # inactive, the navigator's follower drives: the guard's cap on every reading still holds it (a
+    # forged target or path of another goal, where the bus is open, must not mean driving blind)
+    assert other.v_limit > 1.0                                  # nothing near ahead
+    near = np.where(np.abs(ANGLES) < 0.2, 0.45, 8.0)            # someone 0.45 m ahead
+    off = ctl.step(near, ANGLES, pose, 0.2, 0.0, ("h", 4.0, 1.0), path)
+    assert not off.active and off.v_limit < 0.3 and abs(off.nearest - 0.45) < 1e-9   # stops in time
+    assert off.v_limit == guard.limit(near, ANGLES, 0.275, guard.GuardConfig())
 
 
 def test_trajectory_controller_brakes_for_a_wall_across_the_path():

@@ -1,0 +1,71 @@
+"""Sensors that fail half-way, against a running daemon over zenoh on 127.0.0.1: odometry that stops
+while the laser goes on. The daemon must not drive on a frozen pose: a fault stops the robot, and
+clears when odometry comes back."""
+from __future__ import annotations
+
+import asyncio
+import time
+
+import pytest
+
+from navd import messages as m
+from navd import topics as T
+from navd.grid import load_map_yaml
+from services.sim.service import WorldSpec, build_world
+from tests.integration.rig import MAPS, daemon_rig, wait_state
+
+pytestmark = pytest.mark.timeout(240)
+
+
+async def test_odometry_that_stops_while_scans_go_on_is_a_fault_that_stops_the_robot(tmp_path):
+    async with daemon_rig(tmp_path) as (ep, bus, procs):
+        g = load_map_yaml(MAPS / "open_room.yaml")
+        world = build_world(WorldSpec(occupied=g.occupied(), resolution=g.resolution, origin=g.origin,
+                                      start=(2.0, 5.0, 0.0), seed=1))
+        angles = world.laser_angles("r1")
+        odom_pub, scan_pub = bus.publisher(T.ODOM), bus.publisher(T.SCAN)
+        cmds = bus.subscribe(T.CMD_VEL, latest_only=False)
+        states = bus.subscribe(T.STATE, latest_only=False)
+        cmd = m.CmdVel(stamp=0.0, v=0.0, w=0.0)
+        odom_on = True
+
+        async def step() -> None:
+            nonlocal cmd
+            t = world.time
+            pose, v, w = world.odom("r1")
+            if odom_on:
+                odom_pub.put(m.Odom(stamp=t, x=pose.x, y=pose.y, theta=pose.theta, v=v, w=w))
+            scan_pub.put(m.Scan(stamp=t, angle_min=float(angles[0]), angle_increment=float(angles[1] - angles[0]),
+                                range_max=8.0, ranges=world.scan("r1").tolist()))
+            await asyncio.sleep(0.1)                              # 10 Hz, real time
+            for c in cmds.drain():
+                cmd = c
+            world.set_command("r1", cmd.v, cmd.w)
+            world.step(0.1)
+
+        for _ in range(10):
+            await step()
+        bus.publish(T.GOAL, m.Goal(id="g1", x=8.0, y=5.0))
+        end = time.monotonic() + 60
+        while world.true_pose("r1").x < 2.6 and time.monotonic() < end:
+            await step()
+        assert world.true_pose("r1").x >= 2.6, "the robot never set off"
+        odom_on = False
+        stopped = time.monotonic()
+        faulted = None
+        while time.monotonic() - stopped < 6.0:
+            await step()
+            for st in states.drain():
+                if st.fault and "odometry" in st.fault and faulted is None:
+                    faulted = time.monotonic() - stopped
+        assert faulted is not None and faulted < 4.0, f"no odometry fault ({faulted})"
+        assert cmd.v == 0.0 and cmd.w == 0.0, cmd              # stopped, not driving on a frozen pose
+        x_then = world.true_pose("r1").x
+        for _ in range(10):
+            await step()
+        assert abs(world.true_pose("r1").x - x_then) < 0.02     # and it stays stopped
+        odom_on = True                                           # the base is back: the fault clears
+        for _ in range(10):
+            await step()
+        st = await wait_state(states, lambda s: not (s.fault and "odometry" in s.fault), 10, "fault cleared")
+        assert st.fault is None or "odometry" not in st.fault
