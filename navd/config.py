@@ -34,6 +34,7 @@ from navd.localiser import LocaliserConfig
 from navd.mapper import MapperConfig
 from navd.navigator import NavigatorConfig
 from navd.robot import RobotGeometry
+from navd.topics import robot_name_problem
 from navd.errors import NavdValueError
 
 
@@ -280,7 +281,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "scan_filter.keep_within": (0.0, 10.0, False, False),
     "monitor.state_rate_hz": (0.0, 100.0, True, False),
     "monitor.map_rate_hz": (0.0, 100.0, True, False),
-    "monitor.scan_timeout_s": (0.0, 3600.0, True, False),
+    "monitor.scan_timeout_s": (0.1, 3600.0, False, False),
     "drivers.initial_pose": (-WORLD_BOUND, WORLD_BOUND, False, False),
 }
 
@@ -419,8 +420,9 @@ def _check_values(cfg: Config, file: str) -> None:
         raise bad("state.dir", "a folder (created if missing)", cfg.state.dir)
     if cfg.log.level.upper() not in ("DEBUG", "INFO", "WARNING", "ERROR"):
         raise bad("log.level", "DEBUG, INFO, WARNING or ERROR", cfg.log.level)
-    if not cfg.robot_name or "/" in cfg.robot_name or "*" in cfg.robot_name:
-        raise bad("robot_name", "a non-empty name without '/' or '*'", cfg.robot_name)
+    why = robot_name_problem(cfg.robot_name)
+    if why is not None:
+        raise bad("robot_name", why, cfg.robot_name)
 
 
 def _check_access(cfg: Config, file: str, bad: Any) -> None:

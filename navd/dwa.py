@@ -158,6 +158,11 @@ class TrajectoryConfig:
             raise TrajectoryConfigError("contact_margin", f"must be in [0, 0.1] m, got {self.contact_margin!r}")
         if not 0 < num("narrow_speed") <= 1:
             raise TrajectoryConfigError("narrow_speed", f"must be a fraction in (0, 1], got {self.narrow_speed!r}")
+        reach = self.radius + self.safety + self.v_max * self.v_max / (2.0 * self.a_max)
+        if self.range_max < reach:
+            # readings beyond range_max are no returns: the controller must see as far as it needs to stop
+            raise TrajectoryConfigError("range_max", f"must be at least {reach:.2f} m (radius + safety + the "
+                                        f"braking distance from v_max at a_max), got {self.range_max!r}")
         if self.horizon_s < self.dt:
             raise TrajectoryConfigError("horizon_s", f"must be >= dt ({self.dt}), got {self.horizon_s!r}")
         for name, lo, hi in (("n_v", 3, 41), ("n_w", 3, 61)):

@@ -188,6 +188,9 @@ def empty(width_m: float, height_m: float, resolution: float, origin: tuple[floa
     return Grid(np.full((h, w), value, dtype=np.int8), float(resolution), origin, source="empty")
 
 
+MAX_IMAGE_PIXELS = 100_000_000   # a map image beyond this is refused before it is decoded (map.max_cells' bound)
+
+
 def _read_image(path: Path) -> np.ndarray:
     """Greyscale image as uint8 with rows top-first, plus nothing else; errors name the file."""
     from PIL import Image, UnidentifiedImageError
@@ -196,6 +199,9 @@ def _read_image(path: Path) -> np.ndarray:
         raise MapError(f"{path}: image file not found")
     try:
         with Image.open(path) as im:
+            if im.width * im.height > MAX_IMAGE_PIXELS:    # checked before a pixel is decoded
+                raise MapError(f"{path}: image of {im.width}x{im.height} pixels, more than a map may have "
+                               f"({MAX_IMAGE_PIXELS:.0e})")
             im.load()
             if im.mode in ("I;16", "I;16B", "I;16L", "I"):
                 arr = np.asarray(im, dtype=np.float64)
@@ -207,6 +213,8 @@ def _read_image(path: Path) -> np.ndarray:
             return np.asarray(im.convert("L"), dtype=np.uint8)
     except UnidentifiedImageError as exc:
         raise MapError(f"{path}: not a readable image ({exc})") from None
+    except Image.DecompressionBombError as exc:
+        raise MapError(f"{path}: image too large ({exc})") from None
     except OSError as exc:
         raise MapError(f"{path}: cannot read image ({exc})") from None
 

@@ -612,6 +612,10 @@ def main(argv: list[str] | None = None) -> int:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:
         return int(exc.code or 0)
+    why = T.robot_name_problem(getattr(args, "robot", "r1"))
+    if why is not None:
+        print(f"navctl: --robot {args.robot!r}: a robot's name is {why}", file=sys.stderr)
+        return 2
     try:
         return _dispatch(args)
     except CredentialError as exc:

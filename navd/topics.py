@@ -23,6 +23,20 @@ from typing import Any, Generic, TypeVar
 from navd import messages as m
 
 PREFIX = "navd"
+ROBOT_NAME_MAX = 64
+
+
+def robot_name_problem(name: object) -> str | None:
+    """Why `name` cannot be a robot's name (one chunk of every key: letters, digits, '_', '-', '.'),
+    or None. zenoh refuses '#', '?', '$' and '*' in keys, and '/' would split the chunk."""
+    if not isinstance(name, str) or not name:
+        return "a non-empty name"
+    if len(name) > ROBOT_NAME_MAX:
+        return f"at most {ROBOT_NAME_MAX} characters"
+    bad = sorted({c for c in name if not (c.isascii() and (c.isalnum() or c in "_-."))})
+    if bad or name in (".", ".."):
+        return "letters, digits, '_', '-' and '.' only" + (f" (not {' '.join(map(repr, bad))})" if bad else "")
+    return None
 
 
 M = TypeVar("M", bound=m.Msg)

@@ -36,6 +36,10 @@ def test_defaults_are_the_papers():
     ("[planner]\nsqueeze_slack = -1\n", "planner.squeeze_slack"),
     ("[planner]\nsqueeze_age = nan\n", "planner.squeeze_age"),
     ("[planner]\nwalker_hold = -1\n", "planner.walker_hold"),
+    ("[monitor]\nscan_timeout_s = 1e-6\n", "monitor.scan_timeout_s"),
+    ("robot_name = \"r#1\"\n", "robot_name"),
+    ("robot_name = \"r?1\"\n", "robot_name"),
+    ("[controller]\nrange_max = 0.2\n", "controller.range_max"),
     ("[planner]\nwalker_hold = inf\n", "planner.walker_hold"),
 ])
 def test_bad_keys_and_values_name_file_and_key(tmp_path, text, key):

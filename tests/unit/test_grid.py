@@ -154,3 +154,15 @@ def test_disc_window_selects_cell_centres_within_the_radius():
     assert disc_window((10, 10), 0.1, (0.0, 0.0), 5.0, 5.0, 0.2) is None   # far off the grid
     assert disc_window((10, 10), 0.1, (0.0, 0.0), float("nan"), 0.0, 0.2) is None
     assert disc_window((10, 10), 0.1, (0.0, 0.0), 0.5, 0.5, -1.0) is None
+
+
+@pytest.mark.filterwarnings("ignore::PIL.Image.DecompressionBombWarning")
+@pytest.mark.parametrize("w,h", [(20000, 10000), (11000, 10000)])
+def test_an_image_whose_header_claims_a_huge_map_is_refused_before_decoding(tmp_path, w, h):
+    """A 1 kB PGM claiming 2e8 (or 1.1e8) pixels: a MapError naming the file, not a PIL traceback
+    nor gigabytes of memory."""
+    from navd.grid import MapError, load_image
+    f = tmp_path / "bomb.pgm"
+    f.write_bytes(f"P5\n{w} {h}\n255\n".encode() + bytes(1000))
+    with pytest.raises(MapError, match="bomb.pgm.*(too large|more than a map)"):
+        load_image(f, 0.05)
