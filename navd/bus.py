@@ -133,6 +133,8 @@ class Subscription(Generic[M]):
         self._overflow_seen = 0
         self._last: M | None = None
         self._fan: _Fan | None = None
+        # what a payload that does not decode stands for, if anything (an e-stop: engage); None: dropped
+        self.invalid: Callable[[], M] | None = None
         if local:
             # Fed only by this Bus's own Publisher of the key, never by zenoh: what no other process can put.
             bus._local.setdefault(topic.key(robot), []).append(self)
@@ -166,6 +168,10 @@ class Subscription(Generic[M]):
             msg = decode(self.topic, payload, encoding)
         except DecodeError as exc:
             self.rejected += 1
+            if self.invalid is not None:
+                stand_in = self.invalid()
+                self.bus.report_error(self.topic.name, exc.kind, f"{exc.detail}; taken as {stand_in!r}")
+                return stand_in
             self.bus.report_error(self.topic.name, exc.kind, exc.detail)
             return None
         self.received += 1

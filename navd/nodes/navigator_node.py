@@ -539,6 +539,9 @@ class NavigatorNode:
         subs = dict(goal=b.subscribe(T.GOAL), cancel=b.subscribe(T.CANCEL), estop=b.subscribe(T.ESTOP),
                     path=b.subscribe(T.PATH),
                     device=b.subscribe(T.DEVICE), progress=b.subscribe(T.PLANNER_PROGRESS))
+        # fail safe: an e-stop request that is not clearly one (a wrong type, a missing or extra field,
+        # garbage) engages; only a well-formed {"engage": false} releases
+        subs["estop"].invalid = lambda: m.Estop(engage=True)
         b.queryable(T.STATE, lambda params: self.state_message())
         b.queryable(T.GOAL_RESULT, self.result_answer)
         self._watch_bad_goals()

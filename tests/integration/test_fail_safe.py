@@ -1,15 +1,18 @@
-"""Sensors that fail half-way, against a running daemon over zenoh on 127.0.0.1: odometry that stops
-while the laser goes on. The daemon must not drive on a frozen pose: a fault stops the robot, and
-clears when odometry comes back."""
+"""Fail safe, against a running daemon over zenoh on 127.0.0.1: odometry that stops while the laser
+goes on (the daemon must not drive on a frozen pose: a fault stops the robot, and clears when
+odometry comes back); e-stop requests that are not clearly a release engage."""
 from __future__ import annotations
 
 import asyncio
+import json
 import time
 
 import pytest
+import zenoh
 
 from navd import messages as m
 from navd import topics as T
+from navd.bus import zenoh_config
 from navd.grid import load_map_yaml
 from services.sim.service import WorldSpec, build_world
 from tests.integration.rig import MAPS, daemon_rig, wait_state
@@ -69,3 +72,23 @@ async def test_odometry_that_stops_while_scans_go_on_is_a_fault_that_stops_the_r
             await step()
         st = await wait_state(states, lambda s: not (s.fault and "odometry" in s.fault), 10, "fault cleared")
         assert st.fault is None or "odometry" not in st.fault
+
+
+async def test_an_estop_request_that_is_not_clearly_a_release_engages(tmp_path):
+    async with daemon_rig(tmp_path) as (ep, bus, procs):
+        plain = zenoh.open(zenoh_config("client", [], [ep]))     # a generic tool, as an operator may use
+        states = bus.subscribe(T.STATE, latest_only=False)
+        errors = bus.subscribe(T.ERRORS, latest_only=False)
+        try:
+            await asyncio.sleep(0.3)
+            for bad in ({"engage": 1}, {"engage": "true"}, {}, {"engage": None}, {"engage": True, "why": "x"}):
+                plain.put(T.ESTOP.key("r1"), json.dumps(bad), encoding=zenoh.Encoding.APPLICATION_JSON)
+                await wait_state(states, lambda s: s.estop, 10, f"estop engaged by {bad}")
+                plain.put(T.ESTOP.key("r1"), json.dumps({"engage": False}), encoding=zenoh.Encoding.APPLICATION_JSON)
+                await wait_state(states, lambda s: not s.estop, 10, "released")
+            plain.put(T.ESTOP.key("r1"), b"\xc1 garbage", encoding=zenoh.Encoding("application/msgpack"))
+            await wait_state(states, lambda s: s.estop, 10, "estop engaged by garbage")
+            said = [e for e in errors.drain() if e.source == "estop"]
+            assert said and all("taken as Estop(engage=True)" in e.detail for e in said), said
+        finally:
+            plain.close()
