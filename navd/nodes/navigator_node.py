@@ -29,7 +29,7 @@ from navd import messages as m
 from navd import navigator as nav
 from navd import persist as P
 from navd import topics as T
-from navd.bus import Bus, DecodeError, Publisher, decode, finite_or_none
+from navd.bus import Bus, DecodeError, Publisher, Subscription, decode, finite_or_none
 from navd.clock import SourceClock
 
 log = logging.getLogger("navd.navigator")
@@ -541,7 +541,9 @@ class NavigatorNode:
                     device=b.subscribe(T.DEVICE), progress=b.subscribe(T.PLANNER_PROGRESS))
         # fail safe: an e-stop request that is not clearly one (a wrong type, a missing or extra field,
         # garbage) engages; only a well-formed {"engage": false} releases
-        subs["estop"].invalid = lambda: m.Estop(engage=True)
+        estops = subs["estop"]
+        assert isinstance(estops, Subscription)
+        estops.invalid = lambda: m.Estop(engage=True)
         b.queryable(T.STATE, lambda params: self.state_message())
         b.queryable(T.GOAL_RESULT, self.result_answer)
         self._watch_bad_goals()
