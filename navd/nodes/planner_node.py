@@ -61,6 +61,9 @@ def _background_thread() -> None:
         pass
 
 
+HITS_GROW_M = 20.0    # m beyond the map laser hits may grow it at a time (or planner.max_goal_outside, if more)
+
+
 class PlannerNode:
     name = "planner"
 
@@ -121,9 +124,27 @@ class PlannerNode:
 
     def _work_update(self, upd: m.MapUpdate, pose: tuple[float, float] | None, check: bool):
         geometry = None
+        error = None
         if upd.off_map_box is not None:
             b = upd.off_map_box
-            geometry = self._grow_for(upd.stamp, [(b[0], b[1]), (b[2], b[3])])
+            pts = [(b[0], b[1]), (b[2], b[3])]
+            lim = max(self.max_goal_outside, HITS_GROW_M)
+            if math.isfinite(lim):
+                # Laser hits grow the map at most this far beyond it at a time, seen from a pose within
+                # it: one odometry outlier (a pose 780 m off) must not grow it for good by a factor of 95.
+                far = self.core.distance_outside(*pose) if pose is not None else 0.0
+                if far > lim:
+                    error = (f"laser hits seen from ({pose[0]:.1f}, {pose[1]:.1f}), {far:.1f} m beyond the known "
+                             f"map, are not mapped (an odometry jump?); the limit is {lim:g} m (20 m, or "
+                             f"[planner] max_goal_outside if more)") if pose is not None else None
+                    pts = []
+                else:
+                    g = self.core.grid
+                    x0, y0 = g.origin
+                    x1, y1 = x0 + g.size_m[0], y0 + g.size_m[1]
+                    pts = [(min(max(x, x0 - lim), x1 + lim), min(max(y, y0 - lim), y1 + lim)) for x, y in pts]
+            if pts:
+                geometry = self._grow_for(upd.stamp, pts)
         # a ValueError (cells of an unknown geometry, ...) reaches the node's boundary: counted, reported
         change = self.core.apply_objects(np.asarray(upd.added, dtype=np.int64).reshape(-1, 2),
                                          np.asarray(upd.removed, dtype=np.int64).reshape(-1, 2),
@@ -136,7 +157,7 @@ class PlannerNode:
             log.info("path kept: a walker blocks it and the way round is long (the robot waits or follows)")
         elif held and not self.core.holding:
             log.info("hold for a walker over: %s", "a new plan" if res is not None else "the way cleared")
-        return geometry, changed or geometry is not None, res, None, self.core.version
+        return geometry, changed or geometry is not None, res, error, self.core.version
 
     def _static_layer(self) -> np.ndarray:
         """The static flags, on the core's grid (a restore may have regridded the core after this

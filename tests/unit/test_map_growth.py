@@ -110,3 +110,23 @@ def test_an_update_that_grows_the_map_keeps_its_static_cells_and_its_announcemen
         node._work_update(bad, None, False)
     node._announce()
     assert [g.version for g in sent] == [1, 2] and core.version == 2
+
+
+def test_laser_hits_seen_from_a_jumped_pose_do_not_grow_the_map():
+    """One odometry outlier (780 m off): the hits seen from there are not mapped, and the planner says
+    why; hits from a pose on the map grow it, at most 20 m (or max_goal_outside) beyond it at a time."""
+    from navd import messages as m
+    from navd.nodes.planner_node import PlannerNode
+    core = PathPlanner(empty(10, 10, 0.1))
+    node = PlannerNode(None, core, max_goal_outside=10.0)
+    node._geometry_pub = type("P", (), {"put": lambda self, g: None})()
+    jump = m.MapUpdate(stamp=1.0, version=0, off_map_hits=50, off_map_box=(781.0, 0.0, 789.0, 2.0))
+    geometry, _changed, _res, error, version = node._work_update(jump, (782.0, 1.0), False)
+    assert geometry is None and version == 0 and core.grid.shape == (100, 100)
+    assert error is not None and "odometry jump" in error and "772.0 m beyond" in error
+    near = m.MapUpdate(stamp=2.0, version=0, off_map_hits=5, off_map_box=(9.0, 2.0, 14.0, 3.0))
+    geometry, _changed, _res, error, version = node._work_update(near, (9.5, 2.5), False)
+    assert geometry is not None and error is None and core.grid.size_m[0] >= 14.0
+    far = m.MapUpdate(stamp=3.0, version=1, off_map_hits=5, off_map_box=(10.0, 2.0, 400.0, 3.0))
+    geometry, _changed, _res, error, version = node._work_update(far, (12.0, 2.5), False)
+    assert geometry is not None and core.grid.size_m[0] <= 14.0 + 20.0 + 2 * node.grow_margin + 1.0
