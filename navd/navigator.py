@@ -619,7 +619,10 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig) ->
         assert g is not None
         if (g.goal_id, g.x, g.y, g.theta, g.tolerance) == (gid, x, y, theta, tol):
             return None     # the same goal sent again: keep going
-        s, effects = _finish(s, now, OutcomeKind.PREEMPTED, f"preempted by goal {gid}")
+        if g.goal_id != gid:
+            s, effects = _finish(s, now, OutcomeKind.PREEMPTED, f"preempted by goal {gid}")
+        # else: the active goal's own id with a new target re-aims it (planned afresh); its one result
+        # comes when it ends, not a "preempted" under the very id that goes on
     s2 = _evolve(s, state=Phase.PREPARE_MAP, goal=goal, waypoints=(), tails=(), wp_index=0,
                  path_cost=None, started=now, deadline=None, deadline_cap=None, budget_max=0.0, replans=0,
                  replans_stalled=0,

@@ -36,6 +36,7 @@ log = logging.getLogger("navd.navigator")
 
 RESULTS_KEPT = 64          # goal results the goal_result queryable can still answer
 ODOMETRY = "odometry"      # the fault's device name when odometry stops while scans go on
+MAX_DEVICES = 32           # device names in fault at once (more are refused: bounded memory)
 ODOMETRY_GRACE_S = 1.0     # s of wall clock at least before that fault (odometry may come at 10 Hz)
 
 
@@ -336,6 +337,11 @@ class NavigatorNode:
 
     def _device(self, d: m.DeviceStatus) -> None:
         if not d.ok:
+            if d.device not in self._device_faults and len(self._device_faults) >= MAX_DEVICES:
+                # bounded memory: names beyond these many are refused (the robot is stopped already)
+                self.bus.report_error(self.name, "invalid", f"device {d.device!r}: more than {MAX_DEVICES} "
+                                      f"devices in fault at once; refused")
+                return
             self._device_faults[d.device] = f"{d.device}: {d.reason}"
             self._apply(nav.Fault(stamp=self._stamp(), reason=f"{d.device}: {d.reason}"))
         elif self._device_faults.pop(d.device, None) is not None and not self._device_faults \

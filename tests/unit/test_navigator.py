@@ -542,9 +542,12 @@ def test_new_goal_preempts_and_old_plans_are_ignored():
     # the same goal sent again changes nothing
     s3, eff = step(s, GoalReceived(3.3, "g2", -1.0, 2.0), CFG)
     assert s3 is s and eff == ()
-    # the same id with another target is a new goal
+    # the same id with another target re-aims the goal: planned afresh, and no "preempted" under the
+    # very id that goes on (a `navctl goal --id g2 --wait` would take it for its own goal's end)
     s4, eff = step(s, GoalReceived(3.3, "g2", -1.0, 2.5), CFG)
-    assert only(eff, Finished).outcome.kind is OutcomeKind.PREEMPTED and s4.goal.y == 2.5
+    assert not [e for e in eff if isinstance(e, Finished)] and s4.goal.y == 2.5 and s4.state is Phase.PREPARE_MAP
+    s4, eff = run(s4, [Tick(3.4, (1, 0, 0), QUIET)])
+    assert only(eff, RequestPlan).goal == (-1.0, 2.5)
 
 
 def test_new_goal_after_outcome_resets():
