@@ -36,6 +36,7 @@ log = logging.getLogger("navd.navigator")
 
 RESULTS_KEPT = 64          # goal results the goal_result queryable can still answer
 ODOMETRY = "odometry"      # the fault's device name when odometry stops while scans go on
+SCAN_CLOCK = "scan clock"  # the fault's device name when scan stamps stand still while scans go on
 MAX_DEVICES = 32           # device names in fault at once (more are refused: bounded memory)
 ODOMETRY_GRACE_S = 1.0     # s of wall clock at least before that fault (odometry may come at 10 Hz)
 
@@ -98,6 +99,9 @@ class NavigatorNode:
         self._device_faults: dict[str, str] = {}
         self._odom_seen: m.Odom | None = None     # the last odometry message ticked with, and when
         self._odom_wall = time.monotonic()        # (wall clock) a new one came: a stuck pose is a fault
+        self._newest_raw = -math.inf              # the last scan stamp as sent, and when (wall clock) one
+        self._newest_raw_wall = time.monotonic()  # last moved on from its predecessor: standing still is a fault
+        self._tick_wall = time.monotonic()
         self._pose: tuple[float, float, float] | None = None
         self._target: tuple[float, float] | None = None
         self.commands = 0
@@ -388,6 +392,7 @@ class NavigatorNode:
             # timeline neither stands still until their stamps catch up nor runs ahead of them.
             self._clock.continue_from(self._last_stamp)
             now = self._last_stamp
+        now = self._frozen_clock_watch(a.stamp, now)
         # The command answers this scan in the scan's own clock (a lockstep simulator waits for it),
         # but never with a stamp from the future: a poisoned one would make a base or simulator
         # ignore every later command as older.
@@ -416,6 +421,33 @@ class NavigatorNode:
             log.debug("tick %.2f pose (%.2f, %.2f, %.2f) avoid v=%.2f w=%.2f active=%s nearest=%.2f "
                       "v_limit=%.2f %s -> %s wp %d", a.stamp, *self._pose, a.v, a.w, a.active, a.nearest,
                       a.v_limit if a.v_limit is not None else -1, a.reason, self.s.state.value, self.s.wp_index)
+
+    def _frozen_clock_watch(self, stamp: float, now: float) -> float:
+        """Scans whose stamps stand still (a sensor clock stuck) would stop the daemon's time: no
+        deadline, no fault grace, no recovery would ever end. After scan_timeout_s (wall clock, at
+        least 1 s; real time only) of scans without a newer stamp, a fault stops the robot and the
+        timeline is carried on the wall clock, so the goal still ends; both until stamps move again."""
+        wall = time.monotonic()
+        last_wall, self._tick_wall = self._tick_wall, wall
+        prev, self._newest_raw = self._newest_raw, stamp
+        if stamp > prev or self.lockstep:        # (a restarted source counts up again from its own 0)
+            self._newest_raw_wall = wall
+            if self._device_faults.pop(SCAN_CLOCK, None) is not None:
+                log.info("scan stamps move again")
+                if not self._device_faults and not self._watchdog_fault:
+                    self._apply(nav.FaultCleared(stamp=max(now, self._last_stamp)))
+            return now
+        still = wall - self._newest_raw_wall
+        if still <= max(self.scan_timeout_s, ODOMETRY_GRACE_S):
+            return now
+        carried = max(now, self._last_stamp) + max(0.0, wall - last_wall)
+        self._clock.continue_from(carried)
+        if SCAN_CLOCK not in self._device_faults:
+            why = f"scan stamps stand still at {stamp:.3f} for {still:.1f} s while scans go on: stopping"
+            log.warning("%s", why)
+            self._device_faults[SCAN_CLOCK] = f"{SCAN_CLOCK}: {why}"
+            self._apply(nav.Fault(stamp=carried, reason=f"{SCAN_CLOCK}: {why}"))
+        return carried
 
     def _odometry_watch(self, odom: m.Odom) -> None:
         """Scans that go on while odometry stops (a dead base link, a driver hung) would drive the

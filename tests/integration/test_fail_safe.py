@@ -92,3 +92,39 @@ async def test_an_estop_request_that_is_not_clearly_a_release_engages(tmp_path):
             assert said and all("taken as Estop(engage=True)" in e.detail for e in said), said
         finally:
             plain.close()
+
+
+async def test_scan_stamps_that_stand_still_are_a_fault_and_the_goal_still_ends(tmp_path):
+    """A sensor clock stuck at one value: the daemon's time would stand still with it (no deadline,
+    no fault grace would ever run out). The robot is stopped, and the goal ends `fault`."""
+    async with daemon_rig(tmp_path) as (ep, bus, procs):
+        g = load_map_yaml(MAPS / "open_room.yaml")
+        world = build_world(WorldSpec(occupied=g.occupied(), resolution=g.resolution, origin=g.origin,
+                                      start=(2.0, 5.0, 0.0), seed=1))
+        angles = world.laser_angles("r1")
+        odom_pub, scan_pub = bus.publisher(T.ODOM), bus.publisher(T.SCAN)
+        cmds = bus.subscribe(T.CMD_VEL, latest_only=False)
+        results = bus.subscribe(T.GOAL_RESULT, latest_only=False)
+        cmd = m.CmdVel(stamp=0.0, v=0.0, w=0.0)
+        frozen: float | None = None
+        for k in range(400):                                       # 40 s at most, real time
+            t = world.time if frozen is None else frozen
+            pose, v, w = world.odom("r1")
+            odom_pub.put(m.Odom(stamp=t, x=pose.x, y=pose.y, theta=pose.theta, v=v, w=w))
+            scan_pub.put(m.Scan(stamp=t, angle_min=float(angles[0]), angle_increment=float(angles[1] - angles[0]),
+                                range_max=8.0, ranges=world.scan("r1").tolist()))
+            await asyncio.sleep(0.1)
+            for c in cmds.drain():
+                cmd = c
+            world.set_command("r1", cmd.v, cmd.w)
+            world.step(0.1)
+            if k == 10:
+                bus.publish(T.GOAL, m.Goal(id="g1", x=8.0, y=5.0))
+            if frozen is None and world.true_pose("r1").x > 2.6:
+                frozen = world.time                                # the clock sticks from here on
+            got = [r for r in results.drain() if r.goal_id == "g1"]
+            if got:
+                break
+        assert frozen is not None, "the robot never set off"
+        assert got and got[0].outcome == "fault" and "scan clock" in got[0].reason, got
+        assert cmd.v == 0.0
