@@ -441,12 +441,23 @@ async def _map(args) -> int:
     return 0
 
 
+def _seconds(text: str) -> float:
+    """A finite, positive number of seconds (argparse type): nan or inf would wait for ever or not at all."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not (math.isfinite(v) and 0 < v <= 1e6):
+        raise argparse.ArgumentTypeError(f"a number of seconds in (0, 1e6], got {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="navctl", description="operate a navd robot over zenoh")
     p.add_argument("--version", action="version", version=f"navctl {package_version()}")
     p.add_argument("--robot", default="r1")
     p.add_argument("--connect", default=DEFAULT_CONNECT, help=f"zenoh endpoint of the daemon ({DEFAULT_CONNECT})")
-    p.add_argument("--connect-timeout", type=float, default=3.0, help="seconds to wait for the daemon")
+    p.add_argument("--connect-timeout", type=_seconds, default=3.0, help="seconds to wait for the daemon")
     p.add_argument("--tls-ca", help="CA certificate, for a tls/ endpoint")
     p.add_argument("--tls-cert", help="client certificate, when the daemon requires mTLS")
     p.add_argument("--tls-key", help="the client certificate's key")
@@ -463,31 +474,31 @@ def build_parser() -> argparse.ArgumentParser:
                    help="wait for the goal's result: exit 0 reached, 3 cancelled/preempted, 1 any other end, "
                         "130 on Ctrl-C (which cancels the goal unless --detach)")
     g.add_argument("--detach", action="store_true", help="with --wait: Ctrl-C leaves the goal running")
-    g.add_argument("--timeout", type=float, default=600.0, help="with --wait: give up after this many seconds (exit 1)")
+    g.add_argument("--timeout", type=_seconds, default=600.0, help="with --wait: give up after this many seconds (exit 1)")
     g.add_argument("-v", "--verbose", action="store_true")
     c = sub.add_parser("cancel", help="cancel the active goal (or --id); exit 1 when nothing matched")
     c.add_argument("--id")
-    c.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the daemon's answer")
+    c.add_argument("--timeout", type=_seconds, default=3.0, help="seconds to wait for the daemon's answer")
     e = sub.add_parser("estop", help="engage the emergency stop (or --release)")
     e.add_argument("--release", action="store_true")
-    e.add_argument("--timeout", type=float, default=3.0, help="seconds to wait for the daemon's confirmation")
+    e.add_argument("--timeout", type=_seconds, default=3.0, help="seconds to wait for the daemon's confirmation")
     s = sub.add_parser("status", help="one line of state (or --json)")
     s.add_argument("--json", action="store_true")
-    s.add_argument("--timeout", type=float, default=2.0)
+    s.add_argument("--timeout", type=_seconds, default=2.0)
     w = sub.add_parser("watch", help="print state messages as they come")
     w.add_argument("--count", type=int, default=0, help="stop after this many (0 = no limit)")
-    w.add_argument("--duration", type=float, default=3600.0, help="stop after this many seconds")
+    w.add_argument("--duration", type=_seconds, default=3600.0, help="stop after this many seconds")
     mp = sub.add_parser("map", help="save the learned map snapshot (.png or .yaml)")
     mp.add_argument("--out", help="a .png picture (legend, robot, path, objects) or a .yaml map_server map "
                                    "(unknown kept as 205); default ./map.png")
-    mp.add_argument("--timeout", type=float, default=3.0)
+    mp.add_argument("--timeout", type=_seconds, default=3.0)
     _add_foxglove_parsers(sub)
     fl = sub.add_parser("fleet", help="the robots alive on the network: state, goal, position (live)")
     fl.add_argument("--once", action="store_true", help="print the table once and exit")
     fl.add_argument("--json", action="store_true", help="one JSON list of robots, once")
     fl.add_argument("--period", type=float, default=1.0, help="seconds between refreshes")
-    fl.add_argument("--duration", type=float, default=3600.0, help="stop after this many seconds")
-    fl.add_argument("--timeout", type=float, default=1.0, help="seconds to wait for each robot's state")
+    fl.add_argument("--duration", type=_seconds, default=3600.0, help="stop after this many seconds")
+    fl.add_argument("--timeout", type=_seconds, default=1.0, help="seconds to wait for each robot's state")
     for sp in sub.choices.values():      # --robot after the command too (navctl goal 1 2 --robot r2)
         sp.add_argument("--robot", default=argparse.SUPPRESS, help="the robot's name (default r1)")
     return p
@@ -501,10 +512,10 @@ def _add_foxglove_parsers(sub) -> None:
     fx.add_argument("--host", default="127.0.0.1", help="address to serve on (127.0.0.1)")
     fx.add_argument("--port", type=int, default=8765, help="port (8765; 0 = any free one)")
     fx.add_argument("--read-only", action="store_true", help="no goals from Foxglove")
-    fx.add_argument("--duration", type=float, default=0.0, help="stop after this many seconds (0 = on Ctrl-C)")
+    fx.add_argument("--duration", type=_seconds, default=0.0, help="stop after this many seconds (0 = on Ctrl-C)")
     rc = sub.add_parser("record", help="record the robot's topics and the Foxglove channels to an MCAP file")
     rc.add_argument("--out", required=True, help="the .mcap file to write")
-    rc.add_argument("--duration", type=float, default=0.0, help="seconds to record (0 = until Ctrl-C)")
+    rc.add_argument("--duration", type=_seconds, default=0.0, help="seconds to record (0 = until Ctrl-C)")
     rc.add_argument("--force", action="store_true", help="overwrite an existing file")
     rp = sub.add_parser("replay", help="publish a recording's sensor topics (scan, odom) to the robot again")
     rp.add_argument("file", help="an MCAP file from navctl record or navd-sim scenario --record")
