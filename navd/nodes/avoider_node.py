@@ -111,10 +111,12 @@ class AvoiderNode:
         scans = self.bus.subscribe(T.SCAN, first=True)       # the control path: woken before the mapper
         odoms = self.bus.subscribe(self.pose_topic, first=True)
         # Queued, not latest-only: in lockstep the count of targets received is what is waited for.
-        targets = self.bus.subscribe(T.TARGET, latest_only=False)
+        # The target and the path are the daemon's own (the navigator's, the planner's, this process):
+        # local, so no other session's put of them can steer the controller, ACL or not.
+        targets = self.bus.subscribe(T.TARGET, latest_only=False, local=True)
         updates = self.bus.subscribe(T.MAP_UPDATE)
         geometry = self.bus.subscribe(T.MAP_GEOMETRY)
-        paths = self.bus.subscribe(T.PATH)
+        paths = self.bus.subscribe(T.PATH, local=True)
         barrier = LockstepBarrier(self.bus, self.lockstep, self.lockstep_wait_s)
         pub = self.bus.publisher(T.AVOIDANCE)
         angles = AngleCache()

@@ -575,7 +575,7 @@ class NavigatorNode:
         self._targ = b.publisher(T.TARGET)
         self._result_pub = b.publisher(T.GOAL_RESULT)
         subs = dict(goal=b.subscribe(T.GOAL), cancel=b.subscribe(T.CANCEL), estop=b.subscribe(T.ESTOP),
-                    path=b.subscribe(T.PATH),
+                    path=b.subscribe(T.PATH, local=True),    # the planner's, in this process: nobody else's
                     device=b.subscribe(T.DEVICE), progress=b.subscribe(T.PLANNER_PROGRESS))
         # fail safe: an e-stop request that is not clearly one (a wrong type, a missing or extra field,
         # garbage) engages; only a well-formed {"engage": false} releases

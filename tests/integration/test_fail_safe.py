@@ -7,6 +7,7 @@ import asyncio
 import json
 import time
 
+import msgspec
 import pytest
 import zenoh
 
@@ -128,3 +129,51 @@ async def test_scan_stamps_that_stand_still_are_a_fault_and_the_goal_still_ends(
         assert frozen is not None, "the robot never set off"
         assert got and got[0].outcome == "fault" and "scan clock" in got[0].reason, got
         assert cmd.v == 0.0
+
+
+async def test_a_target_or_path_put_by_another_session_does_not_reach_the_controller(tmp_path):
+    """The target and the path are the daemon's own (in process): a plain zenoh session's put of them,
+    with access control off, neither switches the trajectory controller off nor steers it."""
+    async with daemon_rig(tmp_path, bus={"acl": {"enabled": False}}) as (ep, bus, procs):
+        plain = zenoh.open(zenoh_config("client", [], [ep]))
+        try:
+            g = load_map_yaml(MAPS / "open_room.yaml")
+            world = build_world(WorldSpec(occupied=g.occupied(), resolution=g.resolution, origin=g.origin,
+                                          start=(2.0, 5.0, 0.0), seed=1))
+            angles = world.laser_angles("r1")
+            odom_pub, scan_pub = bus.publisher(T.ODOM), bus.publisher(T.SCAN)
+            cmds = bus.subscribe(T.CMD_VEL, latest_only=False)
+            answers = bus.subscribe(T.AVOIDANCE, latest_only=False)
+            cmd = m.CmdVel(stamp=0.0, v=0.0, w=0.0)
+            forged_at = None
+            after: list[m.Avoidance] = []
+            for k in range(300):                                   # 30 s at most, real time
+                t = world.time
+                pose, v, w = world.odom("r1")
+                odom_pub.put(m.Odom(stamp=t, x=pose.x, y=pose.y, theta=pose.theta, v=v, w=w))
+                scan_pub.put(m.Scan(stamp=t, angle_min=float(angles[0]),
+                                    angle_increment=float(angles[1] - angles[0]), range_max=8.0,
+                                    ranges=world.scan("r1").tolist()))
+                await asyncio.sleep(0.1)
+                for c in cmds.drain():
+                    cmd = c
+                world.set_command("r1", cmd.v, cmd.w)
+                world.step(0.1)
+                if k == 10:
+                    bus.publish(T.GOAL, m.Goal(id="g1", x=8.0, y=5.0))
+                got = answers.drain()
+                if forged_at is None and world.true_pose("r1").x > 2.6 and got and got[-1].active:
+                    forged_at = k
+                    for topic, obj in ((T.TARGET, {"stamp": t, "goal_id": "x", "x": 2.0, "y": 9.0}),
+                                       (T.PATH, {"stamp": t, "goal_id": "x", "status": "ok",
+                                                 "waypoints": [[2.0, 9.0]], "cost": 1.0})):
+                        plain.put(topic.key("r1"), msgspec.msgpack.encode(obj),
+                                  encoding=zenoh.Encoding("application/msgpack"))
+                elif forged_at is not None:
+                    after += got
+                    if len(after) >= 20:
+                        break
+            assert forged_at is not None, "the robot never set off"
+            assert len(after) >= 20 and all(a.active and a.ok for a in after), [(a.active, a.ok) for a in after]
+        finally:
+            plain.close()
