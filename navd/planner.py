@@ -686,6 +686,8 @@ class PathPlanner:
             return None                   # a wall's thickening: nothing that walks away
         r = cs.object_radius_cells
         ri = int(math.ceil(r))
+        if float((hit.max(axis=0) - hit.min(axis=0) + 1).max()) > WALKER_EXTENT_M / self.grid.resolution + 2 * r + 2:
+            return None                   # blocked over more than one walker's thickening could span
         h, w = cs.shape
         y0, x0 = np.maximum(hit.min(axis=0) - ri, 0)
         y1, x1 = np.minimum(hit.max(axis=0) + ri + 1, (h, w))
@@ -693,8 +695,8 @@ class PathPlanner:
         if not len(found):
             return None
         near = np.zeros(len(found), dtype=np.bool_)
-        for k in range(0, len(hit), 256):              # bounded memory: 256 x found cells at a time
-            d2 = ((hit[k:k + 256, None, :] - found[None, :, :]) ** 2).sum(axis=2)
+        for k in range(0, len(hit), 64):               # bounded memory: 64 x found cells at a time
+            d2 = ((hit[k:k + 64, None, :] - found[None, :, :]) ** 2).sum(axis=2)
             near |= (d2 <= r * r + 1e-9).any(axis=0)
         cells = found[near]
         if not len(cells):
