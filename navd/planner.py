@@ -40,12 +40,15 @@ ends in a stop and a recovery, never in contact.
 
 A *squeeze* (``squeeze_ratio``; the daemon: 1.4, with ``squeeze_slack`` 2 m) takes the narrow
 c-space's path even when the full margin has one, if the full one is longer than ratio x the narrow
-one + slack and the narrow one keeps the full margin from the given map's walls (it passes closer
-only to learned objects). A learned object is up to a cell fatter than what the laser hit (a hit
+one + slack, and the narrow one either keeps the full margin from the given map's walls or the given
+map alone has a way about as short (within the same ratio + slack) with its full margin: then it is
+learned objects that make the full margin's way long (a box beside a wall narrowing a corridor).
+A learned object is up to a cell fatter than what the laser hit (a hit
 marks its whole cell), so in a learned map a door the robot passes with its whole margin can look a
 few centimetres too narrow, and without this the robot explores the whole building for a way round
 it. The given map's walls are exact: their margin is the operator's (the paper's Fig. 12: with a
-safety of 0.15 m the robot takes the long way round a 0.75 m gap), and a squeeze never cuts it.
+safety of 0.15 m the robot takes the long way round a 0.75 m gap), and a squeeze never cuts it
+where the given walls alone close the way.
 The objects it passes closer than the margin must have been reported ``squeeze_age`` (2 s) ago or
 more: a person walking through a door is waited for or gone round, not brushed past; when a squeeze
 is refused for that alone, it is looked at again once those objects are old enough. A squeeze is
@@ -186,6 +189,7 @@ class PathPlanner:
         self._now = -math.inf        # the newest map update's stamp (s)
         self._squeeze_spots: list[list[float]] = []   # this goal's squeezes: [x, y, times taken]
         self._narrow: CSpace | None = None        # built on the first failure, then kept in step
+        self._walls_inc: IncrementalPlanner | None = None   # the given map's own field (a squeeze's check)
         self._narrow_inc: IncrementalPlanner | None = None
         self._narrow_clearance: R.Clearance | None = None
         self.narrow_mode = False                   # the current path came from the narrow c-space
@@ -279,7 +283,13 @@ class PathPlanner:
             cells = self._cells
             assert cells is not None
             iy, ix = cells[1:, 0], cells[1:, 1]
-            if not (self.cspace.walls[iy, ix].any() or self.cspace.wall_zone[iy, ix].any()):
+            # Closer than the margin to the given map's walls only if the given map alone has a way
+            # about as short with its full margin: then learned objects (a box beside a wall, jambs a
+            # cell too fat) are what make the full margin's way long. A gap the given walls alone
+            # close to the margin keeps the operator's margin (the paper's Fig. 12).
+            by_walls = bool(self.cspace.wall_zone[iy, ix].any())
+            if not self.cspace.walls[iy, ix].any() and (
+                    not by_walls or self._given_way(start, goal) <= self.squeeze_ratio * res.cost + self.squeeze_slack):
                 tight = cells[1:][self.cspace.blocked[iy, ix]]
                 young = self._young_near(tight)
                 if young is not None:
@@ -291,6 +301,21 @@ class PathPlanner:
         self.narrow_mode = False
         self._cells, self._cum, self._progress, self._freed_since_plan, self.plans = kept
         return None
+
+    def _given_way(self, start: tuple[int, int], goal: tuple[int, int]) -> float:
+        """Metres of the full-margin way from start to goal on the given map alone (no learned
+        objects; inf if none). Its field is kept per goal: the walls change only when the map grows."""
+        blocked = np.asarray(self.cspace.walls) | np.asarray(self.cspace.wall_zone)
+        if blocked[goal]:
+            return math.inf
+        if blocked[start]:
+            near = nearest_free(blocked, start)
+            if near is None:
+                return math.inf
+            start = near
+        if self._walls_inc is None or self._walls_inc.goal != goal:
+            self._walls_inc = IncrementalPlanner(blocked, goal, self.connectivity)
+        return float(self._walls_inc.value(start)) * self.grid.resolution
 
     def _spot_tries(self, tight: np.ndarray) -> bool:
         """Count a squeeze taken anew at the place of the cells `tight`; False when it has been taken
@@ -495,6 +520,7 @@ class PathPlanner:
         if objects.any():
             self.cspace.set_objects(objects)
         self._inc = None
+        self._walls_inc = None
         self._clearance = None
         self._narrow = None
         self._narrow_inc = None
@@ -632,6 +658,12 @@ class PathPlanner:
     def holding(self) -> bool:
         """The current path is blocked by what looks like a walker, and kept (see _holding)."""
         return self._hold is not None
+
+    @property
+    def needs_time(self) -> bool:
+        """A decision waits for time to pass (a hold for a walker, a squeeze refused until the objects
+        it passes are old enough): even a quiet map's empty updates must reach check()."""
+        return self._hold is not None or self._squeeze_due is not None
 
     def _holding(self, pose_xy: tuple[float, float]) -> bool:
         """Keep a blocked path instead of replanning, while it is blocked only by a walker and the

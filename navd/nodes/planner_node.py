@@ -249,9 +249,10 @@ class PlannerNode:
             self._geometry_pub.put(geometry)
 
     async def _handle_update(self, upd: m.MapUpdate, odoms) -> None:
-        if not (upd.added or upd.removed or upd.static or upd.off_map_box is not None or self.core.holding):
+        if not (upd.added or upd.removed or upd.static or upd.off_map_box is not None or self.core.needs_time):
             # An empty update of a quiet scan (lockstep's, or a quiet map's): nothing for the core, no
-            # trip to the worker, unless it holds a path for a walker (its time must go on).
+            # trip to the worker, unless a decision of its waits for time to pass (a hold for a
+            # walker, a squeeze until the objects it passes are old enough).
             self.map_stamp = upd.stamp if self.map_stamp is None else max(self.map_stamp, upd.stamp)
             return
         if self.lockstep:

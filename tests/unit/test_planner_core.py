@@ -320,12 +320,14 @@ def test_a_squeeze_waits_until_the_objects_it_passes_have_stood_a_while():
     p.apply_objects(cells, none, stamp=10.0)
     r = p.plan("g", (1.0, 1.0), (3.0, 1.0), reason="goal")
     assert isinstance(r, PlanOk) and not r.narrow and r.cost > 6.0
+    assert p.needs_time         # a quiet map's empty updates must still reach check() (the planner node)
     assert p.check((1.0, 1.0)) is None                       # not yet
     p.apply_objects(none, none, stamp=11.0)
     assert p.check((1.0, 1.0)) is None
     p.apply_objects(none, none, stamp=12.0)                  # they have stood 2 s: looked at again
     r = p.check((1.0, 1.0))
     assert isinstance(r, PlanOk) and r.narrow and r.reason == "cheaper" and r.cost < 2.5
+    assert not p.needs_time
     # objects far from the gap may be young: they do not narrow it
     q = PathPlanner(g, narrow_safety=0.01, squeeze_ratio=1.4, squeeze_slack=2.0, squeeze_age=2.0)
     q.apply_objects(cells, none, stamp=0.0)
@@ -374,7 +376,7 @@ def test_a_walker_on_the_short_way_is_waited_for_not_gone_round():
     at = (0.5, 1.0)
     w1 = _disc_cells(2.05, 1.0)
     p.apply_objects(w1, none, stamp=10.5)
-    assert p.path_blocked(at) and p.check(at) is None and p.holding and p.holds == 1
+    assert p.path_blocked(at) and p.check(at) is None and p.holding and p.holds == 1 and p.needs_time
     w2 = _disc_cells(2.1, 1.05)                  # it walks on: cells reported gone and new ones
     p.apply_objects(w2, w1, stamp=12.0)
     assert p.check(at) is None and p.holding
@@ -452,3 +454,20 @@ def test_a_thing_that_stands_still_or_is_wide_is_gone_round_as_before():
     assert isinstance(r, PlanOk) and r.reason == "blocked" and r.cost > 6.0 and not p.holding
     with pytest.raises(ValueError, match="walker_hold"):
         PathPlanner(g, walker_hold=-1.0)
+
+
+def test_a_squeeze_between_a_learned_box_and_a_given_wall_is_taken():
+    """A box (learned) standing in a doorway of the given map narrows it below the full margin: the
+    squeeze passes closer than the margin to the wall's end too, since the box narrows the gap there
+    as well. A gap between given walls alone keeps the operator's margin (the paper's Fig. 12; the
+    test above)."""
+    none = np.zeros((0, 2), np.int64)
+    g, _ = _split_room(learned=False, gap=1.0)        # the doorway: y 0.5 .. 1.5 at x = 2 m
+    box = np.array([(iy, ix) for iy in range(25, 47) for ix in range(100, 105)], dtype=np.int64)   # y 0.5 .. 0.94
+    p = PathPlanner(g, narrow_safety=0.01, narrow_trim_cells=1, squeeze_ratio=1.4, squeeze_slack=2.0)
+    p.apply_objects(box, none, stamp=0.0)
+    p.apply_objects(none, none, stamp=10.0)           # it has stood a while
+    r = p.plan("g", (1.0, 1.0), (3.0, 1.0), reason="goal")
+    assert isinstance(r, PlanOk) and r.narrow and r.cost < 2.6, (type(r).__name__, getattr(r, "cost", None))
+    iy, ix = p._cells[:, 0], p._cells[:, 1]
+    assert p.cspace.wall_zone[iy, ix].any()            # it does come closer than the margin to the wall
