@@ -38,7 +38,7 @@ RESULTS_KEPT = 64          # goal results the goal_result queryable can still an
 ODOMETRY = "odometry"      # the fault's device name when odometry stops while scans go on
 SCAN_CLOCK = "scan clock"  # the fault's device name when scan stamps stand still while scans go on
 MAX_DEVICES = 32           # device names in fault at once (more are refused: bounded memory)
-ODOMETRY_GRACE_S = 1.0     # s of wall clock at least before that fault (odometry may come at 10 Hz)
+SENSOR_GRACE_S = 1.0       # s of wall clock at least before either fault (odometry may come at 10 Hz)
 
 
 def goal_id_of(payload: bytes) -> str | None:
@@ -422,6 +422,19 @@ class NavigatorNode:
                       "v_limit=%.2f %s -> %s wp %d", a.stamp, *self._pose, a.v, a.w, a.active, a.nearest,
                       a.v_limit if a.v_limit is not None else -1, a.reason, self.s.state.value, self.s.wp_index)
 
+    def _sensor_fault(self, name: str, why: str | None, stamp: float) -> None:
+        """Hold (`why`) or clear (None) the fault of one sensor check by name, with the device faults:
+        the robot moves again only when none is left."""
+        if why is None:
+            if self._device_faults.pop(name, None) is not None:
+                log.info("%s: back to normal", name)
+                if not self._device_faults and not self._watchdog_fault:
+                    self._apply(nav.FaultCleared(stamp=stamp))
+        elif name not in self._device_faults:
+            log.warning("%s: %s", name, why)
+            self._device_faults[name] = f"{name}: {why}"
+            self._apply(nav.Fault(stamp=stamp, reason=f"{name}: {why}"))
+
     def _frozen_clock_watch(self, stamp: float, now: float) -> float:
         """Scans whose stamps stand still (a sensor clock stuck) would stop the daemon's time: no
         deadline, no fault grace, no recovery would ever end. After scan_timeout_s (wall clock, at
@@ -432,21 +445,15 @@ class NavigatorNode:
         prev, self._newest_raw = self._newest_raw, stamp
         if stamp > prev or self.lockstep:        # (a restarted source counts up again from its own 0)
             self._newest_raw_wall = wall
-            if self._device_faults.pop(SCAN_CLOCK, None) is not None:
-                log.info("scan stamps move again")
-                if not self._device_faults and not self._watchdog_fault:
-                    self._apply(nav.FaultCleared(stamp=max(now, self._last_stamp)))
+            self._sensor_fault(SCAN_CLOCK, None, max(now, self._last_stamp))
             return now
         still = wall - self._newest_raw_wall
-        if still <= max(self.scan_timeout_s, ODOMETRY_GRACE_S):
+        if still <= max(self.scan_timeout_s, SENSOR_GRACE_S):
             return now
         carried = max(now, self._last_stamp) + max(0.0, wall - last_wall)
         self._clock.continue_from(carried)
-        if SCAN_CLOCK not in self._device_faults:
-            why = f"scan stamps stand still at {stamp:.3f} for {still:.1f} s while scans go on: stopping"
-            log.warning("%s", why)
-            self._device_faults[SCAN_CLOCK] = f"{SCAN_CLOCK}: {why}"
-            self._apply(nav.Fault(stamp=carried, reason=f"{SCAN_CLOCK}: {why}"))
+        self._sensor_fault(SCAN_CLOCK, f"scan stamps stand still at {stamp:.3f} for {still:.1f} s while scans "
+                                       f"go on: stopping", carried)
         return carried
 
     def _odometry_watch(self, odom: m.Odom) -> None:
@@ -456,18 +463,12 @@ class NavigatorNode:
         now = time.monotonic()
         if odom is not self._odom_seen:
             self._odom_seen, self._odom_wall = odom, now
-            if self._device_faults.pop(ODOMETRY, None) is not None:
-                log.info("odometry is back")
-                if not self._device_faults and not self._watchdog_fault:
-                    self._apply(nav.FaultCleared(stamp=self._last_stamp))
+            self._sensor_fault(ODOMETRY, None, self._last_stamp)
             return
         silent = now - self._odom_wall
-        if self.lockstep or silent <= max(self.scan_timeout_s, ODOMETRY_GRACE_S) or ODOMETRY in self._device_faults:
-            return
-        why = f"no new odometry for {silent:.1f} s while scans go on: stopping"
-        log.warning("%s", why)
-        self._device_faults[ODOMETRY] = f"{ODOMETRY}: {why}"
-        self._apply(nav.Fault(stamp=self._last_stamp, reason=f"{ODOMETRY}: {why}"))
+        if not self.lockstep and silent > max(self.scan_timeout_s, SENSOR_GRACE_S):
+            self._sensor_fault(ODOMETRY, f"no new odometry for {silent:.1f} s while scans go on: stopping",
+                               self._last_stamp)
 
     async def _watchdog(self):
         resent = 0.0
