@@ -125,6 +125,16 @@ def exit_cell(field: np.ndarray, cs: CSpace, start: tuple[int, int], nearest: tu
     return nearest
 
 
+def near_mask(cells: np.ndarray, found: np.ndarray, r2: float) -> np.ndarray:
+    """Bool per row of `found` ((M, 2) cells): within sqrt(r2) cells of some row of `cells` (N, 2);
+    64 x M distances at a time (bounded memory)."""
+    near = np.zeros(len(found), dtype=np.bool_)
+    for k in range(0, len(cells), 64):
+        d2 = ((cells[k:k + 64, None, :] - found[None, :, :]) ** 2).sum(axis=2)
+        near |= (d2 <= r2).any(axis=0)
+    return near
+
+
 @dataclass(frozen=True)
 class PlanOk:
     goal_id: str
@@ -305,16 +315,17 @@ class PathPlanner:
     def _given_way(self, start: tuple[int, int], goal: tuple[int, int]) -> float:
         """Metres of the full-margin way from start to goal on the given map alone (no learned
         objects; inf if none). Its field is kept per goal: the walls change only when the map grows."""
-        blocked = np.asarray(self.cspace.walls) | np.asarray(self.cspace.wall_zone)
-        if blocked[goal]:
+        cs = self.cspace
+        if cs.walls[goal] or cs.wall_zone[goal]:
             return math.inf
-        if blocked[start]:
-            near = nearest_free(blocked, start)
+        if self._walls_inc is None or self._walls_inc.goal != goal:
+            self._walls_inc = IncrementalPlanner(np.asarray(cs.walls) | np.asarray(cs.wall_zone), goal,
+                                                 self.connectivity)
+        if cs.walls[start] or cs.wall_zone[start]:
+            near = nearest_free(self._walls_inc.blocked, start)
             if near is None:
                 return math.inf
             start = near
-        if self._walls_inc is None or self._walls_inc.goal != goal:
-            self._walls_inc = IncrementalPlanner(blocked, goal, self.connectivity)
         return float(self._walls_inc.value(start)) * self.grid.resolution
 
     def _spot_tries(self, tight: np.ndarray) -> bool:
@@ -322,9 +333,7 @@ class PathPlanner:
         there SQUEEZE_TRIES times for this goal already (the robot came back: the body did not pass)."""
         if not len(tight):
             return True
-        g = self.grid
-        my, mx = tight.mean(axis=0)
-        c = (g.origin[0] + (mx + 0.5) * g.resolution, g.origin[1] + (my + 0.5) * g.resolution)   # map frame
+        c = self._centre(tight)
         for spot in self._squeeze_spots:
             if math.hypot(spot[0] - c[0], spot[1] - c[1]) < SQUEEZE_SPOT_M:
                 if spot[2] >= SQUEEZE_TRIES:
@@ -347,13 +356,8 @@ class PathPlanner:
         if not len(found):
             return None
         lim = (self._radius + self._safety) / self.grid.resolution
-        newest = -math.inf
-        for k in range(0, len(tight), 256):             # bounded memory: 256 x young cells at a time
-            d2 = ((tight[k:k + 256, None, :] - found[None, :, :]) ** 2).sum(axis=2)
-            near = (d2 <= lim * lim).any(axis=0)
-            if near.any():
-                newest = max(newest, float(self._born[found[near, 0], found[near, 1]].max()))
-        return newest if math.isfinite(newest) else None
+        near = near_mask(tight, found, lim * lim)
+        return float(self._born[found[near, 0], found[near, 1]].max()) if near.any() else None
 
     def _ensure_narrow(self) -> None:
         if self._narrow is None:
@@ -726,11 +730,7 @@ class PathPlanner:
         found = np.argwhere(cs.objects[y0:y1, x0:x1]) + np.array([y0, x0])
         if not len(found):
             return None
-        near = np.zeros(len(found), dtype=np.bool_)
-        for k in range(0, len(hit), 64):               # bounded memory: 64 x found cells at a time
-            d2 = ((hit[k:k + 64, None, :] - found[None, :, :]) ** 2).sum(axis=2)
-            near |= (d2 <= r * r + 1e-9).any(axis=0)
-        cells = found[near]
+        cells = found[near_mask(hit, found, r * r + 1e-9)]
         if not len(cells):
             return None
         res = self.grid.resolution
@@ -745,9 +745,13 @@ class PathPlanner:
             (cy0, cx0), (cy1, cx1) = np.maximum(cells.min(axis=0) - m, 0), cells.max(axis=0) + m + 1
             if not bool((self._gone[cy0:cy1, cx0:cx1] > self._now - WALKER_MOVED_S).any()):
                 return None
+        return self._centre(cells)
+
+    def _centre(self, cells: np.ndarray) -> tuple[float, float]:
+        """The mean of (N, 2) cells' centres, in the map frame (m)."""
         my, mx = cells.mean(axis=0)
         g = self.grid
-        return (g.origin[0] + (mx + 0.5) * res, g.origin[1] + (my + 0.5) * res)
+        return (float(g.origin[0] + (mx + 0.5) * g.resolution), float(g.origin[1] + (my + 0.5) * g.resolution))
 
 
 def objects_near(objects: np.ndarray, grid: Grid, xy: tuple[float, float], radius: float) -> np.ndarray:
