@@ -67,8 +67,8 @@ def render(snap, pose: tuple[float, float, float] | None = None, path: list | No
             draw.line(pts, fill=PATH_RGB, width=max(2, scale // 2))
     if target is not None:
         tx, ty = px(*target)
-        r = max(3, scale)
-        draw.rectangle([tx - r, ty - r, tx + r, ty + r], outline=TARGET_RGB, width=2)
+        half = max(3, scale)
+        draw.rectangle([tx - half, ty - half, tx + half, ty + half], outline=TARGET_RGB, width=2)
     if pose is not None:
         cx, cy = px(pose[0], pose[1])
         r = max(3.0, radius * px_per_m)
