@@ -37,6 +37,7 @@ import time
 from pathlib import Path
 
 import msgspec
+import zenoh
 
 from navd import config as C
 from navd import messages as m
@@ -161,7 +162,9 @@ async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_ever
                 got.setdefault(c.stamp, now)
                 last_cmd[:] = [c.v, c.w]
 
-        sub = bus.session.declare_subscriber(T.CMD_VEL.key("r1"), on_cmd)
+        # indirect=False: on_cmd runs on zenoh's receive thread itself, as the command arrives, not
+        # after a hand-over to a second Python thread (which would add its wake-up to every figure)
+        sub = bus.session.declare_subscriber(T.CMD_VEL.key("r1"), zenoh.handlers.Callback(on_cmd, indirect=False))
         odom_pub, scan_pub = bus.publisher(T.ODOM), bus.publisher(T.SCAN)
         paths = bus.subscribe(T.PATH)
         period = 0.1
@@ -250,7 +253,6 @@ async def _drive(endpoint: str, proc, log_path: Path, duration: float, goal_ever
 
 async def _open_retrying(endpoint: str, extra: dict, proc) -> Bus | None:
     """A client with credentials: its open fails at once until the daemon listens (after its warm-up)."""
-    import zenoh
     end = time.monotonic() + 180
     while time.monotonic() < end and proc.poll() is None:
         try:
