@@ -264,6 +264,7 @@ class Path(Msg, frozen=True, kw_only=True):
     cost: Distance = math.inf                                              # metres
     nearest_free: Point | None = None
     frame_id: FrameId = MAP_FRAME
+    goal: Point | None = None        # the target it was planned for (a re-aimed goal's stale plan is dropped)
 
 
 class MapUpdate(Msg, frozen=True, kw_only=True):

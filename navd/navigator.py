@@ -299,6 +299,7 @@ class PlanReady:
     waypoints: Any                    # (K, 2) world metres, last one the goal
     cost: float
     reason: str = "requested"
+    goal: tuple[float, float] | None = None   # the target planned for; None: not said (taken as the goal's)
 
 
 @dataclass(frozen=True)
@@ -307,6 +308,7 @@ class PlanFailed:
     goal_id: str
     kind: str
     reason: str = ""
+    goal: tuple[float, float] | None = None   # the target planned for; None: not said (taken as the goal's)
 
 
 @dataclass(frozen=True)
@@ -673,8 +675,9 @@ def _on_plan_ready(s: NavState, ev: PlanReady, now: float, cfg: NavigatorConfig)
         raise InvalidEvent(f"PlanReady.cost must be >= 0 m, got {cost}")
     _text("PlanReady.reason", ev.reason, allow_empty=True)
     g = s.goal
-    if not is_active(s) or g is None or gid != g.goal_id or ev.stamp < g.stamp or _held(s):
-        return None     # another goal's, a previous incarnation's, or void until the hold ends
+    if not is_active(s) or g is None or gid != g.goal_id or ev.stamp < g.stamp or _held(s) \
+            or _for_another_target(g, ev.goal):
+        return None     # another goal's, a previous incarnation's or target's, or void until the hold ends
     if s.state is Phase.PREPARE_MAP and not s.map_ready:
         return None
     lx, ly = wps[-1]
@@ -728,7 +731,7 @@ def _on_plan_failed(s: NavState, ev: PlanFailed, now: float, cfg: NavigatorConfi
     kind = _text("PlanFailed.kind", ev.kind)
     reason = _text("PlanFailed.reason", ev.reason, allow_empty=True)
     g = s.goal
-    if not is_active(s) or g is None or gid != g.goal_id or ev.stamp < g.stamp:
+    if not is_active(s) or g is None or gid != g.goal_id or ev.stamp < g.stamp or _for_another_target(g, ev.goal):
         return None
     # The goal's own fault, found before it ever had a path: it is refused, not pursued and failed.
     refused = not s.waypoints and kind in _REFUSING
@@ -749,6 +752,15 @@ def _on_plan_failed(s: NavState, ev: PlanFailed, now: float, cfg: NavigatorConfi
         tried = ", ".join(cfg.recoveries)
         return _finish(s, now, OutcomeKind.UNREACHABLE, f"{why} (after the recoveries: {tried})" if tried else why)
     return _finish(_evolve(s, last_stamp=now), now, OutcomeKind.REFUSED if refused else OutcomeKind.UNREACHABLE, why)
+
+
+def _for_another_target(g: ActiveGoal, planned_for: tuple[float, float] | None) -> bool:
+    """A plan made for this goal id's earlier target: the goal was re-aimed (same id, new x, y)
+    within the scan that its plan for the old target came back in."""
+    if planned_for is None:
+        return False
+    px, py = _num("Plan.goal[0]", planned_for[0]), _num("Plan.goal[1]", planned_for[1])
+    return math.hypot(px - g.x, py - g.y) > 1e-6
 
 
 _REFUSING = ("goal_blocked", "goal_off_map")

@@ -76,7 +76,7 @@ cut into the c-space.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -143,6 +143,7 @@ class PlanOk:
     cost: float                # metres
     reason: str
     narrow: bool = False       # found only on the c-space of the reduced safety margin
+    goal_xy: tuple[float, float] | None = None    # the target it was planned for
 
 
 @dataclass(frozen=True)
@@ -153,6 +154,7 @@ class PlanFailure:
     kind: str                  # a navd.wavefront.FailureKind value
     reason: str
     nearest_free: tuple[float, float] | None = None
+    goal_xy: tuple[float, float] | None = None    # the target it was planned for
 
 
 SQUEEZE_TRIES = 2        # a squeeze is taken at most this many times at one place for one goal
@@ -239,6 +241,13 @@ class PathPlanner:
     # -- planning ------------------------------------------------------------------------------
     def plan(self, goal_id: str, start_xy: tuple[float, float], goal_xy: tuple[float, float],
              reason: str = "requested") -> PlanOk | PlanFailure:
+        """Plan (or fail to) for goal `goal_id` at `goal_xy`; the result names that target, so a
+        plan made for a goal's earlier target (a re-aim under the same id) is told apart."""
+        res = self._plan_goal(goal_id, start_xy, goal_xy, reason)
+        return replace(res, goal_xy=(float(goal_xy[0]), float(goal_xy[1])))
+
+    def _plan_goal(self, goal_id: str, start_xy: tuple[float, float], goal_xy: tuple[float, float],
+                   reason: str) -> PlanOk | PlanFailure:
         # the planner's own replans of a squeeze being followed keep it; any other plan (a recovery,
         # a stall escape, an avoidance's end) that takes it again is one more try of it
         again = self._squeezed and goal_id == self.goal_id and reason in ("blocked", "cheaper")

@@ -297,12 +297,13 @@ class NavigatorNode:
         if p.status == "ok":
             self._apply(nav.PlanReady(stamp=self._stamp(), goal_id=p.goal_id,
                                       waypoints=np.asarray(p.waypoints, dtype=np.float64).reshape(-1, 2),
-                                      cost=p.cost, reason=p.reason))
+                                      cost=p.cost, reason=p.reason, goal=p.goal))
         else:
             reason = p.reason
             if p.nearest_free is not None:
                 reason += f"; nearest free point ({p.nearest_free[0]:.2f}, {p.nearest_free[1]:.2f})"
-            self._apply(nav.PlanFailed(stamp=self._stamp(), goal_id=p.goal_id, kind=p.status, reason=reason))
+            self._apply(nav.PlanFailed(stamp=self._stamp(), goal_id=p.goal_id, kind=p.status, reason=reason,
+                                       goal=p.goal))
 
     async def _planner_progress(self, sub):
         async for p in sub:

@@ -46,9 +46,9 @@ def path_message(stamp: float, result: PlanOk | PlanFailure) -> m.Path:
             points = np.concatenate([points[:-1:step], points[-1:]])
         return m.Path(stamp=stamp, goal_id=result.goal_id, status=m.PathStatus.OK, reason=result.reason[:m.MAX_REASON],
                       waypoints=[tuple(p) for p in result.waypoints.tolist()],
-                      points=[tuple(p) for p in points.tolist()], cost=float(result.cost))
+                      points=[tuple(p) for p in points.tolist()], cost=float(result.cost), goal=result.goal_xy)
     return m.Path(stamp=stamp, goal_id=result.goal_id, status=m.PathStatus(result.kind), reason=result.reason,
-                  nearest_free=result.nearest_free)
+                  nearest_free=result.nearest_free, goal=result.goal_xy)
 
 
 def _background_thread() -> None:
@@ -293,7 +293,8 @@ class PlannerNode:
         except BOUNDARY_ERRORS as exc:
             # the navigator waits for an answer: give it a typed failure, not silence
             self._publish_path(req.stamp, PlanFailure(req.goal_id, "no_path",
-                                                    f"planner error: {type(exc).__name__}: {exc}"[:m.MAX_REASON]))
+                                                    f"planner error: {type(exc).__name__}: {exc}"[:m.MAX_REASON],
+                                                    goal_xy=(req.goal_x, req.goal_y)))
             raise
         finally:
             self._announce()

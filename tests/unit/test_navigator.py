@@ -550,6 +550,23 @@ def test_new_goal_preempts_and_old_plans_are_ignored():
     assert only(eff, RequestPlan).goal == (-1.0, 2.5)
 
 
+def test_a_plan_for_a_re_aimed_goals_old_target_is_dropped():
+    # the re-aim comes within the scan its first plan comes back in (the same stamp): the plan for
+    # the old target must not be driven (it was, to the old target, 6 m the wrong way)
+    s = following()
+    s, _ = run(s, [GoalReceived(3.0, "g2", 8.0, 5.0), Tick(3.1, (1, 0, 0), QUIET)])
+    s, _ = run(s, [GoalReceived(3.2, "g2", 2.0, 9.0)])
+    old = [(4.0, 2.0), (8.0, 5.0)]
+    s2, eff = step(s, PlanReady(3.2, "g2", np.array(old), 8.0, goal=(8.0, 5.0)), CFG)
+    assert s2 is s and eff == () and s.state is Phase.PREPARE_MAP
+    s2, eff = step(s, PlanFailed(3.2, "g2", "no_path", "walled in", goal=(8.0, 5.0)), CFG)
+    assert s2 is s and eff == ()
+    s, eff = run(s, [Tick(3.3, (1, 0, 0), QUIET)])
+    assert only(eff, RequestPlan).goal == (2.0, 9.0)
+    s, _ = run(s, [PlanReady(3.4, "g2", np.array([(1.5, 5.0), (2.0, 9.0)]), 8.0, goal=(2.0, 9.0))])
+    assert s.state is Phase.FOLLOW_PATH and s.waypoints[-1] == (2.0, 9.0)
+
+
 def test_new_goal_after_outcome_resets():
     s = following()
     s, _ = run(s, [CancelReceived(2.0, None), GoalReceived(3.0, "g3", 1, 1)])
