@@ -19,6 +19,7 @@ from __future__ import annotations
 import asyncio
 import gc
 import logging
+import math
 import os
 import signal
 import socket
@@ -128,7 +129,7 @@ class Daemon:
         pose = T.POSE if cfg.localiser.enabled else T.ODOM
         lockstep = cfg.planner.lockstep
         self.navigator = NavigatorNode(bus, cfg.navigator, cfg.monitor.state_rate_hz, cfg.monitor.scan_timeout_s,
-                                       pose_topic=pose, lockstep=lockstep)
+                                       pose_topic=pose, lockstep=lockstep, limits=(rb.v_max, rb.w_max))
         self.drivers = build_drivers(cfg, bus)
         loc_nodes = []
         if cfg.localiser.enabled:
@@ -166,7 +167,8 @@ class Daemon:
         self.nodes = [*self.drivers, *loc_nodes, planner_node, self.navigator,
                       AvoiderNode(bus, LocalControl(fuzzy.Avoider(cfg.avoider, rb), rb, guard_cfg=cfg.guard,
                                                     known_walls=known, controller=make_controller(cfg, rb)),
-                                  pose, lockstep=lockstep, sink=self.navigator.on_avoidance, fleet=fleet_view),
+                                  pose, lockstep=lockstep, sink=self.navigator.on_avoidance, fleet=fleet_view,
+                                  min_fov=math.radians(cfg.monitor.min_scan_fov_deg)),
                       mapper_node, *fleet_nodes, JsonMirrorNode(bus, hold=self.navigator.restore_reported)]
 
 

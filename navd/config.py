@@ -170,6 +170,7 @@ class MonitorSection(Section, frozen=True, kw_only=True):
     state_rate_hz: float = 2.0         # state topic rate (and on every transition)
     map_rate_hz: float = 1.0           # map snapshots at most this often, on change
     scan_timeout_s: float = 1.0        # wall-clock: no scan for this long = sensor fault, motors stopped
+    min_scan_fov_deg: float = 90.0     # a scan must look at least this wide straight ahead, or it is a laser fault
 
 
 class DriversSection(Section, frozen=True, kw_only=True):
@@ -282,6 +283,7 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "monitor.state_rate_hz": (0.0, 100.0, True, False),
     "monitor.map_rate_hz": (0.0, 100.0, True, False),
     "monitor.scan_timeout_s": (0.1, 3600.0, False, False),
+    "monitor.min_scan_fov_deg": (0.0, 360.0, False, False),
     "drivers.initial_pose": (-WORLD_BOUND, WORLD_BOUND, False, False),
 }
 

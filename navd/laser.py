@@ -52,3 +52,26 @@ def recentre(ranges: np.ndarray, angles: np.ndarray, offset: float) -> tuple[np.
     x = r * np.cos(a) + offset
     y = r * np.sin(a)
     return np.where(np.isfinite(r), np.hypot(x, y), r), np.where(np.isfinite(r), np.arctan2(y, x), a)
+
+
+MAX_SCAN_STEP = math.radians(5.0)   # coarser than this between bearings, a 0.15 m post at 2 m can fall between
+
+
+def coverage_problem(angle_min: float, angle_increment: float, n: int, min_fov: float) -> str | None:
+    """Why a scan cannot be driven on, or None: it must look at least ``min_fov`` rad wide straight
+    ahead (from -min_fov/2 to +min_fov/2) with bearings no further apart than MAX_SCAN_STEP. A laser
+    that sends one reading, all readings at one bearing, or a sliver beside the way is blind where
+    the robot goes, however plausible each reading; ``min_fov`` 0 checks only the spacing."""
+    if n > 1 and not 0.0 < abs(angle_increment) <= MAX_SCAN_STEP:
+        return (f"{n} readings {abs(angle_increment):.3g} rad apart (a laser's are between 0 and "
+                f"{MAX_SCAN_STEP:.3g} rad)")
+    if min_fov <= 0.0:
+        return None
+    a0, a1 = angle_min, angle_min + angle_increment * (n - 1)
+    lo, hi = min(a0, a1), max(a0, a1)
+    half = 0.5 * min_fov
+    if n < 2 or lo > -half + 1e-9 or hi < half - 1e-9:
+        return (f"the scan looks from {math.degrees(lo):.1f} to {math.degrees(hi):.1f} deg ({n} readings); the "
+                f"robot needs at least -{math.degrees(half):g} to +{math.degrees(half):g} deg "
+                f"([monitor] min_scan_fov_deg)")
+    return None

@@ -144,6 +144,7 @@ class AvoidReason(StrEnum):
     STALLED = "stalled"
     CONTACT = "contact"
     GIVE_WAY = "give_way"     # the fleet's right of way: waiting for another robot (navd.fleet)
+    BAD_SCAN = "bad_scan"     # the scan does not look where the robot goes (a laser fault): stopped
 
 
 class ErrorKind(StrEnum):

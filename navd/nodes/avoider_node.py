@@ -17,6 +17,7 @@ from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus
 from navd.fleet import FleetView
+from navd.laser import coverage_problem
 from navd.local import LocalAnswer, LocalControl, PathWindow
 from navd.navigator import GIVE_WAY
 from navd.nodes.common import AngleCache, LockstepBarrier
@@ -43,10 +44,12 @@ class AvoiderNode:
 
     def __init__(self, bus: Bus, local: LocalControl, pose_topic: T.Topic[m.Odom] = T.ODOM, *,
                  lockstep: bool = False, lockstep_wait_s: float = 1.0, sink=None,
-                 fleet: FleetView | None = None):
-        # sink(avoidance, odom): awaited with each scan's answer before it is published (the
-        # navigator node, in process: the command then leaves without another bus hop)
+                 fleet: FleetView | None = None, min_fov: float = math.radians(90.0)):
+        # sink(avoidance, odom, problem): awaited with each scan's answer before it is published
+        # (the navigator node, in process: the command then leaves without another bus hop);
+        # problem: why the scan cannot be driven on (navd.laser.coverage_problem), or None
         self.sink = sink
+        self.min_fov = min_fov
         self.fleet = fleet          # navd.fleet.FleetView (the fleet hook below), or None: a robot alone
         self.pose_topic = pose_topic
         self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
@@ -142,12 +145,20 @@ class AvoiderNode:
             else:
                 odom = odoms.latest()
             a = None
-            with self.bus.boundary(T.SCAN.name, self.name):
-                a = self._scan(scan, odom, targets, angles, geometry, updates, paths)
+            problem = coverage_problem(scan.angle_min, scan.angle_increment, len(scan.ranges), self.min_fov)
+            if problem is not None:
+                # blind where the robot goes: no controller answers it, the robot stops (a laser fault)
+                self.bus.report_error(T.SCAN.name, "invalid", f"scan not driven on: {problem}")
+                a = m.Avoidance(stamp=scan.stamp, v=0.0, w=0.0, active=True, nearest=0.0, ok=False,
+                                controller=m.ControllerKind.DWA if self.controller is not None
+                                else m.ControllerKind.FUZZY, reason=m.AvoidReason.BAD_SCAN)
+            else:
+                with self.bus.boundary(T.SCAN.name, self.name):
+                    a = self._scan(scan, odom, targets, angles, geometry, updates, paths)
             if a is None:
                 continue
             if self.sink is not None:
-                await self.sink(a, odom)
+                await self.sink(a, odom, problem)
             pub.put(a)                # for monitors and recordings, after the command is out
 
     async def _upto(self, sub, log: "_Log", n: int) -> list:

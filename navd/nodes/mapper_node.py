@@ -19,7 +19,7 @@ from navd.clock import SourceClock
 from navd.mapper import ObjectMapper
 from navd.robot import PIONEER, RobotGeometry
 from navd.nodes.common import AngleCache, LockstepBarrier
-from navd.laser import hits_outside, laser_pose
+from navd.laser import coverage_problem, hits_outside, laser_pose
 from navd.fleet import FleetView
 
 log = logging.getLogger("navd.mapper")
@@ -169,7 +169,9 @@ class MapperNode:
 
     def _scan(self, scan: m.Scan, odom: m.Odom | None) -> None:
         now = self._time(scan.stamp)
-        if odom is None:
+        # readings without distinct bearings (all at one angle) say nothing of where things are
+        # (the avoider reports the scan and stops the robot)
+        if odom is None or coverage_problem(scan.angle_min, scan.angle_increment, len(scan.ranges), 0.0):
             if self.lockstep:        # one update per scan, even an empty one (the planner counts them)
                 self._pub.put(m.MapUpdate(stamp=now, version=self.version))
             return

@@ -37,6 +37,10 @@ log = logging.getLogger("navd.navigator")
 RESULTS_KEPT = 64          # goal results the goal_result queryable can still answer
 ODOMETRY = "odometry"      # the fault's device name when odometry stops while scans go on
 SCAN_CLOCK = "scan clock"  # the fault's device name when scan stamps stand still while scans go on
+LASER_VIEW = "laser view"  # ... when scans do not look where the robot goes (navd.laser.coverage_problem)
+ODOMETRY_JUMP = "odometry jump"   # ... when odometry moves faster than the robot can
+JUMP_SLACK_M = 0.2         # m of odometry step allowed beyond twice what v_max covers between two messages
+JUMP_SLACK_RAD = 0.5       # rad, the same for the heading and w_max
 MAX_DEVICES = 32           # device names in fault at once (more are refused: bounded memory)
 SENSOR_GRACE_S = 1.0       # s of wall clock at least before either fault (odometry may come at 10 Hz)
 
@@ -68,8 +72,10 @@ class NavigatorNode:
 
     def __init__(self, bus: Bus, cfg: nav.NavigatorConfig, state_rate_hz: float = 2.0,
                  scan_timeout_s: float = 1.0, pose_topic: T.Topic = T.ODOM, lockstep: bool = False,
-                 lockstep_wait_s: float = 1.0):
+                 lockstep_wait_s: float = 1.0, limits: tuple[float, float] = (0.75, math.radians(100.0))):
         self.pose_topic = pose_topic
+        self.limits = limits               # the base's (v_max m/s, w_max rad/s): odometry faster is a jump
+        self._jumped_at: float | None = None   # odometry stamp of the last jump, while its fault holds
         self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
         self._deferred: list[m.CmdVel] | None = None   # a Tick's commands while it is being held
         self._cmd: Publisher[m.CmdVel] | None = None    # publishers, made by run()
@@ -353,7 +359,7 @@ class NavigatorNode:
                 and not self._watchdog_fault:
             self._apply(nav.FaultCleared(stamp=self._stamp()))
 
-    async def on_avoidance(self, a: m.Avoidance, odom: m.Odom | None) -> None:
+    async def on_avoidance(self, a: m.Avoidance, odom: m.Odom | None, problem: str | None = None) -> None:
         """The local controller's answer to one scan (and the pose it used): one Tick, its command.
 
         Called in process by the avoider node, so a scan's command leaves after one bus hop in and
@@ -366,12 +372,12 @@ class NavigatorNode:
         self._last_scan_wall = time.monotonic()
         if not self.lockstep:
             with self.bus.boundary(T.AVOIDANCE.name, self.name):
-                self._tick(a, odom)
+                self._tick(a, odom, problem)
             return
         self._deferred = []            # only this Tick's own commands: no await until it is taken back
         try:
             with self.bus.boundary(T.AVOIDANCE.name, self.name):
-                self._tick(a, odom)
+                self._tick(a, odom, problem)
         finally:
             cmds, self._deferred = self._deferred, None
         sent = self._cmds_sent
@@ -384,7 +390,7 @@ class NavigatorNode:
             for c in cmds:
                 self._put_cmd(c)
 
-    def _tick(self, a: m.Avoidance, odom: m.Odom | None) -> None:
+    def _tick(self, a: m.Avoidance, odom: m.Odom | None, problem: str | None = None) -> None:
         # staleness is the receive clock's business (the watchdog); the stamp only orders events
         self._last_scan_wall = time.monotonic()
         now, accepted = self._map_scan_stamp(a.stamp)
@@ -411,6 +417,7 @@ class NavigatorNode:
                 self._put_cmd(cmd)
             return
         self._odometry_watch(odom)
+        self._sensor_fault(LASER_VIEW, None if problem is None else f"{problem}: stopping", self._last_stamp)
         self._pose = (odom.x, odom.y, odom.theta)
         if self._watchdog_fault:
             self._watchdog_fault = False
@@ -463,13 +470,38 @@ class NavigatorNode:
         comes with its pose) without a new odometry message, a fault stops it until one comes."""
         now = time.monotonic()
         if odom is not self._odom_seen:
+            prev, prev_wall = self._odom_seen, self._odom_wall
             self._odom_seen, self._odom_wall = odom, now
             self._sensor_fault(ODOMETRY, None, self._last_stamp)
+            if self.pose_topic is T.ODOM and prev is not None:
+                self._jump_watch(prev, odom, now - prev_wall)
             return
         silent = now - self._odom_wall
         if not self.lockstep and silent > max(self.scan_timeout_s, SENSOR_GRACE_S):
             self._sensor_fault(ODOMETRY, f"no new odometry for {silent:.1f} s while scans go on: stopping",
                                self._last_stamp)
+
+    def _jump_watch(self, prev: m.Odom, odom: m.Odom, wall_dt: float) -> None:
+        """Odometry that moves farther between two messages than the base can (a driver's reset, a
+        glitch, a forged pose) is a fault: the robot stops, the goal holds. The new pose is taken as
+        the robot's once odometry has been steady for SENSOR_GRACE_S of its stamps; the goal then
+        resumes from there (or ends `fault` if that takes longer than navigator.fault_grace_s).
+        Only for raw odometry: the localiser's pose may jump when it corrects."""
+        dt = odom.stamp - prev.stamp
+        if not 0.0 < dt <= 2.0:        # stamps re-based or paused: the wall clock's gap, bounded
+            dt = min(2.0, max(0.1, wall_dt))
+        step = math.hypot(odom.x - prev.x, odom.y - prev.y)
+        turn = abs(math.remainder(odom.theta - prev.theta, math.tau))
+        v_max, w_max = self.limits
+        if step > 2.0 * v_max * dt + JUMP_SLACK_M or turn > 2.0 * w_max * dt + JUMP_SLACK_RAD:
+            self._jumped_at = odom.stamp
+            self._sensor_fault(ODOMETRY_JUMP, f"the pose moved {step:.2f} m and {turn:.2f} rad in {dt:.2f} s, "
+                                              f"more than the robot can (v_max {v_max:g} m/s, w_max {w_max:g} "
+                                              f"rad/s): stopping", self._last_stamp)
+        elif self._jumped_at is not None and (odom.stamp - self._jumped_at >= SENSOR_GRACE_S
+                                              or odom.stamp < self._jumped_at):
+            self._jumped_at = None
+            self._sensor_fault(ODOMETRY_JUMP, None, self._last_stamp)
 
     async def _watchdog(self):
         resent = 0.0

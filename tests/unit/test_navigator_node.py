@@ -3,7 +3,8 @@ from __future__ import annotations
 
 from navd import messages as m
 from navd import navigator as nav
-from navd.nodes.navigator_node import MAX_DEVICES, NavigatorNode
+from navd import topics as T
+from navd.nodes.navigator_node import LASER_VIEW, MAX_DEVICES, ODOMETRY_JUMP, NavigatorNode
 
 
 class _Bus:
@@ -27,3 +28,49 @@ def test_device_faults_under_ever_new_names_stay_bounded_and_still_hold_the_robo
     for k in range(MAX_DEVICES):                           # each real name's ok clears its own
         node._device(m.DeviceStatus(stamp=1e3 + k, device=f"dev{k}", ok=True))
     assert not node._device_faults and node.s.fault is None
+
+
+def _ticking(pose_topic=None):
+    node = NavigatorNode(_Bus(), nav.NavigatorConfig(), **({} if pose_topic is None else  # type: ignore[arg-type]
+                                                           {"pose_topic": pose_topic}))
+    sent: list[m.CmdVel] = []
+    node._cmd = type("P", (), {"put": lambda self, c: sent.append(c)})()   # type: ignore[assignment]
+    return node, sent
+
+
+def _tick(node, t: float, x: float, theta: float = 0.0, problem: str | None = None) -> None:
+    a = m.Avoidance(stamp=t, v=0.2, w=0.0, active=False, nearest=float("inf"))
+    node._tick(a, m.Odom(stamp=t, x=x, y=0.0, theta=theta, v=0.2), problem)
+
+
+def test_odometry_faster_than_the_robot_holds_it_until_odometry_is_steady_again():
+    node, sent = _ticking()
+    for k in range(5):
+        _tick(node, 0.1 * k, 0.05 * k)                  # 0.5 m/s: the base can (v_max 0.75)
+    assert node.s.fault is None
+    _tick(node, 0.5, 5.2)                               # 5 m in 0.1 s
+    assert ODOMETRY_JUMP in node._device_faults and node.s.fault is not None
+    assert "5.00 m" in node._device_faults[ODOMETRY_JUMP] and sent[-1].v == 0.0
+    for k in range(1, 10):                              # steady, but not yet for SENSOR_GRACE_S
+        _tick(node, 0.5 + 0.1 * k, 5.2 + 0.05 * k)
+    assert ODOMETRY_JUMP in node._device_faults
+    _tick(node, 1.5, 5.7)
+    assert ODOMETRY_JUMP not in node._device_faults and node.s.fault is None
+    _tick(node, 1.6, 5.7, theta=3.0)                    # half a turn in 0.1 s: a jump too
+    assert ODOMETRY_JUMP in node._device_faults
+
+
+def test_the_localisers_pose_may_jump_when_it_corrects():
+    node, _ = _ticking(T.POSE)
+    _tick(node, 0.0, 0.0)
+    _tick(node, 0.1, 3.0)
+    assert ODOMETRY_JUMP not in node._device_faults and node.s.fault is None
+
+
+def test_a_scan_that_does_not_look_where_the_robot_goes_is_a_laser_fault_while_it_lasts():
+    node, sent = _ticking()
+    _tick(node, 0.0, 0.0)
+    _tick(node, 0.1, 0.02, problem="the scan looks from 0.0 to 0.0 deg (1 readings)")
+    assert node.s.fault is not None and "1 readings" in node._device_faults[LASER_VIEW] and sent[-1].v == 0.0
+    _tick(node, 0.2, 0.04)
+    assert LASER_VIEW not in node._device_faults and node.s.fault is None
