@@ -19,8 +19,11 @@ goal off the map, inside obstacles with the nearest free cell, no path). One exc
 purpose: a *replan* (the robot is already under way: an avoidance manoeuvre or a walker pushed
 it into some thickening) starts from inside it instead of failing, since the robot cannot be
 anywhere else (it leaves the thickening where the way on is shortest, `exit_cell`); so does a
-first plan whose start lies only in the thickening of learned objects. A first plan (reason
-"goal") from inside a wall's thickening fails before the robot moves.
+first plan whose start lies in some thickening with the robot's body clear of every wall (pushed
+into a wall's safety margin, or left there by a recovery or a goal reached beside a wall: refusing
+it would leave the robot where no goal can move it). A first plan (reason "goal") from where the
+body itself overlaps a wall cell fails before the robot moves (the pose or the map is wrong: the
+operator learns it, with the nearest free point).
 Likewise a replan whose *goal* is covered only by learned objects (a walker standing on it) plans
 to the nearest free cell instead of giving up; a first plan to such a goal fails with the nearest
 free point, so the operator learns it before the robot moves.
@@ -233,6 +236,23 @@ class PathPlanner:
         cs = self._active
         return bool(cs.walls[cell] or cs.wall_zone[cell])
 
+    def _body_in_wall(self, xy: tuple[float, float]) -> bool:
+        """The robot's body (a disc of the bare radius at `xy` itself, not at its cell's centre)
+        overlaps a wall cell's square: the true body in the wall, not only in its safety margin."""
+        g = self.grid
+        res = g.resolution
+        fx, fy = (xy[0] - g.origin[0]) / res, (xy[1] - g.origin[1]) / res    # in cells
+        rc = self._radius / res
+        h, w = g.shape
+        y0, y1 = max(0, math.floor(fy - rc)), min(h, math.floor(fy + rc) + 1)
+        x0, x1 = max(0, math.floor(fx - rc)), min(w, math.floor(fx + rc) + 1)
+        iy, ix = np.nonzero(self.cspace.walls[y0:y1, x0:x1])
+        if not len(iy):
+            return False
+        dx = np.maximum(np.abs(fx - (ix + x0 + 0.5)) - 0.5, 0.0)     # to the square's nearest point
+        dy = np.maximum(np.abs(fy - (iy + y0 + 0.5)) - 0.5, 0.0)
+        return bool((dx * dx + dy * dy < rc * rc).any())
+
     def _xy(self, cell: tuple[int, int] | None) -> tuple[float, float] | None:
         return None if cell is None else self.grid.cell_to_world(*cell)
 
@@ -401,11 +421,14 @@ class PathPlanner:
         prefix: list[tuple[int, int]] = []
         exit_from: tuple[int, int] | None = None     # the nearest free cell, for a start in the thickening
         if blocked[start]:
+            # A first plan refuses a start only where the body itself is in a wall; one merely in the
+            # thickening leaves it (else a robot left beside a wall could never be sent anywhere).
             exit_from = nearest_free(blocked, start)
-            if exit_from is None or (first and self._wall_related(start)):
+            if exit_from is None or (first and self._body_in_wall(start_xy)):
+                where = ("puts the robot's body into a wall" if exit_from is not None
+                         else "lies inside the thickening, and no cell of the map is free")
                 return PlanFailure(goal_id, FailureKind.START_BLOCKED.value,
-                                 f"start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) lies inside a wall's thickening",
-                                 self._xy(exit_from))
+                                 f"start ({start_xy[0]:.2f}, {start_xy[1]:.2f}) {where}", self._xy(exit_from))
         if narrow:
             if self._narrow_inc is None or self._narrow_inc.goal != goal:
                 self._narrow_inc = IncrementalPlanner(blocked, goal, self.connectivity)

@@ -57,6 +57,28 @@ def test_typed_failures_in_metres():
     assert e.kind == "no_path"
 
 
+def test_a_first_plan_leaves_a_walls_thickening_unless_the_body_is_in_the_wall():
+    # A robot 1.5 cm clear of a wall (x 0..0.1 m) stands in its thickening (0.275 + 0.07 m): a goal's
+    # first plan leaves it, away from the wall, instead of start_blocked for every goal for good.
+    g = empty(6, 6, 0.05)
+    g.data[:, :2] = OCCUPIED
+    p = PathPlanner(g)
+    start = (0.39, 3.0)
+    assert p.cspace.wall_zone[g.world_to_cell(*start)]
+    for goal in [(2.0, 3.0), (0.8, 3.0), (3.0, 5.0)]:
+        r = p.plan("g", start, goal, reason="goal")
+        assert isinstance(r, PlanOk), r
+        assert np.allclose(r.points[0], g.cell_to_world(*g.world_to_cell(*start)))
+        assert r.points[1][0] > r.points[0][0], "the first step leaves the wall, never deeper in"
+        assert not p.cspace.walls[tuple(np.asarray([g.world_to_cell(x, y) for x, y in r.points]).T)].any()
+    # the body itself 1.5 cm into the wall (x 0.36: its edge at 0.085): refused, with where to go
+    e = p.plan("g", (0.36, 3.0), (2.0, 3.0), reason="goal")
+    assert isinstance(e, PlanFailure) and e.kind == "start_blocked" and "body into a wall" in e.reason
+    assert e.nearest_free is not None and e.nearest_free[0] > 0.4
+    # under way (a replan), the same start leaves as before
+    assert isinstance(p.plan("g", (0.36, 3.0), (2.0, 3.0), reason="blocked"), PlanOk)
+
+
 def test_blocked_path_replans_and_hysteresis_keeps_the_current_one():
     p = PathPlanner(room(), relax=RelaxConfig(enabled=False), hysteresis=0.8)
     first = p.plan("g", (2.0, 4.5), (8.0, 4.5))
