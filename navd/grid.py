@@ -15,6 +15,7 @@ Readers:
 - map_server YAML + image (``image``, ``resolution``, ``origin [x, y, yaw]``, ``negate``,
   ``occupied_thresh``, ``free_thresh``, ``mode`` trinary | scale | raw). The occupancy
   probability of a pixel is ``(255 - v) / 255`` (or ``v / 255`` when negated), as map_server does.
+  Numbers may be written in scientific notation (``1e-09``, ``1e300``), as map_server reads them.
 - plain PNG/PGM floorplans with a given resolution (Player/Stage: pixels <= 127 are occupied).
 - Moving AI ``.map`` (type octile; '.', 'G', 'S' free, anything else blocked; CRLF tolerated).
 - an empty map of a given size.
@@ -24,6 +25,7 @@ Every failure raises :class:`MapError` naming the file and what is wrong.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -244,15 +246,33 @@ def _parse_yaml(path: Path) -> dict[str, Any]:
     return doc
 
 
+# PyYAML reads YAML 1.1, whose floats need a dot and a signed exponent: 1e-09, 1e300 and 1.0e300
+# come out as strings. map_server (yaml-cpp) reads them as numbers, and so does this.
+_SCIENTIFIC = re.compile(r"[-+]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)[eE][-+]?[0-9]+")
+
+
+def _number(v: Any) -> float | None:
+    """A YAML value as a finite float (an int, a float, or a string in scientific notation); else None."""
+    if isinstance(v, str) and _SCIENTIFIC.fullmatch(v.strip()):
+        v = float(v)
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    try:
+        f = float(v)
+    except OverflowError:      # an int beyond any float
+        return None
+    return f if math.isfinite(f) else None
+
+
 def _num(path: Path, doc: dict[str, Any], key: str, default: float | None = None) -> float:
     if key not in doc:
         if default is None:
             raise MapError(f"{path}: missing key '{key}'")
         return default
-    v = doc[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise MapError(f"{path}: key '{key}' must be a number, got {v!r}")
-    return float(v)
+    v = _number(doc[key])
+    if v is None:
+        raise MapError(f"{path}: key '{key}' must be a finite number, got {doc[key]!r}")
+    return v
 
 
 def load_map_yaml(path: str | Path) -> Grid:
@@ -264,11 +284,12 @@ def load_map_yaml(path: str | Path) -> Grid:
     resolution = _num(path, doc, "resolution")
     if resolution <= 0:
         raise MapError(f"{path}: 'resolution' must be positive, got {resolution}")
-    origin = doc.get("origin")
-    if (not isinstance(origin, (list, tuple)) or len(origin) != 3
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in origin)):
-        raise MapError(f"{path}: 'origin' must be [x, y, yaw] in metres and radians, got {origin!r}")
-    if abs(float(origin[2])) > 1e-9:
+    given = doc.get("origin")
+    values = [_number(v) for v in given] if isinstance(given, (list, tuple)) else []
+    origin = [v for v in values if v is not None]
+    if len(values) != 3 or len(origin) != 3:
+        raise MapError(f"{path}: 'origin' must be [x, y, yaw], finite numbers in metres and radians, got {given!r}")
+    if abs(origin[2]) > 1e-9:
         raise MapError(f"{path}: rotated map origins (yaw = {origin[2]}) are not supported; rotate the image instead")
     negate = doc.get("negate", 0)
     if negate not in (0, 1, True, False):
@@ -296,7 +317,7 @@ def load_map_yaml(path: str | Path) -> Grid:
             mid = (p >= free_t) & (p <= occ_t)
             data[mid] = np.round(99.0 * (p[mid] - free_t) / max(occ_t - free_t, 1e-12))
     data = np.ascontiguousarray(data.astype(np.int8)[::-1])
-    return Grid(data, resolution, (float(origin[0]), float(origin[1])), source=str(path))
+    return Grid(data, resolution, (origin[0], origin[1]), source=str(path))
 
 
 def load_movingai(path: str | Path) -> Grid:

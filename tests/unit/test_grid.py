@@ -134,6 +134,32 @@ def test_yaml_errors(tmp_path):
         load_any(tmp_path / "x.txt")
 
 
+@pytest.mark.parametrize("res, origin, want_res, want_origin", [
+    ("1e-09", "[0, 0, 0]", 1e-9, (0.0, 0.0)),
+    ("5e-2", "[1e300, -2.5E+1, 0]", 0.05, (1e300, -25.0)),
+    ("1.0e-1", "[1.5e1, 2., 0e0]", 0.1, (15.0, 2.0)),
+    ("0.05", "[-1.0e+3, .5e1, 0.0]", 0.05, (-1000.0, 5.0)),
+])
+def test_yaml_numbers_in_scientific_notation(tmp_path, res, origin, want_res, want_origin):
+    # YAML 1.1 (PyYAML) reads 1e-09 and 1e300 as strings; map_server reads them as numbers
+    from PIL import Image
+    Image.fromarray(np.full((2, 3), 254, np.uint8)).save(tmp_path / "m.pgm")
+    (tmp_path / "m.yaml").write_text(f"image: m.pgm\nresolution: {res}\norigin: {origin}\n"
+                                     "occupied_thresh: 6.5e-1\nfree_thresh: 1.96e-1\n")
+    g = load_map_yaml(tmp_path / "m.yaml")
+    assert g.resolution == want_res and g.origin == want_origin and g.shape == (2, 3)
+
+
+@pytest.mark.parametrize("line, key", [("resolution: 1e400", "resolution"), ("resolution: '1e-9x'", "resolution"),
+                                       ("resolution: 1e", "resolution"), ("origin: [1e400, 0, 0]", "origin"),
+                                       ("origin: [e5, 0, 0]", "origin")])
+def test_yaml_numbers_that_are_not_finite_numbers_are_refused(tmp_path, line, key):
+    (tmp_path / "m.yaml").write_text("image: m.pgm\nresolution: 0.05\norigin: [0, 0, 0]\n"
+                                     .replace(f"{key}: " + ("0.05" if key == "resolution" else "[0, 0, 0]"), line))
+    with pytest.raises(MapError, match=f"m.yaml.*'?{key}'?"):
+        load_map_yaml(tmp_path / "m.yaml")
+
+
 def test_negate_and_trinary(tmp_path):
     from PIL import Image
     img = np.array([[0, 100, 255]], np.uint8)
