@@ -78,6 +78,7 @@ def load_prior(cfg: C.Config) -> Grid:
     grid = load_any(cfg.path(mc.file), resolution=mc.resolution)
     if mc.origin != (0.0, 0.0) and not mc.file.endswith((".yaml", ".yml")):
         grid = Grid(grid.data, grid.resolution, mc.origin, grid.source)
+    C.check_map(grid)          # a map file's own values, in the bounds of the [map] keys
     return grid
 
 

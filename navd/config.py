@@ -28,9 +28,11 @@ from drivers.p2os.config import P2OSConfig
 from navd.dwa import TrajectoryConfig, TrajectoryConfigError
 from navd.fleet import FleetConfig
 from navd.fuzzy import FuzzyConfig
+from navd.grid import Grid, MapError
 from navd.guard import GuardConfig
 from navd.relax import RelaxConfig
 from navd.localiser import LocaliserConfig
+from navd.messages import MAX_CELL_INDEX, WORLD_BOUND   # the schema's bounds: m, and cells a side
 from navd.mapper import MapperConfig
 from navd.navigator import NavigatorConfig
 from navd.robot import RobotGeometry
@@ -265,7 +267,6 @@ def _check_keys(data: Any, tp: Any, where: str, file: str) -> None:
 # passes check-config must also start and run (1e308 as a radius or a rate is refused here, not by
 # an overflow at the first goal). (lo, hi, lo_open, hi_open); tuples are checked element by element.
 GENERIC_BOUND = 1e6
-WORLD_BOUND = 1e4          # m, as the message schema (navd.messages.WORLD_BOUND)
 RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "robot.radius": (0.0, 5.0, True, False),
     "robot.safety": (0.0, 5.0, False, False),
@@ -284,6 +285,29 @@ RANGES: dict[str, tuple[float, float, bool, bool]] = {
     "monitor.scan_timeout_s": (0.1, 3600.0, False, False),
     "drivers.initial_pose": (-WORLD_BOUND, WORLD_BOUND, False, False),
 }
+
+
+def check_map(grid: Grid) -> None:
+    """A map file's own resolution and origin within the bounds of [map] resolution and origin, and
+    its extent within those of [map] width and height (a map that loads must run: the messages bound
+    resolutions, origins and every map-frame coordinate; a 1e-9 m cell or a 1e300 m origin would not
+    fit them, or not fit in memory). MapError names the file and the key."""
+    src = grid.source or "map"
+    lo, hi, _, _ = RANGES["map.resolution"]
+    if not lo <= grid.resolution <= hi:
+        raise MapError(f"{src}: key 'resolution': expected a number of metres in [{lo:g}, {hi:g}] "
+                       f"(the bounds of [map] resolution), got {grid.resolution!r}")
+    lo, hi, _, _ = RANGES["map.origin"]
+    if not all(lo <= v <= hi for v in grid.origin):
+        raise MapError(f"{src}: key 'origin': expected x and y in [{lo:g}, {hi:g}] m (the bounds of [map] "
+                       f"origin), got [{grid.origin[0]!r}, {grid.origin[1]!r}]")
+    w, h = grid.size_m
+    top = RANGES["map.width"][1]
+    if w > top or h > top or max(grid.width, grid.height) > MAX_CELL_INDEX:
+        raise MapError(f"{src}: the map is {w:g} x {h:g} m ({grid.width}x{grid.height} cells at "
+                       f"{grid.resolution:g} m); expected at most {top:g} m and {MAX_CELL_INDEX:g} cells a side "
+                       f"(the bounds of [map] width and height)")
+
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws)/(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+):([0-9]{1,5})$")
 

@@ -37,18 +37,34 @@ from navd.planner import PathPlanner, PlanFailure, PlanOk
 log = logging.getLogger("navd.planner")
 
 
+def _cut(text: str, limit: int) -> str:
+    """`text` within `limit` characters, marked where it was cut."""
+    return text if len(text) <= limit else text[:limit - 1] + "…"
+
+
+def _in_world(p: tuple[float, float]) -> bool:
+    return all(math.isfinite(v) and abs(v) <= m.WORLD_BOUND for v in p)
+
+
 def path_message(stamp: float, result: PlanOk | PlanFailure) -> m.Path:
+    """The result as a Path its own schema accepts, whatever the map made of its numbers (a Path
+    that does not decode never reaches the navigator, which then waits in plan_path): texts cut to
+    their bounds, points clipped to the world, a nearest free point beyond it left out."""
+    goal_id = _cut(result.goal_id, m.MAX_ID)
+    reason = _cut(result.reason, m.MAX_REASON)
     if isinstance(result, PlanOk):
         points = result.points
         if len(points) > m.MAX_POINTS:
             # the cell path is for pictures: thin it (keeping the end) so the message stays in bounds
             step = -(-len(points) // (m.MAX_POINTS - 1))
             points = np.concatenate([points[:-1:step], points[-1:]])
-        return m.Path(stamp=stamp, goal_id=result.goal_id, status=m.PathStatus.OK, reason=result.reason[:m.MAX_REASON],
-                      waypoints=[tuple(p) for p in result.waypoints.tolist()],
-                      points=[tuple(p) for p in points.tolist()], cost=float(result.cost))
-    return m.Path(stamp=stamp, goal_id=result.goal_id, status=m.PathStatus(result.kind), reason=result.reason,
-                  nearest_free=result.nearest_free)
+        wb = m.WORLD_BOUND
+        return m.Path(stamp=stamp, goal_id=goal_id, status=m.PathStatus.OK, reason=reason,
+                      waypoints=[tuple(p) for p in np.clip(result.waypoints, -wb, wb).tolist()],
+                      points=[tuple(p) for p in np.clip(points, -wb, wb).tolist()], cost=float(result.cost))
+    nearest = result.nearest_free
+    return m.Path(stamp=stamp, goal_id=goal_id, status=m.PathStatus(result.kind), reason=reason,
+                  nearest_free=nearest if nearest is not None and _in_world(nearest) else None)
 
 
 def _background_thread() -> None:

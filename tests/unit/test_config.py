@@ -159,3 +159,42 @@ def test_client_mode_may_have_no_listen_but_needs_connect():
 def test_an_empty_map_too_big_to_allocate_is_refused():
     with pytest.raises(C.ConfigError, match="map.width"):
         C.from_dict({"map": {"width": 20000.0, "height": 20000.0, "resolution": 0.001}})
+
+
+# A map file's own resolution and origin: the bounds of the same [map] keys (the messages' bounds).
+MAP_FILE_FAILURES = [
+    ("1.0e-9", "[0.0, 0.0, 0.0]", "'resolution'"),      # would never become ready (1e22 cells)
+    ("1e-09", "[0.0, 0.0, 0.0]", "'resolution'"),       # scientific notation read as a number
+    ("1.0e+9", "[0.0, 0.0, 0.0]", "'resolution'"),      # nearest free points beyond the world
+    ("0.05", "[1.0e+300, 0.0, 0.0]", "'origin'"),       # failure texts beyond any reason's length
+    ("0.05", "[0.0, -1e5, 0.0]", "'origin'"),
+    ("10", "[0.0, 0.0, 0.0]", "the map is 20010 x 1000 m"),    # in bounds, but 20 km wide
+]
+
+
+def _map_config(tmp_path, res, origin, width=100):
+    import numpy as np
+    (tmp_path / "room.pgm").write_bytes(b"P5\n%d 100\n255\n" % width + np.full((100, width), 254, np.uint8).tobytes())
+    (tmp_path / "room.yaml").write_text(f"image: room.pgm\nresolution: {res}\norigin: {origin}\n")
+    (tmp_path / "c.toml").write_text('[map]\nfile = "room.yaml"\n')
+    return tmp_path / "c.toml"
+
+
+@pytest.mark.parametrize("res, origin, what", MAP_FILE_FAILURES)
+def test_a_map_files_values_outside_the_map_keys_bounds_fail_check_config(tmp_path, capsys, res, origin, what):
+    from navd import app, cli
+    from navd.grid import MapError
+    f = _map_config(tmp_path, res, origin, width=2001 if what.startswith("the map") else 100)
+    with pytest.raises(MapError) as e:
+        app.load_prior(C.load(f))
+    assert "room.yaml" in str(e.value) and what in str(e.value), str(e.value)
+    assert cli.main(["check-config", "--config", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "room.yaml" in err and what in err, err
+
+
+def test_a_map_file_at_the_bounds_passes_check_config(tmp_path, capsys):
+    from navd import cli
+    f = _map_config(tmp_path, "1e-3", "[-1e4, 1e+4, 0]")
+    assert cli.main(["check-config", "--config", str(f)]) == 0
+    assert "map 100x100 at 0.001 m" in capsys.readouterr().out

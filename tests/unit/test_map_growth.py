@@ -130,3 +130,27 @@ def test_laser_hits_seen_from_a_jumped_pose_do_not_grow_the_map():
     far = m.MapUpdate(stamp=3.0, version=1, off_map_hits=5, off_map_box=(10.0, 2.0, 400.0, 3.0))
     geometry, _changed, _res, error, version = node._work_update(far, (12.0, 2.5), False)
     assert geometry is not None and core.grid.size_m[0] <= 14.0 + 20.0 + 2 * node.grow_margin + 1.0
+
+
+def test_the_planner_node_publishes_only_paths_its_schema_accepts():
+    # A failure whose text or nearest free point no Path may carry (a map with a 1e300 m origin, 1e9 m
+    # cells) must still reach the navigator with its reason: cut, the point left out, never refused.
+    from navd import bus as B
+    from navd import messages as m
+    from navd import topics as T
+    from navd.nodes.planner_node import path_message
+    from navd.planner import PlanFailure
+    far = Grid(np.zeros((4, 4), np.int8), 1e9, (1e300, 0.0))
+    fail = PlanFailure("g" * 200, "start_blocked", f"start ({far.origin[0]:.2f}, 0.00) lies inside" + " x" * 900,
+                       far.cell_to_world(0, 0))
+    got = B.decode(T.PATH, B.encode(path_message(1.0, fail)))
+    assert got.status == m.PathStatus.START_BLOCKED and got.nearest_free is None
+    assert len(got.reason) == m.MAX_REASON and got.reason.startswith("start (1000") and got.reason.endswith("…")
+    assert len(got.goal_id) == m.MAX_ID
+    near = PlanFailure("g", "goal_blocked", "goal (5.00, 5.00) lies inside a wall", (5.5, 5.0))
+    assert B.decode(T.PATH, B.encode(path_message(1.0, near))).nearest_free == (5.5, 5.0)    # in bounds: kept
+    # an ok path's points beyond the world bound are clipped to it
+    pts = np.array([[9999.0, 0.0], [10000.025, 0.0]])
+    ok = PlanOk("g", pts.copy(), pts.copy(), 0.05, "goal")
+    got = B.decode(T.PATH, B.encode(path_message(1.0, ok)))
+    assert got.points[-1] == (m.WORLD_BOUND, 0.0) and got.waypoints[0] == (9999.0, 0.0)
