@@ -25,9 +25,14 @@ def laser_pose(pose: tuple[float, float, float], offset: float) -> tuple[float, 
 
 
 def hits_outside(pose: tuple[float, float, float], ranges: np.ndarray, angles: np.ndarray, range_max: float,
-                 origin: tuple[float, float], resolution: float,
-                 shape: tuple[int, int]) -> tuple[float, float, float, float] | None:
-    """Bounding box (xmin, ymin, xmax, ymax) of the laser hits that fall off the grid, or None."""
+                 origin: tuple[float, float], resolution: float, shape: tuple[int, int],
+                 walls: np.ndarray | None = None) -> tuple[float, float, float, float] | None:
+    """Bounding box (xmin, ymin, xmax, ymax) of the laser hits that fall off the grid, or None.
+
+    With `walls` (bool [iy, ix] of the grid), a hit less than a cell beyond the edge next to a wall
+    cell of the edge is the wall's, not the world beyond: a return falls on either side of a wall's
+    surface (range noise, odometry drift), so a room whose walls are the map's outermost cells would
+    otherwise grow the map from the inside."""
     r = np.asarray(ranges, dtype=np.float64)
     a = np.asarray(angles, dtype=np.float64) + pose[2]
     ok = np.isfinite(r) & (r > 0) & (r < range_max)
@@ -38,6 +43,13 @@ def hits_outside(pose: tuple[float, float, float], ranges: np.ndarray, angles: n
     x0, y0 = origin
     x1, y1 = x0 + shape[1] * resolution, y0 + shape[0] * resolution
     out = (x < x0) | (x >= x1) | (y < y0) | (y >= y1)
+    if out.any() and walls is not None:
+        fx, fy = (x[out] - x0) / resolution, (y[out] - y0) / resolution
+        near = (fx >= -1.0) & (fx < shape[1] + 1.0) & (fy >= -1.0) & (fy < shape[0] + 1.0)
+        ix = np.clip(np.floor(np.where(near, fx, 0.0)), 0, shape[1] - 1).astype(np.int64)
+        iy = np.clip(np.floor(np.where(near, fy, 0.0)), 0, shape[0] - 1).astype(np.int64)
+        idx = np.flatnonzero(out)
+        out[idx[near & np.asarray(walls, dtype=bool)[iy, ix]]] = False
     if not out.any():
         return None
     return (float(x[out].min()), float(y[out].min()), float(x[out].max()), float(y[out].max()))

@@ -182,12 +182,14 @@ class MapperNode:
         upd = self.mapper.update(pose, ranges, angs, scan.range_max, now)
         box = None
         if upd.off_map_hits:
+            mp = self.mapper
+            # hits just beyond a wall at the map's edge are the wall's: they neither warn nor grow the map
+            box = hits_outside(pose, ranges, angles(scan), scan.range_max, mp.origin, mp.resolution, mp.shape,
+                               walls=mp.walls)
+        if box is not None:
             if self.off_map_events == 0:
                 log.warning("laser hits beyond the map edge (robot near or outside the map)")
             self.off_map_events += 1
-            mp = self.mapper
-            box = hits_outside(pose, ranges, angles(scan), scan.range_max, mp.origin, mp.resolution, mp.shape)
-        if box is not None:
             # the schema bounds the world; the planner can grow at most that far anyway
             wb = m.WORLD_BOUND
             x0, y0, x1, y1 = (min(wb, max(-wb, v)) for v in box)

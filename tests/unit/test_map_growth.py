@@ -154,3 +154,43 @@ def test_the_planner_node_publishes_only_paths_its_schema_accepts():
     ok = PlanOk("g", pts.copy(), pts.copy(), 0.05, "goal")
     got = B.decode(T.PATH, B.encode(path_message(1.0, ok)))
     assert got.points[-1] == (m.WORLD_BOUND, 0.0) and got.waypoints[0] == (9999.0, 0.0)
+
+
+def test_hits_just_beyond_a_wall_at_the_map_edge_are_the_walls_and_do_not_grow_it():
+    # A closed room whose walls are the map's outermost cells: with range noise some returns pass
+    # the one-cell wall and land a few mm beyond the map. They are the wall's, not the world beyond.
+    from navd import messages as m
+    from navd.laser import hits_outside
+    from navd.nodes.common import AngleCache
+    from navd.nodes.mapper_node import MapperNode
+    from navd.scanfilter import wall_snap
+    from services.sim.world import LaserSpec, Pose, World
+    walls = np.zeros((60, 80), bool)
+    walls[0, :] = walls[-1, :] = walls[:, 0] = walls[:, -1] = True
+    om = ObjectMapper(walls.shape, 0.05, (0.0, 0.0), wall_snap(walls), MapperConfig.simulation())
+    node = MapperNode(None, om)
+    node._angles = AngleCache()
+    sent: list[m.MapUpdate] = []
+    node._pub = type("Pub", (), {"put": staticmethod(sent.append)})()
+    through = 0
+    for k in range(24):                  # the robot about the room, turned every way
+        world = World(walls, 0.05, (0.0, 0.0), seed=k)
+        world.add_robot("r", Pose(1.0 + 0.25 * (k % 8), 1.0 + 0.4 * (k % 3), 0.8 * k),
+                        laser=LaserSpec(noise_std=0.02))
+        angles = world.laser_angles("r")
+        ranges = world.scan("r")
+        pose = world.true_pose("r")
+        scan = m.Scan(stamp=0.1 * k, angle_min=float(angles[0]), angle_increment=float(angles[1] - angles[0]),
+                      range_max=8.0, ranges=ranges.tolist())
+        through += hits_outside((pose.x, pose.y, pose.theta), ranges, angles, 8.0, (0.0, 0.0), 0.05, walls.shape) \
+            is not None
+        node._scan(scan, m.Odom(stamp=0.1 * k, x=pose.x, y=pose.y, theta=pose.theta))
+    assert through, "some returns did pass the wall (else this test shows nothing)"
+    assert node.off_map_events == 0 and not any(u.off_map_box for u in sent)
+    # what lies a cell or more beyond the wall, or beyond an edge cell that is no wall, still counts
+    pose, a = (2.0, 1.5, 0.0), np.array([0.0])
+    assert hits_outside(pose, np.array([2.03]), a, 8.0, (0.0, 0.0), 0.05, walls.shape, walls) is None
+    assert hits_outside(pose, np.array([2.06]), a, 8.0, (0.0, 0.0), 0.05, walls.shape, walls) is not None
+    open_east = walls.copy()
+    open_east[:, -1] = False
+    assert hits_outside(pose, np.array([2.03]), a, 8.0, (0.0, 0.0), 0.05, walls.shape, open_east) is not None
