@@ -41,6 +41,8 @@ LASER_VIEW = "laser view"  # ... when scans do not look where the robot goes (na
 ODOMETRY_JUMP = "odometry jump"   # ... when odometry moves faster than the robot can
 JUMP_SLACK_M = 0.2         # m of odometry step allowed beyond twice what v_max covers between two messages
 JUMP_SLACK_RAD = 0.5       # rad, the same for the heading and w_max
+EARLY_CANCEL_S = 1.0       # a cancel for an id not seen yet cancels its goal if that comes this soon after
+EARLY_CANCELS = 64         # at most this many such cancels remembered (the oldest go)
 MAX_DEVICES = 32           # device names in fault at once (more are refused: bounded memory)
 SENSOR_GRACE_S = 1.0       # s of wall clock at least before either fault (odometry may come at 10 Hz)
 
@@ -93,6 +95,7 @@ class NavigatorNode:
         self.state_period = 1.0 / state_rate_hz
         self.scan_timeout_s = scan_timeout_s
         self._results: collections.OrderedDict[str, m.GoalResult] = collections.OrderedDict()   # newest last
+        self._early_cancels: collections.OrderedDict[str, float] = collections.OrderedDict()  # id -> when
         self._mute = False               # no cmd_vel: no scan has come yet, so none can be answered
         self._nearest_free: tuple[str, tuple[float, float]] | None = None   # (goal id, point) of the last failed plan
         self._last_stamp = 0.0           # the daemon's timeline (navd.clock): what the core sees
@@ -248,6 +251,13 @@ class NavigatorNode:
                 log.info("goal %s: (%.2f, %.2f)", gid, g.x, g.y)
                 self._apply(nav.GoalReceived(stamp=self._stamp(), goal_id=gid, x=g.x, y=g.y, theta=g.theta,
                                              tolerance=g.tolerance))
+                early = self._early_cancels.pop(gid, None)
+                if early is not None and time.monotonic() - early <= EARLY_CANCEL_S:
+                    # zenoh keeps order within a key, not across goal and cancel: a cancel sent
+                    # right after its goal can come first
+                    log.info("goal %s: cancelled by the cancel that came %.3f s before it", gid,
+                             time.monotonic() - early)
+                    self._apply(nav.CancelReceived(stamp=self._stamp(), goal_id=gid))
 
     def _watch_bad_goals(self) -> None:
         """A goal that does not decode (a value out of bounds, a wrong type) is answered on errors by
@@ -279,8 +289,15 @@ class NavigatorNode:
                 self._apply(nav.CancelReceived(stamp=self._stamp(), goal_id=c.id or None))
                 if active is None or nav.is_active(self.s):
                     # Nothing matched: say so to whoever cancelled (a matched cancel is answered by
-                    # the goal's result, outcome cancelled).
+                    # the goal's result, outcome cancelled). An id never seen may be a goal still on
+                    # its way: remembered briefly, it cancels that goal when it comes.
                     what = f"no goal {c.id!r} is active" if c.id else "no goal is active"
+                    if c.id and c.id != active and c.id not in self._results:
+                        self._early_cancels[c.id] = time.monotonic()
+                        self._early_cancels.move_to_end(c.id)
+                        while len(self._early_cancels) > EARLY_CANCELS:
+                            self._early_cancels.popitem(last=False)
+                        what += f" (it is cancelled if it comes within {EARLY_CANCEL_S:g} s)"
                     self.bus.report_error(self.name, "cancel_unmatched",
                                           what + (f" (active: {active})" if active else ""), goal_id=c.id or None)
 
@@ -451,7 +468,9 @@ class NavigatorNode:
         wall = time.monotonic()
         last_wall, self._tick_wall = self._tick_wall, wall
         prev, self._newest_raw = self._newest_raw, stamp
-        if stamp > prev or self.lockstep:        # (a restarted source counts up again from its own 0)
+        # moving: any other stamp than the last (one going back is a restarted source, counting up
+        # again from its own 0, however long it was away: the silence was the watchdog's business)
+        if stamp != prev or self.lockstep:
             self._newest_raw_wall = wall
             self._sensor_fault(SCAN_CLOCK, None, max(now, self._last_stamp))
             return now

@@ -1,10 +1,12 @@
 """The navigator node's own bookkeeping, without a bus (a stand-in records what it reports)."""
 from __future__ import annotations
 
+import contextlib
+
 from navd import messages as m
 from navd import navigator as nav
 from navd import topics as T
-from navd.nodes.navigator_node import LASER_VIEW, MAX_DEVICES, ODOMETRY_JUMP, NavigatorNode
+from navd.nodes.navigator_node import LASER_VIEW, MAX_DEVICES, ODOMETRY_JUMP, SCAN_CLOCK, NavigatorNode
 
 
 class _Bus:
@@ -13,6 +15,9 @@ class _Bus:
 
     def report_error(self, source: str, kind: str, detail: str, goal_id: str | None = None) -> None:
         self.reported.append((source, kind, detail))
+
+    def boundary(self, source: str, node: str = ""):
+        return contextlib.nullcontext()     # errors raise: a test sees them
 
 
 def test_device_faults_under_ever_new_names_stay_bounded_and_still_hold_the_robot():
@@ -74,3 +79,56 @@ def test_a_scan_that_does_not_look_where_the_robot_goes_is_a_laser_fault_while_i
     assert node.s.fault is not None and "1 readings" in node._device_faults[LASER_VIEW] and sent[-1].v == 0.0
     _tick(node, 0.2, 0.04)
     assert LASER_VIEW not in node._device_faults and node.s.fault is None
+
+
+class _Sub:
+    def __init__(self, *items) -> None:
+        self.items = list(items)
+
+    def __aiter__(self):
+        return self
+
+    async def __anext__(self):
+        if not self.items:
+            raise StopAsyncIteration
+        return self.items.pop(0)
+
+
+class _Pub:
+    def __init__(self) -> None:
+        self.sent: list = []
+
+    def put(self, msg) -> None:
+        self.sent.append(msg)
+
+
+async def test_a_cancel_that_overtakes_its_goal_still_cancels_it():
+    # zenoh orders messages within a key: a cancel sent right after its goal can come first
+    bus = _Bus()
+    node = NavigatorNode(bus, nav.NavigatorConfig())      # type: ignore[arg-type]  # the stand-in
+    node._cmd, node._result_pub, node._state_pub = _Pub(), _Pub(), _Pub()   # type: ignore[assignment]
+    node._apply(nav.MapReady(stamp=0.0))
+    await node._cancels(_Sub(m.Cancel(id="c1")))
+    assert any(k == "cancel_unmatched" and "cancelled if it comes" in d for _, k, d in bus.reported)
+    await node._goals(_Sub(m.Goal(id="c1", x=1.0, y=1.0), m.Goal(id="c2", x=2.0, y=1.0)))
+    results = [(r.goal_id, r.outcome) for r in node._result_pub.sent]
+    assert ("c1", m.GoalOutcome.CANCELLED) in results
+    assert node.s.goal is not None and node.s.goal.goal_id == "c2" and nav.is_active(node.s)   # not touched
+    # a cancel of a goal that has ended already is late, not early: a new goal of that id goes on
+    await node._cancels(_Sub(m.Cancel(id="c1")))
+    await node._goals(_Sub(m.Goal(id="c1", x=1.0, y=2.0)))
+    assert nav.is_active(node.s) and node.s.goal.goal_id == "c1"
+
+
+def test_a_restarted_scan_source_is_not_a_stuck_clock_but_a_repeated_stamp_is():
+    node, _ = _ticking()
+    for k in range(5):
+        _tick(node, 0.1 * k, 0.0)
+    node._newest_raw_wall -= 5.0          # the simulator was away 5 s (the watchdog's business) ...
+    _tick(node, 0.0, 0.0)                 # ... and counts up again from its own 0
+    assert SCAN_CLOCK not in node._device_faults
+    node._newest_raw_wall -= 5.0          # the same stamp for 5 s while scans go on: stuck
+    _tick(node, 0.0, 0.0)
+    assert SCAN_CLOCK in node._device_faults
+    _tick(node, 0.1, 0.0)
+    assert SCAN_CLOCK not in node._device_faults
