@@ -594,7 +594,9 @@ def demo(out: str = "out/demo.png", speedup: float = 5.0, lockstep: bool = False
         print(f"navd demo: {exc}", file=sys.stderr)
         return 1
     print(f"  outcome: {res.outcome}" + (f" ({res.reason})" if res.reason else ""))
-    print(f"  simulated {res.sim_time_s:.1f} s in {res.wall_time_s:.1f} s wall (daemon start-up included); drove {res.path_length_m:.2f} m; "
+    start = res.startup_s if math.isfinite(res.startup_s) else 0.0
+    print(f"  simulated {res.sim_time_s:.1f} s in {res.wall_time_s - start:.1f} s of wall time, after "
+          f"{start:.1f} s of daemon start-up; drove {res.path_length_m:.2f} m; "
           f"min clearance {res.min_clearance_m:.2f} m; collisions {res.collisions}; replans {res.replans}; "
           f"avoidance episodes {res.avoidance_episodes}")
     print(f"  picture: {Path(res.png).resolve() if res.png else '(none)'}")
