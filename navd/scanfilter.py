@@ -169,3 +169,62 @@ def warm_up() -> None:
     kw = KnownWalls(np.ones((2, 2), bool), 1.0, (0.0, 0.0), 0.1)
     kw.expected((0.5, 0.5, 0.0), np.ones(3), np.zeros(3))
     kw.points_near((0.5, 0.5, 0.0), 2.0, 0.5)
+
+
+# -- a laser blind to the walls the map has (navd.nodes.avoider_node) ------------------------------
+
+@njit(cache=True, nogil=True)
+def _wall_distances(walls, res, ox, oy, px, py, pth, angles, reach, out):  # type: ignore[no-untyped-def]  # numba kernel: typed at compile time
+    """Distance along each beam (laser pose px, py, pth; angles in its frame) to the first wall
+    cell within `reach`, in half-cell steps; inf if none."""
+    h, w = walls.shape
+    step = 0.5 * res
+    for i in range(angles.shape[0]):
+        out[i] = np.inf
+        c, s = math.cos(pth + angles[i]), math.sin(pth + angles[i])
+        d = step
+        while d < reach:
+            ix = int(math.floor((px + d * c - ox) / res))
+            iy = int(math.floor((py + d * s - oy) / res))
+            if ix < 0 or iy < 0 or ix >= w or iy >= h:
+                break
+            if walls[iy, ix]:
+                out[i] = d
+                break
+            d += step
+
+
+class BlindWatch:
+    """Is the laser blind where the given map has walls? Every `stride`-th beam is cast on the
+    walls; a beam whose wall lies within `reach` × range_max (and beyond the body) but which reports
+    no return (a reading at or beyond range_max, zero or not a number) is a miss. Over the last
+    `window` scans, at least `min_expected` beams that should have hit and at least `blind_fraction`
+    of them missed: the laser sees nothing where walls are (a dead or covered laser sends all
+    no-returns, a pattern no single scan's bounds can tell from an empty hall). A person or a box
+    in front of a wall gives a nearer return, not a miss, and an empty map never expects any."""
+
+    def __init__(self, window: int = 10, min_expected: int = 20, blind_fraction: float = 0.9,
+                 stride: int = 8, reach: float = 0.8, near: float = 0.3):
+        self.window, self.min_expected, self.blind_fraction = window, min_expected, blind_fraction
+        self.stride, self.reach, self.near = stride, reach, near
+        self._counts: list[tuple[int, int]] = []
+
+    def update(self, walls: np.ndarray, resolution: float, origin: tuple[float, float],
+               laser: tuple[float, float, float], ranges: np.ndarray, angles: np.ndarray,
+               range_max: float) -> str | None:
+        """Why the laser looks blind over the last scans (this one included), or None."""
+        a = np.ascontiguousarray(angles[::self.stride], dtype=np.float64)
+        r = np.asarray(ranges, dtype=np.float64)[::self.stride]
+        d = np.empty(a.shape[0], dtype=np.float64)
+        _wall_distances(walls, float(resolution), float(origin[0]), float(origin[1]), float(laser[0]),
+                        float(laser[1]), float(laser[2]), a, self.reach * range_max, d)
+        expected = (d > self.near) & np.isfinite(d)
+        missed = expected & ~(np.isfinite(r) & (r > 0) & (r < range_max))
+        self._counts.append((int(expected.sum()), int(missed.sum())))
+        del self._counts[:-self.window]
+        n_exp = sum(c[0] for c in self._counts)
+        n_miss = sum(c[1] for c in self._counts)
+        if n_exp >= self.min_expected and n_miss >= self.blind_fraction * n_exp:
+            return (f"no return on {n_miss} of the {n_exp} beams the map has a wall on within "
+                    f"{self.reach * range_max:.1f} m (last {len(self._counts)} scans): the laser looks blind")
+        return None

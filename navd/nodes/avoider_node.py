@@ -17,9 +17,10 @@ from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus
 from navd.fleet import FleetView
-from navd.laser import coverage_problem
+from navd.laser import coverage_problem, laser_pose
 from navd.local import LocalAnswer, LocalControl, PathWindow
 from navd.navigator import GIVE_WAY
+from navd.scanfilter import BlindWatch
 from navd.nodes.common import AngleCache, LockstepBarrier
 
 
@@ -50,6 +51,7 @@ class AvoiderNode:
         # problem: why the scan cannot be driven on (navd.laser.coverage_problem), or None
         self.sink = sink
         self.min_fov = min_fov
+        self._blind = BlindWatch()          # no returns where the given map has walls: a blind laser
         self.fleet = fleet          # navd.fleet.FleetView (the fleet hook below), or None: a robot alone
         self.pose_topic = pose_topic
         self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
@@ -146,6 +148,11 @@ class AvoiderNode:
                 odom = odoms.latest()
             a = None
             problem = coverage_problem(scan.angle_min, scan.angle_increment, len(scan.ranges), self.min_fov)
+            kw = self.known_walls
+            if problem is None and kw is not None and odom is not None:
+                problem = self._blind.update(kw.walls, kw.resolution, kw.origin,
+                                             laser_pose((odom.x, odom.y, odom.theta), self.local.geometry.laser_offset),
+                                             np.asarray(scan.ranges, dtype=np.float64), angles(scan), scan.range_max)
             if problem is not None:
                 # blind where the robot goes: no controller answers it, the robot stops (a laser fault)
                 self.bus.report_error(T.SCAN.name, "invalid", f"scan not driven on: {problem}")
