@@ -89,7 +89,7 @@ from navd.cspace import Change, CSpace
 from navd.grid import Grid, disc_window
 from navd.robot import PIONEER, RobotGeometry
 from navd import wavefront
-from navd.wavefront import FailureKind, IncrementalPlanner, nearest_free
+from navd.wavefront import FailureKind, IncrementalPlanner, nearest_free, nearest_reachable
 
 SQRT2 = float(np.sqrt(2.0))
 
@@ -421,6 +421,8 @@ class PathPlanner:
             nf = nearest_free(blocked, goal)
             if first or self._wall_related(goal) or nf is None:
                 what = "a wall or its thickening" if self._wall_related(goal) else "a mapped object or its thickening"
+                # the suggestion is a point the robot can get to, not one beyond a wall
+                nf = (nearest_reachable(blocked, start, goal, self.connectivity) or nf) if g.in_bounds(*start) else nf
                 return PlanFailure(goal_id, FailureKind.GOAL_BLOCKED.value,
                                  f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) lies inside {what}", self._xy(nf))
             # Under way, a goal covered by learned objects is most likely a walker or a person

@@ -954,6 +954,26 @@ def nearest_free(blocked: np.ndarray, cell: tuple[int, int]) -> tuple[int, int] 
     return int(ys[j]), int(xs[j])
 
 
+def nearest_reachable(blocked: np.ndarray, start: tuple[int, int], cell: tuple[int, int],
+                      connectivity: int = 8) -> tuple[int, int] | None:
+    """The free cell nearest to ``cell`` (Euclidean, in cells) among those a robot at ``start``
+    can reach (its free region; from the nearest free cell if ``start`` is blocked): what to
+    suggest for a goal inside an obstacle, rather than a free cell beyond a wall the robot can
+    never get to. None if ``start`` has no free region."""
+    from scipy import ndimage
+    blocked = _check_blocked(blocked)
+    connectivity = _check_connectivity(connectivity)
+    s = start if _in_map(blocked.shape, start) and not blocked[start] else nearest_free(blocked, start)
+    if s is None:
+        return None
+    labels, _ = ndimage.label(~blocked, structure=np.ones((3, 3)) if connectivity == 8 else None)
+    ys, xs = np.nonzero(labels == labels[s])
+    cy, cx = _check_cell(cell, "cell")
+    d2 = (ys.astype(np.int64) - cy) ** 2 + (xs.astype(np.int64) - cx) ** 2
+    j = int(np.argmin(d2))          # row-major order: ties go to the smallest iy, then ix
+    return int(ys[j]), int(xs[j])
+
+
 def _pre_checks(
     blocked: np.ndarray, start: object, goal: object
 ) -> tuple[tuple[int, int], tuple[int, int], PlanFailure | None]:

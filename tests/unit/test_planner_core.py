@@ -57,6 +57,22 @@ def test_typed_failures_in_metres():
     assert e.kind == "no_path"
 
 
+def test_a_goal_in_a_wall_gets_a_nearest_free_point_on_the_robots_side():
+    # a closed room inside a larger free map: a goal on its wall must not suggest a point outside,
+    # which the robot can never reach, however near to the goal it is
+    g = empty(12, 12, 0.1)
+    g.data[20, 20:102] = g.data[100, 20:102] = OCCUPIED       # a room 2..10 m
+    g.data[20:101, 20] = OCCUPIED
+    g.data[20:101, 100:102] = OCCUPIED                          # the east wall 2 cells thick
+    p = PathPlanner(g)
+    e = p.plan("g", (5.0, 5.0), (10.15, 6.0))                  # in its outer cell: outside is nearer
+    assert isinstance(e, PlanFailure) and e.kind == "goal_blocked" and e.nearest_free is not None
+    x, y = e.nearest_free
+    assert 2.0 < x < 10.0 and 2.0 < y < 10.0, e.nearest_free
+    assert abs(y - 6.0) < 0.2 and x > 9.0                       # the nearest point inside the room
+    assert isinstance(p.plan("g", (5.0, 5.0), (x, y)), PlanOk)   # and one that can be reached
+
+
 def test_a_first_plan_leaves_a_walls_thickening_unless_the_body_is_in_the_wall():
     # A robot 1.5 cm clear of a wall (x 0..0.1 m) stands in its thickening (0.275 + 0.07 m): a goal's
     # first plan leaves it, away from the wall, instead of start_blocked for every goal for good.
