@@ -52,6 +52,7 @@ class AvoiderNode:
         self.sink = sink
         self.min_fov = min_fov
         self._blind = BlindWatch()          # no returns where the given map has walls: a blind laser
+        self._blind_verdict: str | None = None
         self.fleet = fleet          # navd.fleet.FleetView (the fleet hook below), or None: a robot alone
         self.pose_topic = pose_topic
         self.lockstep, self.lockstep_wait_s = lockstep, lockstep_wait_s
@@ -147,15 +148,14 @@ class AvoiderNode:
             else:
                 odom = odoms.latest()
             a = None
-            problem = coverage_problem(scan.angle_min, scan.angle_increment, len(scan.ranges), self.min_fov)
-            kw = self.known_walls
-            if problem is None and kw is not None and odom is not None:
-                problem = self._blind.update(kw.walls, kw.resolution, kw.origin,
-                                             laser_pose((odom.x, odom.y, odom.theta), self.local.geometry.laser_offset),
-                                             np.asarray(scan.ranges, dtype=np.float64), angles(scan), scan.range_max)
+            # the blind watch's verdict is of the scans before this one: it runs after the command is out
+            cover = coverage_problem(scan.angle_min, scan.angle_increment, len(scan.ranges), self.min_fov)
+            problem = cover or self._blind_verdict
             if problem is not None:
                 # blind where the robot goes: no controller answers it, the robot stops (a laser fault)
                 self.bus.report_error(T.SCAN.name, "invalid", f"scan not driven on: {problem}")
+                with self.bus.boundary(T.SCAN.name, self.name):
+                    self._keep_up(geometry, updates, paths)
                 a = m.Avoidance(stamp=scan.stamp, v=0.0, w=0.0, active=True, nearest=0.0, ok=False,
                                 controller=m.ControllerKind.DWA if self.controller is not None
                                 else m.ControllerKind.FUZZY, reason=m.AvoidReason.BAD_SCAN)
@@ -167,6 +167,12 @@ class AvoiderNode:
             if self.sink is not None:
                 await self.sink(a, odom, problem)
             pub.put(a)                # for monitors and recordings, after the command is out
+            kw = self.known_walls
+            if cover is None and kw is not None and odom is not None:
+                self._blind_verdict = self._blind.update(
+                    kw.walls, kw.resolution, kw.origin,
+                    laser_pose((odom.x, odom.y, odom.theta), self.local.geometry.laser_offset),
+                    np.asarray(scan.ranges, dtype=np.float64), angles(scan), scan.range_max)
 
     async def _upto(self, sub, log: "_Log", n: int) -> list:
         """Lockstep: the messages of `sub` numbered (since start) up to n not yet taken, waiting a
@@ -210,7 +216,8 @@ class AvoiderNode:
             pass
         self._follow_map(geometry, None, now)
 
-    def _scan(self, scan: m.Scan, odom, targets, angles: AngleCache, geometry, updates, paths) -> m.Avoidance:
+    def _keep_up(self, geometry, updates, paths) -> None:
+        """Take the map updates and paths that came since the last scan (each scan, answered or not)."""
         if self.lockstep:             # the barrier has taken exactly what the previous tick saw
             if self.known_walls is None:
                 updates.drain(), geometry.drain()
@@ -220,6 +227,9 @@ class AvoiderNode:
             updates.drain(), geometry.drain()
         if self.controller is not None and not self.lockstep:
             self._take_paths(paths)
+
+    def _scan(self, scan: m.Scan, odom, targets, angles: AngleCache, geometry, updates, paths) -> m.Avoidance:
+        self._keep_up(geometry, updates, paths)
         t = self._target if self.lockstep else targets.latest()
         pose = (odom.x, odom.y, odom.theta) if odom is not None else None
         target = None if t is None else (t.goal_id, t.x, t.y)
