@@ -19,8 +19,10 @@ from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus, zenoh_config
 from navd.client import NavClient
+from navd.grid import load_map_yaml
+from services.sim.service import WorldSpec, build_world
 from tests.conftest import ROOT
-from tests.integration.rig import DAEMON_NODES, daemon_rig, start_daemon, start_sim, wait_alive, wait_state
+from tests.integration.rig import DAEMON_NODES, MAPS, daemon_rig, start_daemon, start_sim, wait_alive, wait_state
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -188,13 +190,20 @@ async def test_cmd_vel_carries_its_scans_stamp_after_a_late_start_and_pauses(tmp
         assert not early, f"{len(early)} commands before any scan (stamps {sorted({c.stamp for c in early})})"
         sent, answered, stray = [], {}, []
         pose = [1.0, 1.0]
+        # what a laser at the start sees of the open room (its south wall 1 m to the right): the
+        # robot drives along that wall, so the same readings serve the whole run (a laser with no
+        # return at all where the map has walls would be a blind one, and stop the robot)
+        g = load_map_yaml(MAPS / "open_room.yaml")
+        world = build_world(WorldSpec(occupied=g.occupied(), resolution=g.resolution, origin=g.origin,
+                                      start=(pose[0], pose[1], 0.0), seed=1))
+        angles, ranges = world.laser_angles("r1"), world.scan("r1").tolist()
         for k in range(40):
             if k in (12, 26):
                 await asyncio.sleep(1.5)          # the driver pauses
             t = round(0.1 * k, 3)
             odom_pub.put(m.Odom(stamp=t, x=pose[0], y=pose[1], theta=0.0))
-            scan_pub.put(m.Scan(stamp=t, angle_min=-math.pi / 2, angle_increment=math.pi / 180, range_max=8.0,
-                                ranges=[8.0] * 181))
+            scan_pub.put(m.Scan(stamp=t, angle_min=float(angles[0]), angle_increment=float(angles[1] - angles[0]),
+                                range_max=8.0, ranges=ranges))
             sent.append(t)
             while True:                           # a lockstep driver waits for its scan's command
                 c = await cmds.next(timeout=10)
