@@ -452,6 +452,28 @@ def _seconds(text: str) -> float:
     return v
 
 
+def _metres(text: str) -> float:
+    """A finite coordinate in metres within the world's bound (argparse type)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of metres: {text!r}") from None
+    if not (math.isfinite(v) and abs(v) <= m.WORLD_BOUND):
+        raise argparse.ArgumentTypeError(f"a number of metres in [-{m.WORLD_BOUND:g}, {m.WORLD_BOUND:g}], got {text!r}")
+    return v
+
+
+def _finite(text: str) -> float:
+    """A finite number (argparse type): nan and inf are not a heading or a tolerance."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"a finite number, got {text!r}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="navctl", description="operate a navd robot over zenoh")
     p.add_argument("--version", action="version", version=f"navctl {package_version()}")
@@ -465,10 +487,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--password-file", help="file whose first line is that user's password")
     sub = p.add_subparsers(dest="cmd", required=True)
     g = sub.add_parser("goal", help="send a goal (metres, map frame)")
-    g.add_argument("x", type=float)
-    g.add_argument("y", type=float)
-    g.add_argument("--theta", type=float, help="final heading (rad)")
-    g.add_argument("--tolerance", type=float, help="metres")
+    g.add_argument("x", type=_metres)
+    g.add_argument("y", type=_metres)
+    g.add_argument("--theta", type=_finite, help="final heading (rad)")
+    g.add_argument("--tolerance", type=_finite, help="metres")
     g.add_argument("--id", help="goal id (default: a fresh one)")
     g.add_argument("--wait", action="store_true",
                    help="wait for the goal's result: exit 0 reached, 3 cancelled/preempted, 1 any other end, "

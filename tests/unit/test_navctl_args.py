@@ -14,6 +14,10 @@ from navd import navctl
     (["--robot", "r#1", "status"], "a robot's name is letters, digits"),
     (["--robot", "", "status"], "a robot's name is a non-empty name"),
     (["status", "--robot", "r*"], "not '*'"),
+    (["goal", "nan", "2"], "argument x: a number of metres in [-10000, 10000], got 'nan'"),
+    (["goal", "1", "1e308"], "argument y: a number of metres"),
+    (["goal", "1", "two"], "argument y: not a number of metres: 'two'"),
+    (["goal", "1", "2", "--theta", "inf"], "--theta: a finite number, got 'inf'"),
 ])
 def test_bad_arguments_exit_2_saying_why(capsys, argv, said):
     assert navctl.main(argv) == 2
