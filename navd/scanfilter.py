@@ -169,6 +169,7 @@ def warm_up() -> None:
     kw = KnownWalls(np.ones((2, 2), bool), 1.0, (0.0, 0.0), 0.1)
     kw.expected((0.5, 0.5, 0.0), np.ones(3), np.zeros(3))
     kw.points_near((0.5, 0.5, 0.0), 2.0, 0.5)
+    BlindWatch().update(np.ones((2, 2), bool), 1.0, (0.0, 0.0), (0.5, 0.5, 0.0), np.ones(3), np.zeros(3), 8.0)
 
 
 # -- a laser blind to the walls the map has (navd.nodes.avoider_node) ------------------------------
