@@ -441,37 +441,24 @@ async def _map(args) -> int:
     return 0
 
 
-def _seconds(text: str) -> float:
-    """A finite, positive number of seconds (argparse type): nan or inf would wait for ever or not at all."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not (math.isfinite(v) and 0 < v <= 1e6):
-        raise argparse.ArgumentTypeError(f"a number of seconds in (0, 1e6], got {text!r}")
-    return v
+def _number(what: str, ok, want: str):
+    """An argparse type: a float for which ok(v) holds (nan and inf never do), else the reason."""
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number{what}: {text!r}") from None
+        if not (math.isfinite(v) and ok(v)):
+            raise argparse.ArgumentTypeError(f"{want}, got {text!r}")
+        return v
+    return parse
 
 
-def _metres(text: str) -> float:
-    """A finite coordinate in metres within the world's bound (argparse type)."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of metres: {text!r}") from None
-    if not (math.isfinite(v) and abs(v) <= m.WORLD_BOUND):
-        raise argparse.ArgumentTypeError(f"a number of metres in [-{m.WORLD_BOUND:g}, {m.WORLD_BOUND:g}], got {text!r}")
-    return v
-
-
-def _finite(text: str) -> float:
-    """A finite number (argparse type): nan and inf are not a heading or a tolerance."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"a finite number, got {text!r}")
-    return v
+# nan or inf would wait for ever or not at all, aim nowhere, or turn to nothing
+_seconds = _number(" of seconds", lambda v: 0 < v <= 1e6, "a number of seconds in (0, 1e6]")
+_metres = _number(" of metres", lambda v: abs(v) <= m.WORLD_BOUND,
+                  f"a number of metres in [-{m.WORLD_BOUND:g}, {m.WORLD_BOUND:g}]")
+_finite = _number("", lambda v: True, "a finite number")
 
 
 def build_parser() -> argparse.ArgumentParser:
