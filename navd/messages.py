@@ -155,6 +155,7 @@ class ErrorKind(StrEnum):
     OVERFLOW = "overflow"     # a reliable inbox was full: the oldest samples went
     LOST = "lost"             # the localiser lost the robot's pose
     ODOMETRY_JUMP = "odometry_jump"   # the base's odometry jumped (not published)
+    MISSING = "missing"       # a stream the daemon needs does not come (scans, but never odometry)
 
 
 class Msg(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

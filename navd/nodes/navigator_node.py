@@ -39,6 +39,7 @@ ODOMETRY = "odometry"      # the fault's device name when odometry stops while s
 SCAN_CLOCK = "scan clock"  # the fault's device name when scan stamps stand still while scans go on
 LASER_VIEW = "laser view"  # ... when scans do not look where the robot goes (navd.laser.coverage_problem)
 ODOMETRY_JUMP = "odometry jump"   # ... when odometry moves faster than the robot can
+ODOMETRY_SPEED = "odometry speed"  # ... when odometry reports a velocity the robot cannot have
 JUMP_SLACK_M = 0.2         # m of odometry step allowed beyond twice what v_max covers between two messages
 JUMP_SLACK_RAD = 0.5       # rad, the same for the heading and w_max
 EARLY_CANCEL_S = 1.0       # a cancel for an id not seen yet cancels its goal if that comes this soon after
@@ -108,6 +109,7 @@ class NavigatorNode:
         self._device_faults: dict[str, str] = {}
         self._odom_seen: m.Odom | None = None     # the last odometry message ticked with, and when
         self._odom_wall = time.monotonic()        # (wall clock) a new one came: a stuck pose is a fault
+        self._no_odom_since: float | None = None  # (wall clock) scans without any pose yet since then
         self._newest_raw = -math.inf              # the last scan stamp as sent, and when (wall clock) one
         self._newest_raw_wall = time.monotonic()  # last moved on from its predecessor: standing still is a fault
         self._tick_wall = time.monotonic()
@@ -189,6 +191,11 @@ class NavigatorNode:
 
     def _put_cmd(self, cmd: m.CmdVel) -> None:
         assert self._cmd is not None, "run() makes the publisher before anything commands"
+        v_max, w_max = self.limits
+        if not (-v_max <= cmd.v <= v_max and -w_max <= cmd.w <= w_max):
+            # The base's limits bound every command, whatever a config or a controller asked for
+            # (config.check holds the navigator's speeds to them; this is the last word).
+            cmd = m.CmdVel(stamp=cmd.stamp, v=min(v_max, max(-v_max, cmd.v)), w=min(w_max, max(-w_max, cmd.w)))
         self._cmd.put(cmd)
         self._cmds_sent += 1
         self.commands += 1
@@ -424,9 +431,15 @@ class NavigatorNode:
             self._cmd_stamp = a.stamp
         self._stamp(now)
         self._scan_stamp = now
+        if self._watchdog_fault:
+            self._watchdog_fault = False
+            log.info("scans are back")
+            if not self._device_faults:
+                self._apply(nav.FaultCleared(stamp=self._last_stamp))
         if odom is None:
             # No pose yet (the first scan can overtake the first odometry): nothing to tick, but the
             # scan still gets its one command, a stop, so a lockstep driver is never left waiting.
+            self._no_odometry_watch()
             cmd = m.CmdVel(stamp=self._cmd_stamp, v=0.0, w=0.0)
             if self._deferred is not None:
                 self._deferred.append(cmd)
@@ -436,11 +449,6 @@ class NavigatorNode:
         self._odometry_watch(odom)
         self._sensor_fault(LASER_VIEW, None if problem is None else f"{problem}: stopping", self._last_stamp)
         self._pose = (odom.x, odom.y, odom.theta)
-        if self._watchdog_fault:
-            self._watchdog_fault = False
-            log.info("scans are back")
-            if not self._device_faults:
-                self._apply(nav.FaultCleared(stamp=self._last_stamp))
         self._apply(nav.Tick(stamp=self._last_stamp, pose=self._pose, avoid=a))
         if log.isEnabledFor(logging.DEBUG):
             log.debug("tick %.2f pose (%.2f, %.2f, %.2f) avoid v=%.2f w=%.2f active=%s nearest=%.2f "
@@ -483,6 +491,30 @@ class NavigatorNode:
                                        f"go on: stopping", carried)
         return carried
 
+    def _no_odometry_watch(self) -> None:
+        """Scans that come while no pose has ever come (a driver that sends no odometry, or only
+        odometry that is refused): after scan_timeout_s (wall clock, at least SENSOR_GRACE_S; real
+        time only) an odometry fault, said again with every scan so the goal's fault grace runs out
+        and it ends `fault` rather than waiting in prepare_map for good."""
+        if self.lockstep:
+            return
+        now = time.monotonic()
+        if self._no_odom_since is None:
+            self._no_odom_since = now
+        silent = now - (self._no_odom_since if self._odom_seen is None else self._odom_wall)
+        if silent <= max(self.scan_timeout_s, SENSOR_GRACE_S):
+            return
+        why = f"no {self.pose_topic.name} message for {silent:.1f} s while scans go on: stopping"
+        if ODOMETRY not in self._device_faults:
+            self.bus.report_error(self.pose_topic.name, m.ErrorKind.MISSING.value, why)
+            self._sensor_fault(ODOMETRY, why, self._last_stamp)
+            return
+        self._mute = True             # the scan's one command is the caller's stop
+        try:
+            self._apply(nav.Fault(stamp=self._last_stamp, reason=self._device_faults[ODOMETRY]))
+        finally:
+            self._mute = False
+
     def _odometry_watch(self, odom: m.Odom) -> None:
         """Scans that go on while odometry stops (a dead base link, a driver hung) would drive the
         robot on a frozen pose: after scan_timeout_s (wall clock, real time only: in lockstep each scan
@@ -492,6 +524,7 @@ class NavigatorNode:
             prev, prev_wall = self._odom_seen, self._odom_wall
             self._odom_seen, self._odom_wall = odom, now
             self._sensor_fault(ODOMETRY, None, self._last_stamp)
+            self._speed_watch(odom)
             if self.pose_topic is T.ODOM and prev is not None:
                 self._jump_watch(prev, odom, now - prev_wall)
             return
@@ -499,6 +532,22 @@ class NavigatorNode:
         if not self.lockstep and silent > max(self.scan_timeout_s, SENSOR_GRACE_S):
             self._sensor_fault(ODOMETRY, f"no new odometry for {silent:.1f} s while scans go on: stopping",
                                self._last_stamp)
+
+    def _speed_watch(self, odom: m.Odom) -> None:
+        """Odometry whose velocities the base cannot have (twice its limits and more; within the
+        message's bounds) is a fault: the controller plans from the velocity it is told, and would
+        hold the robot where it stands. Cleared by the next plausible message."""
+        v_max, w_max = self.limits
+        if abs(odom.v) > 2.0 * v_max + JUMP_SLACK_M or abs(odom.w) > 2.0 * w_max + JUMP_SLACK_RAD:
+            if ODOMETRY_SPEED not in self._device_faults:
+                self.bus.report_error(self.pose_topic.name, m.ErrorKind.INVALID.value,
+                                      f"velocity v={odom.v:g} m/s, w={odom.w:g} rad/s beyond the robot's "
+                                      f"(v_max {v_max:.3g} m/s, w_max {w_max:.3g} rad/s)")
+            self._sensor_fault(ODOMETRY_SPEED, f"it reports v={odom.v:.2f} m/s, w={odom.w:.2f} rad/s, more than "
+                                               f"the robot can (v_max {v_max:.3g}, w_max {w_max:.3g}): stopping",
+                               self._last_stamp)
+        elif ODOMETRY_SPEED in self._device_faults:
+            self._sensor_fault(ODOMETRY_SPEED, None, self._last_stamp)
 
     def _jump_watch(self, prev: m.Odom, odom: m.Odom, wall_dt: float) -> None:
         """Odometry that moves farther between two messages than the base can (a driver's reset, a
@@ -515,7 +564,7 @@ class NavigatorNode:
         if step > 2.0 * v_max * dt + JUMP_SLACK_M or turn > 2.0 * w_max * dt + JUMP_SLACK_RAD:
             self._jumped_at = odom.stamp
             self._sensor_fault(ODOMETRY_JUMP, f"the pose moved {step:.2f} m and {turn:.2f} rad in {dt:.2f} s, "
-                                              f"more than the robot can (v_max {v_max:g} m/s, w_max {w_max:g} "
+                                              f"more than the robot can (v_max {v_max:.3g} m/s, w_max {w_max:.3g} "
                                               f"rad/s): stopping", self._last_stamp)
         elif self._jumped_at is not None and (odom.stamp - self._jumped_at >= SENSOR_GRACE_S
                                               or odom.stamp < self._jumped_at):

@@ -6,7 +6,8 @@ import contextlib
 from navd import messages as m
 from navd import navigator as nav
 from navd import topics as T
-from navd.nodes.navigator_node import LASER_VIEW, MAX_DEVICES, ODOMETRY_JUMP, SCAN_CLOCK, NavigatorNode
+from navd.nodes.navigator_node import (LASER_VIEW, MAX_DEVICES, ODOMETRY, ODOMETRY_JUMP, ODOMETRY_SPEED,
+                                       SCAN_CLOCK, NavigatorNode)
 
 
 class _Bus:
@@ -132,3 +133,45 @@ def test_a_restarted_scan_source_is_not_a_stuck_clock_but_a_repeated_stamp_is():
     assert SCAN_CLOCK in node._device_faults
     _tick(node, 0.1, 0.0)
     assert SCAN_CLOCK not in node._device_faults
+
+
+def test_scans_with_no_odometry_ever_end_the_goal_as_a_fault_and_say_why():
+    node, sent = _ticking()
+    node._result_pub, node._state_pub, node._targ, node._plan_req = _Pub(), _Pub(), _Pub(), _Pub()   # type: ignore[assignment]
+    node._apply(nav.MapReady(stamp=0.0))
+    node._apply(nav.GoalReceived(stamp=0.0, goal_id="g", x=3.0, y=0.0))
+    a = m.Avoidance(stamp=0.0, v=0.0, w=0.0, active=False, nearest=float("inf"))
+    node._tick(a, None)
+    assert ODOMETRY not in node._device_faults           # the first scan may overtake the first pose
+    node._no_odom_since -= 5.0                            # 5 s of scans and never a pose
+    for k in range(1, 3):
+        node._tick(m.Avoidance(stamp=0.1 * k, v=0.0, w=0.0, active=False, nearest=float("inf")), None)
+    assert ODOMETRY in node._device_faults and node.s.fault is not None
+    assert any(src == "odom" and kind == m.ErrorKind.MISSING for src, kind, _ in node.bus.reported)
+    for k in range(3, 120):                               # 12 s of scans: past the fault grace (10 s)
+        n = len(sent)
+        node._tick(m.Avoidance(stamp=0.1 * k, v=0.0, w=0.0, active=False, nearest=float("inf")), None)
+        assert len(sent) == n + 1 and sent[-1].v == 0.0   # one command per scan, a stop
+    assert node.s.outcome is not None and node.s.outcome.kind is nav.OutcomeKind.FAULT   # the grace ran out
+    assert [r.outcome for r in node._result_pub.sent] == [m.GoalOutcome.FAULT]
+    _tick(node, 12.0, 0.0)                                # odometry at last: the fault clears
+    assert ODOMETRY not in node._device_faults
+
+
+def test_odometry_reporting_a_velocity_the_base_cannot_have_is_a_fault_while_it_lasts():
+    node, sent = _ticking()
+    _tick(node, 0.0, 0.0)
+    node._tick(m.Avoidance(stamp=0.1, v=0.2, w=0.0, active=False, nearest=float("inf")),
+               m.Odom(stamp=0.1, x=0.0, y=0.0, theta=0.0, v=30.0, w=50.0))
+    assert ODOMETRY_SPEED in node._device_faults and node.s.fault is not None and sent[-1].v == 0.0
+    assert any(k == "invalid" and "v=30" in d for _, k, d in node.bus.reported)
+    _tick(node, 0.2, 0.0)
+    assert ODOMETRY_SPEED not in node._device_faults and node.s.fault is None
+
+
+def test_every_command_is_held_to_the_bases_limits():
+    node, sent = _ticking()
+    node.limits = (0.5, 1.0)
+    node._put_cmd(m.CmdVel(stamp=0.0, v=-5.0, w=3.0))
+    node._put_cmd(m.CmdVel(stamp=0.1, v=0.3, w=-0.2))
+    assert [(c.v, c.w) for c in sent] == [(-0.5, 1.0), (0.3, -0.2)]
