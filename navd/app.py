@@ -49,6 +49,7 @@ from navd.local import LocalControl
 
 log = logging.getLogger("navd")
 GIL_SWITCH_S = 0.0005
+OTHER_DAEMON_LEASE_S = 12.0   # s: zenoh's default lease (10 s) and a margin; see _another_daemon
 
 DRIVER_CLOSE_S = 1.5   # all drivers' close(), concurrently (each bounds itself below this)
 BUS_CLOSE_S = 1.0
@@ -156,6 +157,7 @@ class Daemon:
             self.keeper = StateKeeper(cfg.path(cfg.state.dir), cfg.state.save_period_s, prior, mapper_node,
                                       planner_node, self.navigator)
             self.navigator.restored_goal = self.keeper.restore(cfg.state.age_on_restore)
+            self.navigator.restored_estop = self.keeper.restored_estop
         known = None
         if cfg.scan_filter.ignore_known_walls or cfg.controller.kind == "dwa":
             # Built after a restore, on the geometry the planner has now, knowing the restored objects.
@@ -189,6 +191,21 @@ def build_drivers(cfg: C.Config, bus: Bus) -> list:
     return make_driver_nodes(cfg, bus)
 
 
+async def _another_daemon(bus: Bus, robot: str) -> str | None:
+    """The key of another daemon's liveliness token for `robot`, if one holds it. A daemon that died
+    without closing its session (a power cut, a dropped link) leaves its token until zenoh's lease
+    runs out: a token is only taken as a live daemon if it is still there after that long."""
+    key = T.alive_key(robot, "daemon")
+    end = time.monotonic() + OTHER_DAEMON_LEASE_S
+    while await bus.held_elsewhere(key):
+        if time.monotonic() >= end:
+            return key
+        log.warning("robot %s: another daemon's token %s is on the network; waiting up to %.0f s for it "
+                    "to go (a daemon that just died)", robot, key, end - time.monotonic())
+        await asyncio.sleep(1.0)
+    return None
+
+
 async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
     """Run the daemon until `stop` is set or SIGINT/SIGTERM; returns the exit status."""
     stop = stop or asyncio.Event()
@@ -212,6 +229,13 @@ async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
     sys.setswitchinterval(GIL_SWITCH_S)
     bus = await Bus.open(cfg.robot_name, mode=cfg.bus.mode, listen=cfg.bus.listen, connect=cfg.bus.connect,
                          multicast=cfg.bus.multicast_scouting, extra=cfg.zenoh_extra())
+    other = await _another_daemon(bus, cfg.robot_name)
+    if other:
+        log.error("another navd daemon is running for robot %s on this zenoh network (%s): not starting a "
+                  "second one, which would command the robot and answer every goal too; stop it, or give this "
+                  "one another robot_name", cfg.robot_name, other)
+        await bus.close()
+        return 2
     daemon = Daemon(cfg)
     status = 0
     try:

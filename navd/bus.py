@@ -437,6 +437,12 @@ class Bus:
     def declare_alive(self, node: str) -> None:
         self._others.append(self.session.liveliness().declare_token(T.alive_key(self.robot, node)))
 
+    async def held_elsewhere(self, key: str, timeout: float = 1.0) -> bool:
+        """Whether some session on the network (this one holds none yet) has the liveliness token `key`."""
+        def get() -> bool:
+            return any(r.ok is not None for r in self.session.liveliness().get(key, timeout=timeout))
+        return await asyncio.to_thread(get)
+
     def watch_alive(self, callback: Callable[[str, bool], None], robot: str | None = None) -> None:
         """callback(node, alive) on the loop when a node's liveliness token appears or vanishes."""
         loop = self.loop

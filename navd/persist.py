@@ -12,6 +12,7 @@ A snapshot holds the mapper's learned state and the goal that was being pursued:
 * a fingerprint of the prior map (cells, resolution, origin): a snapshot learned on another map
   file or at another resolution must not be laid over this one, and is refused;
 * the active goal, if any, so the restarted daemon can give it its result (``aborted``);
+* whether the e-stop was engaged: a restarted daemon comes up engaged until someone releases it;
 * the wall time of the save and the scan period seen, for ageing on restore.
 
 File format: ``MAGIC`` (8 bytes), format version (u32), CRC-32 of the body (u32), body length
@@ -81,6 +82,7 @@ class Snapshot(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=
     scans: int = 0                    # scans the mapper had folded in
     scan_period: float | None = None  # seconds between scans as seen (for ageing on restore)
     goal: GoalRecord | None = None
+    estop: bool = False               # the e-stop was engaged: a restarted daemon comes up engaged
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         c, q, st = (np.frombuffer(b, dtype="<i4").astype(np.int32) for b in (self.cells, self.counts, self.static))

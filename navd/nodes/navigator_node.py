@@ -117,14 +117,26 @@ class NavigatorNode:
         self._target: tuple[float, float] | None = None
         self.commands = 0
         self.restored_goal: P.GoalRecord | None = None   # set before run: the goal the last run died on
+        self.restored_estop = False        # set before run: the last run stopped with the e-stop engaged
+        self.persist_due = asyncio.Event()  # set when what the state keeper saves changes (goal, e-stop)
         # Set once the restored goal's result and error are out (at once when there is none): the
         # JSON mirror subscribes to errors and goal_result only then, or its own subscription
         # would count as the listener those reports wait for.
         self.restore_reported = asyncio.Event()
 
     # -- plumbing ------------------------------------------------------------------------------
+    def _kept(self) -> tuple:
+        """What the state keeper saves of the navigator (navd.nodes.persist_node)."""
+        s = self.s
+        return (s.estopped, s.goal if nav.is_active(s) else None)
+
+    @property
+    def estopped(self) -> bool:
+        return self.s.estopped
+
     def _apply(self, ev) -> None:
         before = (self.s.state, self.s.outcome)
+        kept = self._kept()
         try:
             self.s, effects = nav.step(self.s, ev, self.cfg)
         except nav.InvalidEvent as exc:
@@ -167,6 +179,8 @@ class NavigatorNode:
             else:
                 log.info("state %s", self.s.state.value)
             self._publish_state()
+        if self._kept() != kept:
+            self.persist_due.set()
 
     def _publish_result(self, goal_id: str, outcome: m.GoalOutcome, reason: str,
                         nearest_free: tuple[float, float] | None = None) -> None:
@@ -694,6 +708,12 @@ class NavigatorNode:
         rec = self.restored_goal
         if rec is not None:
             self._abort_restored(rec)
+        if self.restored_estop:
+            # engaged when the last run stopped (or died): nobody has released it since
+            log.warning("estop ENGAGED: it was engaged when the daemon last stopped; release it to move")
+            self._apply(nav.EstopReceived(stamp=0.0, engaged=True))
+            self.bus.report_error(self.name, "estop_restored", "the e-stop was engaged when the daemon last "
+                                  "stopped: it stays engaged until released")
         started.set()
         async with asyncio.TaskGroup() as tg:
             if rec is not None:

@@ -6,11 +6,18 @@ planner's c-space takes the resulting objects; the mapper node is told the plann
 version so its map updates stay in step. A bad or foreign file is one log line, set aside as
 ``*.rejected`` for a post-mortem, and the daemon starts with an empty learned map.
 
+The e-stop comes back too: a daemon that died (or was stopped) with the e-stop engaged starts
+engaged, even when the learned map in the file is refused (a foreign prior map): only a release
+moves the robot again.
+
 Saving: a raw copy of the counts and static flags is taken on the event loop (consistent: between
 two scans; a memory copy, about 2 ms for the 4 M-cell maximum, microseconds for a 200 x 200 map);
 the sparse form, encoding and the fsync'ed write run in a worker thread, so the control loop only
 pays for the copy. Nothing is written while nothing has
-changed (no scan, no goal change), which spares the robot's flash.
+changed (no scan, no goal change), which spares the robot's flash. A goal that starts or ends and
+an e-stop engaged or released are saved at once (within PROMPT_SAVE_S, which gathers a burst into
+one write), not at the next period: killed just after, the restarted daemon neither loses a goal
+nor reports an ended one a second time.
 """
 from __future__ import annotations
 
@@ -28,6 +35,8 @@ from navd.mapper import sparse
 
 log = logging.getLogger("navd.state")
 
+PROMPT_SAVE_S = 0.1     # s: a goal or e-stop change is saved this soon (a burst of them: one write)
+
 
 class StateKeeper:
     name = "state"
@@ -42,6 +51,7 @@ class StateKeeper:
         self.planner_node = planner_node
         self.navigator_node = navigator_node
         self.restored_cells = 0
+        self.restored_estop = False        # the saved e-stop (restore): the daemon starts engaged
         self.saves = 0
         self.last_save_ms: tuple[float, float] | None = None   # (on the loop, in the thread)
         self._lock = threading.Lock()
@@ -64,6 +74,8 @@ class StateKeeper:
             if snap is None:
                 log.info("no saved state in %s: starting with an empty learned map", self.dir)
                 return None
+            # read and checked: its e-stop holds even if its map is refused below (safety first)
+            self.restored_estop = snap.estop
             pads = P.growth_from_prior(snap, self.fp, self.prior.shape, self.prior.source)
         except P.PersistError as exc:
             self._reject(str(exc))
@@ -91,7 +103,7 @@ class StateKeeper:
         self.restored_cells = len(objects)
         log.info("restored the learned map from %s: %d object cells (%d counted), grid %dx%d (grown by %s)%s",
                  self.path, len(objects), len(cells), om.shape[1], om.shape[0], pads, aged)
-        self._last_key = None if snap.goal is not None else (om.scans, mn.version, None)
+        self._last_key = None if snap.goal is not None else (om.scans, mn.version, None, snap.estop)
         return snap.goal
 
     def _reject(self, why: str) -> None:
@@ -123,7 +135,7 @@ class StateKeeper:
         q, static = om.copy_counts()
         meta = dict(saved_at=time.time() if now is None else now, resolution=om.resolution, grow=self._growth(),
                     width=om.shape[1], height=om.shape[0], scans=om.scans, scan_period=mn.scan_period,
-                    goal=self.navigator_node.goal_record())
+                    goal=self.navigator_node.goal_record(), estop=self.navigator_node.estopped)
         return q, static, meta
 
     def _snapshot(self, q: np.ndarray, static: np.ndarray, meta: dict) -> P.Snapshot:
@@ -134,8 +146,11 @@ class StateKeeper:
                           static=P.pack(st), **meta)
 
     def _key(self) -> tuple:
-        mn = self.mapper_node
-        return (mn.mapper.scans, mn.version, self.navigator_node.goal_record())
+        mn, nn = self.mapper_node, self.navigator_node
+        g = nn.goal_record()
+        # the goal without its state: follow_path <-> avoid_obstacles is not worth a write of its own
+        goal = None if g is None else (g.goal_id, g.x, g.y, g.theta, g.tolerance, g.stamp)
+        return (mn.mapper.scans, mn.version, goal, nn.estopped)
 
     def _write(self, seq: int, copied: tuple) -> tuple[float, int]:
         t0 = time.perf_counter()
@@ -201,6 +216,13 @@ class StateKeeper:
     async def run(self, started: asyncio.Event) -> None:
         started.set()
         await self.save()        # at once: a restored goal must not be aborted a second time
+        due = self.navigator_node.persist_due
         while True:
-            await asyncio.sleep(self.period_s)
+            try:
+                async with asyncio.timeout(self.period_s):
+                    await due.wait()                   # a goal began or ended, the e-stop changed
+                await asyncio.sleep(PROMPT_SAVE_S)
+            except TimeoutError:
+                pass
+            due.clear()
             await self.save()

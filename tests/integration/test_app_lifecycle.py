@@ -50,6 +50,31 @@ async def test_a_crashing_node_ends_the_daemon_nonzero_after_a_stop_command(monk
         await watcher.close()
 
 
+async def test_a_second_daemon_for_the_same_robot_does_not_start(monkeypatch, caplog):
+    """Two daemons of one robot name on one network would both command the robot and answer every
+    goal: the second refuses (exit 2) once the first's token has outlived a dying daemon's lease."""
+    monkeypatch.setattr(app, "OTHER_DAEMON_LEASE_S", 1.0)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    first = asyncio.create_task(app.run(_cfg(ep)))
+    watcher = await Bus.open("r1", mode="peer", connect=[ep])
+    try:
+        await wait_alive(watcher, DAEMON_NODES)
+        cfg2 = C.from_dict({"bus": {"listen": [f"tcp/127.0.0.1:{free_port()}"], "connect": [ep]},
+                            "map": {"file": str(ROOT / "configs" / "maps" / "open_room.yaml")}})
+        status = await asyncio.wait_for(app.run(cfg2), 60)
+        assert status == 2
+        assert "another navd daemon is running for robot r1" in caplog.text
+        assert not first.done()                                    # the first one goes on
+        other = await Bus.open("r2", mode="peer", connect=[ep])
+        try:
+            assert await app._another_daemon(other, "r2") is None      # another robot's name: no conflict
+        finally:
+            await other.close()
+    finally:
+        first.cancel()
+        await watcher.close()
+
+
 async def test_sigterm_is_a_clean_exit_with_a_stop_command(tmp_path):
     daemon, ep = start_daemon(tmp_path)
     bus = await Bus.open("r1", mode="peer", connect=[ep])

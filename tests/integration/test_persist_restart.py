@@ -2,6 +2,8 @@
 ends as `aborted` without the robot moving (issue 8, item 4)."""
 from __future__ import annotations
 
+import asyncio
+
 import pytest
 
 from navd import persist as P
@@ -58,3 +60,49 @@ async def test_corrupt_file_is_ignored_and_a_clean_stop_saves(tmp_path):
     cells, counts, _ = saved.arrays()
     assert len(cells) >= 10 and np.all(counts > 0)
     assert saved.goal is not None and saved.goal.goal_id == "g-stop"
+
+
+async def test_an_engaged_estop_and_a_new_goal_survive_kill9_without_waiting_for_a_save_period(tmp_path):
+    """The e-stop is engaged and a goal sent, then the daemon is killed at once: both were saved
+    when they happened (no periodic save within the test), so the restarted daemon comes up
+    engaged, reports the goal `aborted`, and a new goal does not move the robot until a release."""
+    from navd import messages as m
+    from navd import topics as T
+    from tests.integration.persist_rig import _client
+    from tests.integration.rig import DAEMON_NODES, Proc, start_daemon, start_sim, wait_alive, wait_state
+
+    state = tmp_path / "state"
+    daemon, ep = start_daemon(tmp_path, state={"dir": str(state), "save_period_s": 3600.0})
+    procs = [daemon]
+    bus = await _client(ep, daemon)
+    try:
+        await wait_alive(bus, DAEMON_NODES, proc=daemon)
+        states = bus.subscribe(T.STATE, latest_only=False)
+        bus.publish(T.ESTOP, m.Estop(engage=True))
+        bus.publish(T.GOAL, m.Goal(id="g-held", x=3.0, y=1.0))
+        await wait_state(states, lambda s: s.estop and s.goal_id == "g-held", 30, "engaged, goal held")
+        await asyncio.sleep(1.0)                      # well within a prompt save, far from the period
+        daemon.kill()
+        daemon2 = Proc(["-m", "navd.cli", "run", "--config", str(tmp_path / "navd.toml")], tmp_path / "navd2.log")
+        procs.append(daemon2)
+        await wait_alive(bus, DAEMON_NODES, proc=daemon2)
+        results = bus.subscribe(T.GOAL_RESULT)
+        st = await bus.query(T.STATE, timeout=5.0)
+        assert st is not None and st.estop, st
+        assert "engaged when the daemon last stopped" in daemon2.text()
+        res = await results.next(timeout=15)
+        assert (res.goal_id, res.outcome) == ("g-held", "aborted")
+        cmds = bus.subscribe(T.CMD_VEL, latest_only=False)
+        procs.append(start_sim(tmp_path, ep, "--realtime", "--start", "1.0,1.0,0.0"))
+        await wait_alive(bus, {"sim"}, proc=procs[-1])
+        bus.publish(T.GOAL, m.Goal(id="g-after", x=3.0, y=1.0))
+        await asyncio.sleep(3.0)
+        sent = cmds.drain()
+        assert sent and all(c.v == 0.0 and c.w == 0.0 for c in sent)   # held: nobody released it
+        bus.publish(T.ESTOP, m.Estop(engage=False))
+        await wait_state(states, lambda s: not s.estop and s.goal_id == "g-after" and s.state == "follow_path",
+                         30, "released, driving")
+    finally:
+        await bus.close()
+        for p in reversed(procs):
+            p.stop()

@@ -274,3 +274,40 @@ def test_state_config_is_checked(tmp_path, text, key):
         C.load(f)
     ok = C.from_dict({"state": {"dir": "state", "save_period_s": 2.0}}, base_dir=str(tmp_path))
     assert ok.path(ok.state.dir) == tmp_path / "state" and not ok.state.age_on_restore
+
+
+def test_the_estop_survives_a_restart_even_when_the_map_in_the_file_is_refused(tmp_path):
+    prior = _prior()
+    k1, _, _, _, navn = _daemon(prior, tmp_path)
+    navn.s, _ = nav.step(navn.s, nav.EstopReceived(stamp=1.0, engaged=True), navn.cfg)
+    k1.save_now()
+    assert P.read(k1.path).estop is True
+    k2, *_ = _daemon(prior, tmp_path)
+    k2.restore(age_on_restore=False)
+    assert k2.restored_estop is True
+    other = Grid(np.zeros((40, 50), np.int8), 0.1, (0.0, 0.0), "other.yaml")   # another prior map
+    k3, *_ = _daemon(other, tmp_path)
+    k3.restore(age_on_restore=False)
+    assert k3.restored_estop is True and k3.restored_cells == 0
+    # released and saved: the next start is not engaged
+    k4, _, _, _, navn4 = _daemon(prior, tmp_path / "b")
+    k4.save_now()
+    k5, *_ = _daemon(prior, tmp_path / "b")
+    k5.restore(age_on_restore=False)
+    assert k5.restored_estop is False
+
+
+def test_a_goal_or_estop_change_asks_the_keeper_to_save_at_once():
+    navn = NavigatorNode(None, nav.NavigatorConfig())
+    pubs = type("P", (), {"put": lambda self, c: None, "matching": lambda self: True})
+    navn._cmd = navn._state_pub = navn._targ = navn._plan_req = navn._result_pub = pubs()
+    navn._apply(nav.MapReady(stamp=0.0))
+    navn.persist_due.clear()
+    navn._apply(nav.GoalReceived(stamp=1.0, goal_id="g", x=1.0, y=1.0))
+    assert navn.persist_due.is_set()                  # a goal began
+    navn.persist_due.clear()
+    navn._apply(nav.EstopReceived(stamp=1.1, engaged=True))
+    assert navn.persist_due.is_set()                  # the e-stop engaged
+    navn.persist_due.clear()
+    navn._apply(nav.CancelReceived(stamp=1.2, goal_id="g"))
+    assert navn.persist_due.is_set()                  # the goal ended
