@@ -534,9 +534,12 @@ def _apply_limits(cfg: Config, data: dict[str, Any], file: str) -> Config:
         if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
             raise ConfigError(f"{file}: key 'robot.{key}': expected a positive number, got {v!r}")
     nav, av, gd = cfg.navigator, cfg.avoider, cfg.guard
-    if nav.cruise_speed > rb.v_max + 1e-12:
-        raise ConfigError(f"{file}: key 'navigator.cruise_speed': expected at most robot.v_max = {rb.v_max:g} m/s, "
-                          f"got {nav.cruise_speed!r}")
+    # every speed the navigator commands by itself (min_speed is also held to cruise_speed, and
+    # min_align_rate to max_turn_rate, by the navigator's own checks)
+    for key in ("cruise_speed", "min_speed", "recovery_backoff_speed"):
+        if getattr(nav, key) > rb.v_max + 1e-12:
+            raise ConfigError(f"{file}: key 'navigator.{key}': expected at most robot.v_max = {rb.v_max:g} m/s, "
+                              f"got {getattr(nav, key)!r}")
     try:
         if nav.max_turn_rate > rb.w_max:
             if _given(data, "navigator", "max_turn_rate"):

@@ -198,3 +198,33 @@ def test_a_map_file_at_the_bounds_passes_check_config(tmp_path, capsys):
     f = _map_config(tmp_path, "1e-3", "[-1e4, 1e+4, 0]")
     assert cli.main(["check-config", "--config", str(f)]) == 0
     assert "map 100x100 at 0.001 m" in capsys.readouterr().out
+
+
+# Every speed and turn rate the navigator commands by itself is held to [robot] v_max / w_max.
+@pytest.mark.parametrize("nav, key, limit", [
+    ({"recovery_backoff_speed": 5.0}, "navigator.recovery_backoff_speed", "robot.v_max = 0.75 m/s"),
+    ({"recovery_backoff_speed": 0.76}, "navigator.recovery_backoff_speed", "robot.v_max = 0.75 m/s"),
+    ({"cruise_speed": 5.0, "min_speed": 1.0}, "navigator.cruise_speed", "robot.v_max = 0.75 m/s"),
+    ({"max_turn_rate": 5.0}, "navigator.max_turn_rate", "robot.w_max = 1.74533 rad/s"),
+    ({"max_turn_rate": 5.0, "min_align_rate": 4.0}, "navigator.max_turn_rate", "robot.w_max"),
+])
+def test_navigator_motion_keys_are_held_to_the_robot_limits(tmp_path, capsys, nav, key, limit):
+    from navd import cli
+    f = tmp_path / "bad.toml"
+    f.write_text(C.to_toml({"navigator": nav}))
+    with pytest.raises(C.ConfigError) as e:
+        C.load(f)
+    assert f"key '{key}'" in str(e.value) and limit in str(e.value), str(e.value)
+    assert cli.main(["check-config", "--config", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert key in err and len(err.strip().splitlines()) == 1, err
+
+
+def test_navigator_motion_keys_at_the_robot_limits_pass():
+    cfg = C.from_dict({"robot": {"v_max": 0.5, "w_max": 1.0},
+                       "navigator": {"cruise_speed": 0.5, "recovery_backoff_speed": 0.5,
+                                     "min_speed": 0.5, "max_turn_rate": 1.0, "min_align_rate": 1.0}})
+    assert cfg.navigator.recovery_backoff_speed == 0.5
+    # left out, the turn rate and the align floor default within w_max
+    cfg = C.from_dict({"robot": {"w_max": 0.1}})
+    assert cfg.navigator.max_turn_rate == 0.1 and cfg.navigator.min_align_rate <= 0.1
