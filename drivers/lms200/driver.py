@@ -7,9 +7,11 @@ range_max, stamp)``. The port's line speed follows :attr:`LMS200Protocol.baud`.
 Faults go to ``on_fault(code, detail, active)``: ``port_unavailable``, ``disconnected`` (I/O
 error; the port is reopened every ``reconnect_s``), ``no_response`` (a full discovery cycle
 unanswered: off, booting or wrong cable), ``stale`` (streaming stopped for ``stale_timeout_s``;
-the navigator must stop the robot), ``rejected`` (the laser refused a configuration step). The
-protocol re-initialises the laser by itself; the first scan afterwards clears the fault
-(``active`` False).
+the navigator must stop the robot), ``rejected`` (the laser refused a configuration step),
+``bad_telegrams`` (``BAD_TELEGRAM_FAULT_AFTER`` measured-value telegrams in a row refused: not
+parsable, or in another unit or with another number of values than configured; also what a
+stale stream is reported as while such telegrams keep coming). The protocol re-initialises the
+laser by itself; the first scan afterwards clears the fault (``active`` False).
 
 Exit (``close()`` or cancellation): the laser is parked as sicktoolbox leaves it, request-only
 mode and 9600 Bd, each step confirmed by the laser's reply within ``shutdown_timeout_s`` in all
@@ -51,6 +53,10 @@ from .config import LMS200Config  # noqa: F401 - re-exported: the config lives i
 log = logging.getLogger("navd.drivers.lms200")
 
 ScanCallback = Callable[[np.ndarray, float, float, float, float], None]
+
+# Refused measured-value telegrams in a row that make a device fault: one is a glitch, a run of
+# them is a laser that does not measure what it was configured to.
+BAD_TELEGRAM_FAULT_AFTER = 3
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,6 +125,7 @@ class LMS200Driver(SerialDriver):
         )
         self.info: LaserInfo | None = None
         self._first_session = True
+        self._bad_detail = ""  # why the last bad measured-value telegram was refused
 
     @property
     def streaming(self) -> bool:
@@ -209,7 +216,13 @@ class LMS200Driver(SerialDriver):
                 self._call(self.on_info, self.info)
             elif isinstance(ev, Stale):
                 self.stats.stale += 1
-                self._set_fault("stale", f"no scan for {ev.silent_for:.2f} s")
+                if ev.refused:
+                    # Telegrams keep coming, but none is a scan of ours: say why.
+                    self._set_fault("bad_telegrams",
+                                    f"no usable scan for {ev.silent_for:.2f} s, {ev.refused} "
+                                    f"measured-value telegram(s) refused: {self._bad_detail}")
+                else:
+                    self._set_fault("stale", f"no scan for {ev.silent_for:.2f} s")
             elif isinstance(ev, NoResponse):
                 self._set_fault("no_response",
                                 f"no reply at any baud rate on {self.cfg.port} "
@@ -221,7 +234,12 @@ class LMS200Driver(SerialDriver):
                 log.info("lms200: power-on telegram; re-initialising")
             elif isinstance(ev, BadTelegram):
                 self.stats.bad_telegrams += 1
+                self._bad_detail = ev.detail
                 if self.stats.bad_telegrams == 1:
                     log.warning("lms200: bad measured-value telegram: %s", ev.detail)
+                if ev.consecutive >= BAD_TELEGRAM_FAULT_AFTER:
+                    self._set_fault("bad_telegrams",
+                                    f"{ev.consecutive} measured-value telegrams in a row "
+                                    f"refused: {ev.detail}")
             elif isinstance(ev, BaudFound):
                 log.debug("lms200: laser answers at %d baud", ev.baud)

@@ -24,11 +24,14 @@ retry budget, and a NAK counts as a failed attempt:
 4. units: read the configuration (0x74). Only if the unit is not the configured one, enter
    installation mode (0x20 0x00 "SICK_LMS") and write the block back with the unit changed
    (0x77) -- never rewrite the laser's EEPROM needlessly.
-5. continuous output of all values (0x20 0x24). Every 0xB0 then becomes a :class:`Scan`.
+5. continuous output of all values (0x20 0x24). Every 0xB0 then becomes a :class:`Scan`, if it
+   agrees with that configuration: a telegram in the other unit, or with another number of
+   values than the variant gives, is a :class:`BadTelegram` (counted, never published: its
+   ranges or its angles would be wrong), as is one that does not parse.
 
-While streaming, no scan for ``stale_s`` emits :class:`Stale` and restarts discovery at the
-current baud first, so a laser that comes back (re-plugged, or power-cycled to 9600) is found
-and re-initialised without the caller doing anything.
+While streaming, no scan for ``stale_s`` (bad telegrams are no scans) emits :class:`Stale` and
+restarts discovery at the current baud first, so a laser that comes back (re-plugged, or
+power-cycled to 9600) is found and re-initialised without the caller doing anything.
 
 Parking (:meth:`LMS200Protocol.stop`, on exit): as sicktoolbox's Uninitialize does, stop the
 stream (request-only mode) and, when the laser's rate is known and is not 9600, set it back to
@@ -100,10 +103,13 @@ class Scan:
 
 @dataclass(frozen=True, slots=True)
 class Stale:
-    """No scan for longer than the stale timeout while streaming."""
+    """No scan for longer than the stale timeout while streaming. ``refused``: measured-value
+    telegrams refused (:class:`BadTelegram`) since the last scan, so 0 when the stream itself
+    stopped."""
 
     silent_for: float
     stamp: float
+    refused: int = 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,10 +138,13 @@ class PowerOn:
 
 @dataclass(frozen=True, slots=True)
 class BadTelegram:
-    """A CRC-valid telegram with content that does not parse."""
+    """A CRC-valid measured-value telegram that is not published as a scan: its content does
+    not parse, or its unit or number of values is not what the laser was configured for.
+    ``consecutive``: bad telegrams in a row since the last scan, this one included."""
 
     detail: str
     stamp: float
+    consecutive: int = 1
 
 
 Event = BaudFound | Configured | Scan | Stale | NoResponse | Rejected | PowerOn | BadTelegram
@@ -232,6 +241,8 @@ class LMS200Protocol(SansIOProtocol[Event]):
         self.scans = 0
         self.bad_telegrams = 0
         self.count_mismatches = 0
+        self.unit_mismatches = 0
+        self._bad_streak = 0  # bad measured-value telegrams since the last scan
         self.naks = 0
         self._steps: deque[_Step] = deque()
         self._step: _Step | None = None
@@ -333,7 +344,7 @@ class LMS200Protocol(SansIOProtocol[Event]):
         if self.state is State.STREAMING:
             since = max(self._last_scan, self._stream_since)
             if now - since > self.stale_s:
-                self._events.append(Stale(now - since, now))
+                self._events.append(Stale(now - since, now, self._bad_streak))
                 self._discover(self._default_order(first=self.baud), now)
             return
         step = self._step
@@ -505,22 +516,34 @@ class LMS200Protocol(SansIOProtocol[Event]):
             self.decoder.flush()
         self._advance(now)
 
+    def _refuse(self, detail: str, now: float) -> None:
+        self.bad_telegrams += 1
+        self._bad_streak += 1
+        self._events.append(BadTelegram(detail, now, self._bad_streak))
+
     def _scan(self, t: Telegram, now: float) -> None:
+        # The laser was configured (variant, unit) before the stream started: a telegram that
+        # disagrees with that configuration is not a scan of ours, however valid its CRC. Its
+        # ranges would be off by ten (cm read as mm) or its angles wrong (a 100-degree scan
+        # spread over 180), so it is refused, never reinterpreted.
         try:
             mv = tg.decode_measurements(t.data)
         except TelegramError as exc:
-            self.bad_telegrams += 1
-            self._events.append(BadTelegram(str(exc), now))
+            self._refuse(str(exc), now)
+            return
+        if mv.units != self.units:
+            self.unit_mismatches += 1
+            self._refuse(f"measured values in {tg.UNIT_NAMES[mv.units]}, but the laser is "
+                         f"configured for {tg.UNIT_NAMES[self.units]}", now)
             return
         n = mv.raw.size
         if n != self.expected_count:
-            # Trust the telegram over our configuration: the values still span the range.
             self.count_mismatches += 1
-            increment = math.radians(self.angle_range_deg) / (n - 1) if n > 1 else 0.0
-        else:
-            increment = self.angle_increment
-        range_max = 8.183 if mv.units == tg.UNITS_MM else 81.83
+            self._refuse(f"{n} measured values, but {self.angle_range_deg} deg at "
+                         f"{self.resolution_cdeg / 100:g} deg gives {self.expected_count}", now)
+            return
+        self._bad_streak = 0
         self.scans += 1
         self._last_scan = now
-        self._events.append(Scan(mv.metres(self.no_return), self.angle_min, increment,
-                                 range_max, t.status, now))
+        self._events.append(Scan(mv.metres(self.no_return), self.angle_min, self.angle_increment,
+                                 self.range_max, t.status, now))

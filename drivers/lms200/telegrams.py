@@ -108,6 +108,7 @@ UNITS_MM = 0x01
 VALUE_MASK = 0x1FFF
 FIRST_ERROR_CODE = 0x1FF7
 UNIT_SCALE_M = {UNITS_CM: 0.01, UNITS_MM: 0.001}
+UNIT_NAMES = {UNITS_CM: "cm", UNITS_MM: "mm"}
 
 VARIANTS: dict[tuple[int, int], int] = {
     # (angular range deg, resolution 1/100 deg) -> number of values
