@@ -27,6 +27,7 @@ from typing import Any, Generic, TypeVar, cast
 import msgspec
 import zenoh
 
+from navd import files
 from navd import messages as m
 from navd import topics as T
 from navd.errors import NavdValueError
@@ -566,10 +567,10 @@ def client_auth(user: str | None, password_file: str | None) -> dict:
     if not password_file:
         raise CredentialError(f"--user {user} needs --password-file FILE")
     try:
-        with open(password_file, encoding="utf-8") as f:
-            password = f.readline().strip()
-    except OSError as exc:
-        raise CredentialError(f"cannot read password file {password_file} ({exc.strerror})") from None
+        lines = files.read_text(password_file).splitlines()
+    except files.FileReadError as exc:
+        raise CredentialError(f"cannot read password file {password_file} ({exc})") from None
+    password = lines[0].strip() if lines else ""
     if not password:
         raise CredentialError(f"password file {password_file} is empty")
     return {"transport": {"auth": {"usrpwd": {"user": user, "password": password}}}}

@@ -98,10 +98,10 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 def _print_access(cfg) -> None:
     """One line on who may connect and what they may do; a warning for placeholder passwords."""
-    from navd import acl
+    from navd import acl, files
     a = cfg.bus.acl
     if cfg.bus.auth.users_file:
-        users, _ = acl.parse_users(cfg.path(cfg.bus.auth.users_file).read_text(encoding="utf-8"))
+        users, _ = acl.parse_users(files.read_text(cfg.path(cfg.bus.auth.users_file)))  # checked by the load
         weak = sorted(u for u, p in users.items() if p.upper().startswith("CHANGE-ME"))
         if weak:
             print(f"navd: warning: {cfg.bus.auth.users_file}: placeholder passwords for {', '.join(weak)} "
@@ -127,12 +127,16 @@ def _pair(text: str, what: str) -> tuple[float, float]:
     return a, b
 
 
+MAX_QUERIES_BYTES = 64 << 20   # a batch of 'sx sy gx gy' lines: about two million queries
+
+
 def _read_queries(path: str) -> list[tuple[float, float, float, float]]:
+    from navd import files
     p = Path(path)
     try:
-        lines = p.read_text().splitlines()
-    except OSError as exc:
-        raise ValueError(f"{p}: cannot read queries ({exc.strerror})") from None
+        lines = files.read_text(p, MAX_QUERIES_BYTES).splitlines()
+    except files.FileReadError as exc:
+        raise ValueError(f"{p}: cannot read queries ({exc})") from None
     out = []
     for n, line in enumerate(lines, 1):
         line = line.strip()

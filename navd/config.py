@@ -38,6 +38,7 @@ from navd.navigator import NavigatorConfig
 from navd.robot import RobotGeometry
 from navd.topics import robot_name_problem
 from navd.errors import NavdValueError
+from navd.files import MAX_TEXT_BYTES, FileReadError, check_regular, read_text, size_text
 
 
 class ConfigError(NavdValueError):
@@ -410,8 +411,12 @@ def _check_values(cfg: Config, file: str) -> None:
     for key in ("root_ca_certificate", "listen_certificate", "listen_private_key", "connect_certificate",
                 "connect_private_key"):
         v = getattr(t, key)
-        if v and not cfg.path(v).is_file():
-            raise bad(f"bus.tls.{key}", "an existing file", v)
+        if v:
+            try:
+                check_regular(cfg.path(v), MAX_TEXT_BYTES)   # zenoh reads it
+            except FileReadError as exc:
+                raise bad(f"bus.tls.{key}", f"an existing file of at most {size_text(MAX_TEXT_BYTES)}",
+                          f"{v} ({exc})") from None
     if any(ep.startswith("tls/") for ep in cfg.bus.listen) and not (t.listen_certificate and t.listen_private_key):
         raise bad("bus.tls", "listen_certificate and listen_private_key for a tls/ listen endpoint", "none")
     if bool(t.listen_certificate) != bool(t.listen_private_key):
@@ -460,10 +465,10 @@ def _check_access(cfg: Config, file: str, bad: Any) -> None:
     if au.users_file:
         path = cfg.path(au.users_file)
         try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
-            raise bad("bus.auth.users_file", "a readable file of user:password lines",
-                      f"{au.users_file} ({getattr(exc, 'strerror', None) or exc})") from None
+            text = read_text(path)
+        except FileReadError as exc:
+            raise bad("bus.auth.users_file", "a readable file of user:password lines, "
+                      f"at most {size_text(MAX_TEXT_BYTES)}", f"{au.users_file} ({exc})") from None
         users, problems = acl.parse_users(text)
         if problems:
             raise bad("bus.auth.users_file", "one user:password per line (no comments)",
@@ -578,13 +583,15 @@ def _apply_limits(cfg: Config, data: dict[str, Any], file: str) -> Config:
 def load(path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read config ({exc.strerror})") from None
+        text = read_text(path)
+    except FileReadError as exc:
+        raise ConfigError(f"{path}: cannot read config ({exc})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(f"{path}: not valid TOML (arrays or tables nested too deeply)") from None
     if overrides:
         data = deep_merge(data, overrides)
     return from_dict(data, str(path), str(path.resolve().parent))

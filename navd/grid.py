@@ -32,6 +32,7 @@ from typing import Any
 
 import numpy as np
 from navd.errors import NavdValueError
+from navd.files import MAX_TEXT_BYTES, FileReadError, open_regular, read_text
 
 FREE = 0
 OCCUPIED = 100
@@ -191,16 +192,27 @@ def empty(width_m: float, height_m: float, resolution: float, origin: tuple[floa
 
 
 MAX_IMAGE_PIXELS = 100_000_000   # a map image beyond this is refused before it is decoded (map.max_cells' bound)
+# A map file's size: 4 bytes a pixel of that cap (8-bit RGBA, 16-bit grey, an ASCII PGM's "255 ")
+# and room for a header; a Moving AI map (a byte a cell) within it too.
+MAX_MAP_FILE_BYTES = 4 * MAX_IMAGE_PIXELS + (1 << 20)
+
+
+def _map_file_error(path: Path, what: str, exc: FileReadError) -> MapError:
+    if exc.missing:
+        return MapError(f"{path}: {what} not found")
+    return MapError(f"{path}: cannot read {what} ({exc})")
 
 
 def _read_image(path: Path) -> np.ndarray:
     """Greyscale image as uint8 with rows top-first, plus nothing else; errors name the file."""
     from PIL import Image, UnidentifiedImageError
 
-    if not path.is_file():
-        raise MapError(f"{path}: image file not found")
     try:
-        with Image.open(path) as im:
+        f = open_regular(path, MAX_MAP_FILE_BYTES)
+    except FileReadError as exc:
+        raise _map_file_error(path, "image file", exc) from None
+    try:
+        with f, Image.open(f) as im:
             if im.width * im.height > MAX_IMAGE_PIXELS:    # checked before a pixel is decoded
                 raise MapError(f"{path}: image of {im.width}x{im.height} pixels, more than a map may have "
                                f"({MAX_IMAGE_PIXELS:.0e})")
@@ -213,12 +225,18 @@ def _read_image(path: Path) -> np.ndarray:
                 # map_server averages the colour channels and ignores alpha for occupancy.
                 return np.asarray(im.convert("RGBA").convert("RGB").convert("L"), dtype=np.uint8)
             return np.asarray(im.convert("L"), dtype=np.uint8)
+    except MapError:
+        raise
     except UnidentifiedImageError as exc:
         raise MapError(f"{path}: not a readable image ({exc})") from None
     except Image.DecompressionBombError as exc:
         raise MapError(f"{path}: image too large ({exc})") from None
     except OSError as exc:
         raise MapError(f"{path}: cannot read image ({exc})") from None
+    except (ValueError, SyntaxError, EOFError, IndexError) as exc:
+        # Pillow's decoders say "bad header" this way too (a PGM with maxval 0, a P2 PGM with
+        # fewer values than pixels)
+        raise MapError(f"{path}: not a readable image ({exc or type(exc).__name__})") from None
 
 
 def load_image(path: str | Path, resolution: float, origin: tuple[float, float] = (0.0, 0.0),
@@ -235,12 +253,16 @@ def load_image(path: str | Path, resolution: float, origin: tuple[float, float] 
 def _parse_yaml(path: Path) -> dict[str, Any]:
     import yaml
 
-    if not path.is_file():
-        raise MapError(f"{path}: map YAML file not found")
     try:
-        doc = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        text = read_text(path, MAX_TEXT_BYTES)
+    except FileReadError as exc:
+        raise _map_file_error(path, "map YAML file", exc) from None
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
         raise MapError(f"{path}: not valid YAML ({exc})") from None
+    except RecursionError:
+        raise MapError(f"{path}: not valid YAML (nested too deeply)") from None
     if not isinstance(doc, dict):
         raise MapError(f"{path}: expected a YAML mapping with image, resolution and origin")
     return doc
@@ -323,12 +345,12 @@ def load_map_yaml(path: str | Path) -> Grid:
 def load_movingai(path: str | Path) -> Grid:
     """A Moving AI benchmark map; one cell per metre so costs come out in cells."""
     path = Path(path)
-    if not path.is_file():
-        raise MapError(f"{path}: map file not found")
     try:
-        lines = path.read_text(encoding="ascii").splitlines()
-    except UnicodeDecodeError:
-        raise MapError(f"{path}: not an ASCII Moving AI map") from None
+        lines = read_text(path, MAX_MAP_FILE_BYTES, encoding="ascii").splitlines()
+    except FileReadError as exc:
+        if exc.missing:
+            raise MapError(f"{path}: map file not found") from None
+        raise MapError(f"{path}: cannot read a Moving AI map ({exc})") from None
     lines = [ln.rstrip("\r") for ln in lines]
     hdr: dict[str, str] = {}
     i = 0

@@ -110,8 +110,9 @@ class MapperConfig:
         if thr <= 0:
             raise MapperError(f"threshold must be > 0, got {self.threshold!r}")
         age = _finite("ageing", self.ageing)
-        if age < 0 or (age > 0 and round(age * SCALE) == 0):
-            raise MapperError(f"ageing must be 0 or >= {1 / SCALE}, got {self.ageing!r}")
+        if age < 0 or age * SCALE > _MAX_Q or (age > 0 and round(age * SCALE) == 0):
+            raise MapperError(f"ageing must be 0 or in [{1 / SCALE}, {_MAX_Q // SCALE}], "
+                              f"got {self.ageing!r}")
         cap = self.cap
         if cap < thr:
             raise MapperError(f"max_count ({cap}) must be >= threshold ({thr})")

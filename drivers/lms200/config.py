@@ -35,11 +35,13 @@ class LMS200Config(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
             raise ValueError("lms200.port must name a serial device")
         if self.baud not in tg.BAUD_CODES:
             raise ValueError(f"lms200.baud {self.baud} is not one of {sorted(tg.BAUD_CODES)}")
-        res = round(self.resolution_deg * 100)
+        res = (round(self.resolution_deg * 100)
+               if math.isfinite(self.resolution_deg) and 0 < self.resolution_deg <= 180 else -1)
         if (self.angle_range_deg, res) not in tg.VARIANTS:
             raise ValueError(
-                f"lms200 variant {self.angle_range_deg} deg at {self.resolution_deg} deg is not "
-                "supported; use 180 deg at 0.5 or 1.0, or 100 deg at 0.25, 0.5 or 1.0")
+                f"lms200.angle_range_deg and resolution_deg: variant {self.angle_range_deg} deg at "
+                f"{self.resolution_deg} deg is not supported; use 180 deg at 0.5 or 1.0, or 100 deg "
+                "at 0.25, 0.5 or 1.0")
         for name in ("stale_timeout_s", "probe_timeout_s", "reply_timeout_s", "mode_timeout_s",
                      "config_timeout_s", "reconnect_s", "shutdown_timeout_s", "tick_s"):
             value = getattr(self, name)

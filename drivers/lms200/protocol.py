@@ -206,7 +206,8 @@ class LMS200Protocol(SansIOProtocol[Event]):
     ) -> None:
         if baud not in tg.BAUD_CODES:
             raise ProtocolError(f"LMS baud rate {baud} is not one of {sorted(tg.BAUD_CODES)}")
-        res_cdeg = round(resolution_deg * 100)
+        res_cdeg = (round(resolution_deg * 100)
+                    if math.isfinite(resolution_deg) and 0 < resolution_deg <= 180 else -1)
         if (angle_range_deg, res_cdeg) not in tg.VARIANTS:
             raise ProtocolError(
                 f"LMS variant {angle_range_deg} deg at {resolution_deg} deg is not supported; "

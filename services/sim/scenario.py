@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from navd import config as C
+from navd import files
 from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus, loopback_endpoint
@@ -91,11 +92,13 @@ def load_scenario(path: str | Path | None) -> Scenario:
         return Scenario(base_dir=str(REPO))
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ScenarioError(f"{p}: cannot read scenario ({exc.strerror})") from None
+        data = tomllib.loads(files.read_text(p))
+    except files.FileReadError as exc:
+        raise ScenarioError(f"{p}: cannot read scenario ({exc})") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{p}: not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ScenarioError(f"{p}: not valid TOML (arrays or tables nested too deeply)") from None
     if "robots" in data:               # [[robots]]: a fleet (services/sim/fleet.py)
         from services.sim.fleet import load_fleet
         return load_fleet(p, data)
