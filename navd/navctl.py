@@ -459,6 +459,10 @@ _seconds = _number(" of seconds", lambda v: 0 < v <= 1e6, "a number of seconds i
 _metres = _number(" of metres", lambda v: abs(v) <= m.WORLD_BOUND,
                   f"a number of metres in [-{m.WORLD_BOUND:g}, {m.WORLD_BOUND:g}]")
 _finite = _number("", lambda v: True, "a finite number")
+# a redraw at least 0.1 s apart: 0 (or nan) would redraw in a busy loop
+_period = _number(" of seconds", lambda v: 0.1 <= v <= 1e6, "a number of seconds in [0.1, 1e6]")
+_offset = _number(" of seconds", lambda v: 0 <= v <= 1e9, "a number of seconds in [0, 1e9]")
+_pace = _number("", lambda v: 0 <= v <= 1e6, "a number in [0, 1e6] (0: as fast as they go)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -505,7 +509,7 @@ def build_parser() -> argparse.ArgumentParser:
     fl = sub.add_parser("fleet", help="the robots alive on the network: state, goal, position (live)")
     fl.add_argument("--once", action="store_true", help="print the table once and exit")
     fl.add_argument("--json", action="store_true", help="one JSON list of robots, once")
-    fl.add_argument("--period", type=float, default=1.0, help="seconds between refreshes")
+    fl.add_argument("--period", type=_period, default=1.0, help="seconds between refreshes (at least 0.1)")
     fl.add_argument("--duration", type=_seconds, default=3600.0, help="stop after this many seconds")
     fl.add_argument("--timeout", type=_seconds, default=1.0, help="seconds to wait for each robot's state")
     for sp in sub.choices.values():      # --robot after the command too (navctl goal 1 2 --robot r2)
@@ -528,10 +532,10 @@ def _add_foxglove_parsers(sub) -> None:
     rc.add_argument("--force", action="store_true", help="overwrite an existing file")
     rp = sub.add_parser("replay", help="publish a recording's sensor topics (scan, odom) to the robot again")
     rp.add_argument("file", help="an MCAP file from navctl record or navd-sim scenario --record")
-    rp.add_argument("--speed", type=float, default=1.0, help="x the recorded pace (0 = as fast as possible)")
+    rp.add_argument("--speed", type=_pace, default=1.0, help="x the recorded pace (0 = as fast as possible)")
     rp.add_argument("--with-goals", action="store_true", help="also the recorded goals")
-    rp.add_argument("--start", type=float, default=0.0, help="skip the first S seconds")
-    rp.add_argument("--end", type=float, default=float("inf"), help="stop at S seconds")
+    rp.add_argument("--start", type=_offset, default=0.0, help="skip the first S seconds")
+    rp.add_argument("--end", type=_offset, default=float("inf"), help="stop at S seconds (default: the end)")
 
 
 async def _until_stopped(duration: float) -> None:
@@ -600,9 +604,6 @@ async def _replay(args) -> int:
     from navd import foxglove_bridge as FB
     if not Path(args.file).is_file():
         print(f"navctl replay: no file {args.file}", file=sys.stderr)
-        return 2
-    if not (args.speed >= 0 and math.isfinite(args.speed)):
-        print("navctl replay: --speed must be >= 0", file=sys.stderr)
         return 2
     names = FB.SENSOR_TOPICS + (("goal",) if args.with_goals else ())
     try:

@@ -18,6 +18,16 @@ from navd import navctl
     (["goal", "1", "1e308"], "argument y: a number of metres"),
     (["goal", "1", "two"], "argument y: not a number of metres: 'two'"),
     (["goal", "1", "2", "--theta", "inf"], "--theta: a finite number, got 'inf'"),
+    # fleet redrew in a busy loop with --period 0 (nan, -1)
+    (["fleet", "--period", "0"], "--period: a number of seconds in [0.1, 1e6], got '0'"),
+    (["fleet", "--period", "nan"], "--period: a number of seconds in [0.1, 1e6], got 'nan'"),
+    (["fleet", "--period", "-1"], "--period: a number of seconds in [0.1, 1e6], got '-1'"),
+    (["fleet", "--period", "0.01"], "--period: a number of seconds in [0.1, 1e6]"),
+    (["fleet", "--period", "soon"], "--period: not a number of seconds: 'soon'"),
+    (["replay", "x.mcap", "--speed", "nan"], "--speed: a number in [0, 1e6]"),
+    (["replay", "x.mcap", "--speed", "-1"], "--speed: a number in [0, 1e6]"),
+    (["replay", "x.mcap", "--start", "nan"], "--start: a number of seconds in [0, 1e9]"),
+    (["replay", "x.mcap", "--end", "-5"], "--end: a number of seconds in [0, 1e9]"),
 ])
 def test_bad_arguments_exit_2_saying_why(capsys, argv, said):
     assert navctl.main(argv) == 2
