@@ -23,6 +23,7 @@ and the daemon's ``ready`` liveliness token.
 from __future__ import annotations
 
 import asyncio
+import math
 import time
 import uuid
 from collections.abc import AsyncIterator
@@ -34,6 +35,30 @@ from navd import topics as T
 from navd.bus import Bus
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+def _check_robot(robot: object) -> str:
+    """The robot's name, checked as navctl --robot and robot_name are: it is a chunk of every key
+    the client puts, so '*' or '**' would reach every robot on the network."""
+    why = T.robot_name_problem(robot)
+    if why is not None or not isinstance(robot, str):
+        raise ValueError(f"NavClient: robot {robot!r}: a robot's name is {why}")
+    return robot
+
+
+def _seconds(what: str, timeout: object, none_ok: bool = False) -> float:
+    """A timeout in seconds: a finite number >= 0. nan never times out and inf never ends, so
+    neither is a timeout; ValueError naming the method otherwise."""
+    if (isinstance(timeout, bool) or not isinstance(timeout, (int, float))
+            or not math.isfinite(timeout) or timeout < 0):
+        allowed = "a finite number of seconds >= 0" + (" or None (no limit)" if none_ok else "")
+        raise ValueError(f"NavClient.{what}: timeout must be {allowed}, got {timeout!r}")
+    return float(timeout)
+
+
+def _limit(what: str, timeout: object) -> float | None:
+    """A timeout that may also be None (no limit)."""
+    return None if timeout is None else _seconds(what, timeout, none_ok=True)
 
 
 class NavClient:
@@ -51,8 +76,9 @@ class NavClient:
     async def connect(cls, endpoint: str = DEFAULT_ENDPOINT, robot: str = "r1",
                       extra: dict | None = None) -> "NavClient":
         """Open a zenoh client session to the daemon's endpoint (e.g. tcp/127.0.0.1:7447).
-        ``extra``: zenoh config to merge (TLS, say: {"transport": {"link": {"tls": {...}}}})."""
-        bus = await Bus.open(robot, mode="client", connect=[endpoint], extra=extra)
+        ``extra``: zenoh config to merge (TLS, say: {"transport": {"link": {"tls": {...}}}}).
+        ValueError for a robot name that is not one (a wildcard, a '/', empty)."""
+        bus = await Bus.open(_check_robot(robot), mode="client", connect=[endpoint], extra=extra)
         client = cls(bus)
         client._watch_ready()
         await asyncio.sleep(0.2)         # let the subscriptions' routes settle before the first put
@@ -89,14 +115,15 @@ class NavClient:
         """True while the daemon announces readiness (its ``ready`` liveliness token)."""
         return self._ready.is_set()
 
-    async def wait_ready(self, timeout: float = 30.0) -> None:
-        """Wait until the daemon is up and every node has started; TimeoutError otherwise."""
-        async with asyncio.timeout(timeout):
+    async def wait_ready(self, timeout: float | None = 30.0) -> None:
+        """Wait until the daemon is up and every node has started; TimeoutError otherwise
+        (``timeout`` None: no limit)."""
+        async with asyncio.timeout(_limit("wait_ready", timeout)):
             await self._ready.wait()
 
     async def state(self, timeout: float = 2.0) -> m.State | None:
         """The navigator's current state (a query), or None when the daemon does not answer."""
-        return await self.bus.query(T.STATE, timeout=timeout)
+        return await self.bus.query(T.STATE, timeout=_seconds("state", timeout))
 
     async def states(self) -> AsyncIterator[m.State]:
         """Every state message as it comes (>= 2 Hz, and on each transition)."""
@@ -120,7 +147,9 @@ class NavClient:
 
     async def wait_result(self, goal_id: str, timeout: float | None = None) -> m.GoalResult:
         """The goal's one GoalResult (reached, refused, unreachable, timeout, stuck, cancelled,
-        preempted, fault, aborted). TimeoutError if none comes within ``timeout`` seconds."""
+        preempted, fault, aborted). TimeoutError if none comes within ``timeout`` seconds (None:
+        no limit); ValueError for a timeout that is not a finite number >= 0 or None."""
+        timeout = _limit("wait_result", timeout)
         end = None if timeout is None else time.monotonic() + timeout
         while True:
             for got in self._results.drain():
@@ -143,11 +172,13 @@ class NavClient:
 
     async def result(self, goal_id: str, timeout: float = 2.0) -> m.GoalResult | None:
         """The daemon's stored result of a goal that has ended (None: unknown or still running)."""
+        timeout = _seconds("result", timeout)
         r = await _query_with(self.bus, T.GOAL_RESULT, f"id={goal_id}", timeout)
         return r if r is not None and r.goal_id == goal_id else None
 
     async def go(self, x: float, y: float, timeout: float | None = None, **kw) -> m.GoalResult:
-        """send_goal, then wait_result."""
+        """send_goal, then wait_result (the timeout is checked before the goal is sent)."""
+        _limit("go", timeout)
         return await self.wait_result(await self.send_goal(x, y, **kw), timeout=timeout)
 
     async def cancel(self, goal_id: str | None = None) -> None:
