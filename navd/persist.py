@@ -39,6 +39,7 @@ from pathlib import Path
 
 import msgspec
 import numpy as np
+from navd import files
 from navd.errors import NavdValueError
 
 __all__ = ["PersistError", "GoalRecord", "Snapshot", "MAGIC", "FORMAT_VERSION", "FILE_NAME", "encode", "decode",
@@ -212,9 +213,9 @@ def write_atomic(path: str | Path, data: bytes) -> None:
 def read(path: str | Path) -> Snapshot | None:
     """The snapshot at `path`; None when there is none; PersistError when it cannot be used."""
     try:
-        data = Path(path).read_bytes()
-    except FileNotFoundError:
-        return None
-    except OSError as exc:
-        raise PersistError(f"cannot read ({exc.strerror})") from None
+        data = files.read_bytes(path, _HEADER.size + _MAX_BODY)
+    except files.FileReadError as exc:
+        if exc.missing:
+            return None
+        raise PersistError(f"cannot read ({exc})") from None
     return decode(data)
