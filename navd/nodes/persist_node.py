@@ -16,8 +16,8 @@ the sparse form, encoding and the fsync'ed write run in a worker thread, so the 
 pays for the copy. Nothing is written while nothing has
 changed (no scan, no goal change), which spares the robot's flash. A goal that starts or ends and
 an e-stop engaged or released are saved at once (within PROMPT_SAVE_S, which gathers a burst into
-one write), not at the next period: killed just after, the restarted daemon neither loses a goal
-nor reports an ended one a second time.
+one write), not at the next period, so a daemon killed after that neither loses a goal nor
+reports an ended one a second time (killed within that moment, it still may).
 """
 from __future__ import annotations
 

@@ -55,7 +55,8 @@ async def test_a_second_daemon_for_the_same_robot_does_not_start(monkeypatch, ca
     goal: the second refuses (exit 2) once the first's token has outlived a dying daemon's lease."""
     monkeypatch.setattr(app, "OTHER_DAEMON_LEASE_S", 1.0)
     ep = f"tcp/127.0.0.1:{free_port()}"
-    first = asyncio.create_task(app.run(_cfg(ep)))
+    stop = asyncio.Event()
+    first = asyncio.create_task(app.run(_cfg(ep), stop))
     watcher = await Bus.open("r1", mode="peer", connect=[ep])
     try:
         await wait_alive(watcher, DAEMON_NODES)
@@ -71,8 +72,11 @@ async def test_a_second_daemon_for_the_same_robot_does_not_start(monkeypatch, ca
         finally:
             await other.close()
     finally:
-        first.cancel()
-        await watcher.close()
+        stop.set()                   # a clean stop: a task merely cancelled leaves its session open
+        try:
+            await asyncio.wait_for(first, 30)
+        finally:
+            await watcher.close()
 
 
 async def test_sigterm_is_a_clean_exit_with_a_stop_command(tmp_path):
