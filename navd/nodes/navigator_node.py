@@ -515,7 +515,7 @@ class NavigatorNode:
         now = time.monotonic()
         if self._no_odom_since is None:
             self._no_odom_since = now
-        silent = now - (self._no_odom_since if self._odom_seen is None else self._odom_wall)
+        silent = now - self._no_odom_since
         if silent <= max(self.scan_timeout_s, SENSOR_GRACE_S):
             return
         why = f"no {self.pose_topic.name} message for {silent:.1f} s while scans go on: stopping"

@@ -311,3 +311,12 @@ def test_a_goal_or_estop_change_asks_the_keeper_to_save_at_once():
     navn.persist_due.clear()
     navn._apply(nav.CancelReceived(stamp=1.2, goal_id="g"))
     assert navn.persist_due.is_set()                  # the goal ended
+
+
+def test_a_state_file_that_is_not_a_regular_file_is_a_clear_error_not_a_hang(tmp_path):
+    import os
+    fifo = tmp_path / P.FILE_NAME
+    os.mkfifo(fifo)                           # a read of it would wait for a writer for ever
+    with pytest.raises(P.PersistError, match="named pipe"):
+        P.read(fifo)
+    assert P.read(tmp_path / "absent") is None
