@@ -36,7 +36,12 @@ dropped, so walls never become objects and never age.
 *Static objects* (the paper's proposed cure for continuous backtracking): with
 ``static_threshold`` set, a cell whose count reaches it is flagged static and no longer ages. The
 flag is dropped only when the cell stops being an object, which then needs ray clearing (or
-:meth:`ObjectMapper.clear` / :meth:`ObjectMapper.set_walls`).
+:meth:`ObjectMapper.clear` / :meth:`ObjectMapper.set_walls`) -- or, with ageing in view and
+``static_release_scans`` = N > 0 (on in the shipped configs), when N scans have seen the cell empty
+and none hit it in between (a scan that does not see it counts neither way): then it is an object
+like any other again and ages as such. A person who stood still long enough to become static, and
+walked on, is otherwise a wall for good; a box, or a thin leg the beams hit now and then, keeps its
+flag because a hit starts the count again.
 
 *Ageing in view* (``age_in_view_only``; off in the core, the paper as published, on in the shipped
 configs and the scenario runner): a cell ages only in a scan that sees it empty -- its centre lies
@@ -82,6 +87,7 @@ SCALE = 10_000  # count units per hit: counts are exact multiples of 1e-4
 _MAX_Q = 2**31 - 1
 
 _EMPTY_CELLS = np.zeros((0, 2), dtype=np.int32)
+_MAX_RELEASE = 250      # static_release_scans is counted per cell in a uint8
 _NO_VIEW = np.zeros(0, dtype=np.float64)
 
 
@@ -104,6 +110,8 @@ class MapperConfig:
     min_range: float = 0.0  # readings at or below it are no-returns (e.g. the robot's own body)
     clear_along_ray: float = 0.0  # count removed from cells a return ray crosses; 0 = off
     age_in_view_only: bool = False  # True: only cells this scan sees empty age (see "Ageing in view")
+    static_release_scans: int = 0  # with ageing in view: a static object seen empty this many scans
+    #                               with no hit between loses the flag and ages again (0 = never)
 
     def __post_init__(self) -> None:
         thr = _finite("threshold", self.threshold)
@@ -136,6 +144,10 @@ class MapperConfig:
             raise MapperError(f"clear_along_ray must be >= 0, got {self.clear_along_ray!r}")
         if not isinstance(self.age_in_view_only, bool):
             raise MapperError(f"age_in_view_only must be true or false, got {self.age_in_view_only!r}")
+        rel = self.static_release_scans
+        if isinstance(rel, bool) or not isinstance(rel, int) or not 0 <= rel <= _MAX_RELEASE:
+            raise MapperError(f"static_release_scans must be an integer in [0, {_MAX_RELEASE}] "
+                              f"(0 = a static object is never released), got {rel!r}")
 
     @property
     def cap(self) -> float:
@@ -244,9 +256,13 @@ def _scan(
     is_live: np.ndarray, live: np.ndarray, state: np.ndarray,
     hitn: np.ndarray, clr_stamp: np.ndarray,
     age_q: int, thr_q: int, cap_q: int, static_q: int, hit_q: int, max_hits: int, clear_q: int,
+    release: int, empty_run: np.ndarray,
     in_view: bool, view_a: np.ndarray, view_r: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, int, int, int, int]:
     """One scan. Arrays are flat views of the [iy, ix] grids; state = [n_live, n_objects, scan_no].
+    With ageing in view and ``release`` > 0, static cells stay on the live list: each scan that sees
+    one empty (and does not hit it) adds to its ``empty_run``, a hit resets it, and at ``release``
+    the flag is dropped and the cell ages from then on.
 
     Returns (added, removed, hits, wall_hits, off_map_hits, no_returns).
     """
@@ -293,16 +309,29 @@ def _scan(
 
     removed = np.empty(n_obj + 1, dtype=np.int64)
     nr = 0
+    keep_static = in_view and release > 0
 
     # Ageing over the live list only. Cells hit this scan are judged after their hit is added.
     i = 0
     while i < n_live:
         c = live[i]
         if static[c]:
-            is_live[c] = False
-            live[i] = live[n_live - 1]
-            n_live -= 1
-            continue
+            if not keep_static:
+                is_live[c] = False
+                live[i] = live[n_live - 1]
+                n_live -= 1
+                continue
+            if hitn[c] > 0 or not _seen_empty(c, w, ox, oy, res, px, py, th, view_a, view_r,
+                                               range_max, min_range):
+                i += 1
+                continue
+            run = empty_run[c] + 1
+            if run < release:
+                empty_run[c] = run
+                i += 1
+                continue
+            static[c] = False          # seen empty `release` times, never hit between: it went
+            empty_run[c] = 0
         v = q[c]
         if not in_view or hitn[c] > 0 or _seen_empty(c, w, ox, oy, res, px, py, th, view_a, view_r,
                                                     range_max, min_range):
@@ -370,7 +399,7 @@ def _scan(
                                 removed[nr] = c
                                 nr += 1
                                 n_obj -= 1
-                            if v > 0 and not is_live[c] and not static[c]:
+                            if v > 0 and not is_live[c] and (keep_static or not static[c]):
                                 is_live[c] = True
                                 live[n_live] = c
                                 n_live += 1
@@ -387,6 +416,7 @@ def _scan(
         c = touched[k]
         m = hitn[c]
         hitn[c] = 0
+        empty_run[c] = 0
         if max_hits > 0 and m > max_hits:
             m = max_hits
         v = q[c] + m * hit_q
@@ -407,7 +437,7 @@ def _scan(
             n_obj -= 1
         if static_q >= 0 and now and v >= static_q:
             static[c] = True
-        if not static[c] and not is_live[c]:
+        if (keep_static or not static[c]) and not is_live[c]:
             is_live[c] = True
             live[n_live] = c
             n_live += 1
@@ -473,6 +503,7 @@ class ObjectMapper:
         self._static = np.zeros(self.shape, dtype=np.bool_)
         self._is_live = np.zeros(self.shape, dtype=np.bool_)
         self._hitn = np.zeros(self.shape, dtype=np.int32)
+        self._empty_run = np.zeros(self.shape, dtype=np.uint8)
         self._live = np.zeros(h * w, dtype=np.int64)
         self._state = np.zeros(3, dtype=np.int64)
         self._clr = np.zeros(h * w if self._clear_q > 0 else 1, dtype=np.int64)
@@ -491,8 +522,8 @@ class ObjectMapper:
 
     @property
     def n_live(self) -> int:
-        """Cells on the ageing list: count > 0 and not static, plus any cleared to 0 by a ray
-        this scan (they leave at the next ageing pass)."""
+        """Cells on the ageing list: count > 0 and not static (static ones too when they can be
+        released), plus any cleared to 0 by a ray this scan (they leave at the next ageing pass)."""
         return int(self._state[0])
 
     @property
@@ -557,7 +588,8 @@ class ObjectMapper:
             self._static.reshape(-1), self._is_live.reshape(-1), self._live, self._state,
             self._hitn.reshape(-1), self._clr,
             self._age_q, self._thr_q, self._cap_q, self._static_q, SCALE, self._max_hits,
-            self._clear_q, bool(self.cfg.age_in_view_only), *self._view(a, r),
+            self._clear_q, int(self.cfg.static_release_scans), self._empty_run.reshape(-1),
+            bool(self.cfg.age_in_view_only), *self._view(a, r),
         )
         pose_off = not (0.0 <= (px - ox) / res < w and 0.0 <= (py - oy) / res < h)
         return MapUpdate(
@@ -642,6 +674,7 @@ class ObjectMapper:
         self._walls = np.zeros(self.shape, dtype=np.bool_)
         self._is_live = np.zeros(self.shape, dtype=np.bool_)
         self._hitn = np.zeros(self.shape, dtype=np.int32)
+        self._empty_run = np.zeros(self.shape, dtype=np.uint8)
         self._live = np.zeros(h * w, dtype=np.int64)
         self._clr = np.zeros(h * w if self._clear_q > 0 else 1, dtype=np.int64)
         self.objects = V.readonly(self._objects)
@@ -711,7 +744,11 @@ class ObjectMapper:
                          off_map_hits=0, hits=0)
 
     def _rebuild_live(self) -> None:
-        self._is_live[:] = (self._q > 0) & ~self._static
+        self._empty_run[:] = 0
+        if self.cfg.age_in_view_only and self.cfg.static_release_scans > 0:
+            self._is_live[:] = self._q > 0          # static cells stay listed: they may be released
+        else:
+            self._is_live[:] = (self._q > 0) & ~self._static
         live = np.flatnonzero(self._is_live)
         self._live[: len(live)] = live
         self._state[0] = len(live)

@@ -295,7 +295,19 @@ class PathPlanner:
             # (a failure per scan); the navigator recovers and asks again (navd.navigator).
             self._cells = None
             self._cum = None
+            if res.kind == FailureKind.NO_PATH.value and self._walls_leave_a_way(start_xy, goal_xy):
+                res = replace(res, reason=f"{res.reason}: the map's walls leave a way, objects the robot "
+                                          "has seen close it")
         return res
+
+    def _walls_leave_a_way(self, start_xy: tuple[float, float], goal_xy: tuple[float, float]) -> bool:
+        """Would the given map's walls alone let the robot from `start_xy` to `goal_xy` at the full
+        margin? Says whether a no-path is the map's or the learned objects' (a person in a doorway,
+        boxes; in an exploration, everything)."""
+        g = self.grid
+        if not (self.cspace.objects.any() and g.contains(*start_xy) and g.contains(*goal_xy)):
+            return False
+        return math.isfinite(self._given_way(g.world_to_cell(*start_xy), g.world_to_cell(*goal_xy)))
 
     def _squeeze(self, full: PlanOk, start_xy: tuple[float, float], goal_xy: tuple[float, float],
                  reason: str, again: bool) -> PlanOk | None:

@@ -211,8 +211,10 @@ def daemon_config(sc: Scenario, world: Grid, endpoint: str, workdir: Path, locks
         # Objects seen at full count are static (the paper's future work): in an exploration the
         # walls found stay found instead of ageing away and re-opening paths through them. Only
         # what the laser sees empty ages: a box behind the robot does not age away and re-open
-        # the way it closed.
-        "mapper": {"threshold": 7.0, "ageing": 0.14, "static_threshold": 14.0, "age_in_view_only": True},
+        # the way it closed. A static object the laser then sees empty 30 scans, never hit between
+        # (a walker that stood still, and walked on), ages again.
+        "mapper": {"threshold": 7.0, "ageing": 0.14, "static_threshold": 14.0, "age_in_view_only": True,
+                   "static_release_scans": 30},
         "navigator": {"cruise_speed": sc.speed},
         "planner": {"lockstep": bool(lockstep)},
         "robot": {**{k: getattr(body, k) for k in ROBOT_KEYS}, "laser_offset": sc.laser_offset},

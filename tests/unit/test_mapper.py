@@ -241,6 +241,76 @@ def test_static_option_stops_ageing_of_established_objects() -> None:
     assert not m2.objects[TARGET]
 
 
+def _static_in_view(release: int) -> ObjectMapper:
+    m = new(MapperConfig(static_threshold=15.0, age_in_view_only=True, static_release_scans=release))
+    for k in range(30):
+        beam(m, k=k)
+    assert m.static_mask()[TARGET] and m.counts[TARGET] == pytest.approx(20.0)
+    return m
+
+
+def test_a_static_object_seen_empty_release_scans_in_a_row_ages_again() -> None:
+    # a person stood at TARGET long enough to become static, then walked on: the beam now goes
+    # through the cell (1.4 m: seen empty) or hits nothing (inf: seen empty too)
+    m = _static_in_view(release=5)
+    for k in range(4):
+        u = m.update(POSE, np.array([1.4 if k % 2 else np.inf]), np.zeros(1), 8.0, 40.0 + k)
+        assert len(u.removed) == 0 and m.static_mask()[TARGET]
+        assert m.counts[TARGET] == pytest.approx(20.0)            # a static count does not age
+    # scans that do not see it (turned away, occluded) count neither way
+    m.update((0.55, 1.05, math.pi), np.full(5, np.inf), np.linspace(-math.pi / 2, math.pi / 2, 5), 8.0, 50.0)
+    m.update(POSE, np.array([0.5]), np.zeros(1), 8.0, 51.0)
+    assert m.static_mask()[TARGET]
+    m.update(POSE, np.array([np.inf]), np.zeros(1), 8.0, 52.0)    # the 5th scan that sees it empty
+    assert not m.static_mask()[TARGET] and m.objects[TARGET]
+    assert m.counts[TARGET] == pytest.approx(19.9)                # released, it ages in that scan
+    gone = None
+    for k in range(200):
+        if len(m.update(POSE, np.array([np.inf]), np.zeros(1), 8.0, 60.0 + k).removed):
+            gone = k + 1
+            break
+    assert gone == MapperConfig().scans_to_vanish(19.9)            # then as any other object
+    assert m.n_objects == 0
+
+
+def test_a_hit_starts_the_release_count_again_so_a_thin_leg_stays() -> None:
+    # a chair leg: the beams miss it in 4 scans of 5 (it is seen empty then) and hit it in the 5th
+    m = _static_in_view(release=5)
+    for k in range(200):
+        if k % 5 == 4:
+            beam(m, k=k)
+        else:
+            m.update(POSE, np.array([np.inf]), np.zeros(1), 8.0, float(k))
+    assert m.static_mask()[TARGET] and m.counts[TARGET] == pytest.approx(20.0)
+
+
+@pytest.mark.parametrize("release, in_view", [(0, True), (5, False)])
+def test_without_release_or_without_ageing_in_view_a_static_object_stays_for_good(release, in_view) -> None:
+    m = new(MapperConfig(static_threshold=15.0, age_in_view_only=in_view, static_release_scans=release))
+    for k in range(30):
+        beam(m, k=k)
+    assert m.n_live == 0          # static cells leave the ageing list: nothing can release them
+    for k in range(300):
+        u = m.update(POSE, np.array([np.inf]), np.zeros(1), 8.0, 40.0 + k)
+        assert len(u.removed) == 0
+    assert m.static_mask()[TARGET] and m.counts[TARGET] == pytest.approx(20.0)
+
+
+def test_release_survives_persistence_and_growth() -> None:
+    m = _static_in_view(release=3)
+    m.update(POSE, np.array([np.inf]), np.zeros(1), 8.0, 40.0)    # one of three seen
+    idx, q, st_idx = m.export_counts()
+    m2 = new(m.cfg)
+    m2.import_counts(idx, q, st_idx)
+    assert m2.static_mask()[TARGET] and m2.n_live == 1            # listed, so it can be released
+    m2.grow(2, 3, 0, 0)
+    target = (TARGET[0] + 2, TARGET[1] + 3)
+    assert m2.static_mask()[target]
+    for k in range(3):                                             # the world did not move
+        m2.update(POSE, np.array([np.inf]), np.zeros(1), 8.0, 50.0 + k)
+    assert not m2.static_mask()[target] and m2.counts[target] == pytest.approx(19.9)
+
+
 # -- ray clearing -------------------------------------------------------------------------------
 
 
@@ -368,12 +438,14 @@ def test_age_in_view_only_takes_bearings_in_any_order() -> None:
     static=st.sampled_from([None, 4.0]),
     max_hits=st.sampled_from([1, None]),
     in_view=st.booleans(),
+    release=st.sampled_from([0, 3]),
 )
-def test_reported_changes_equal_the_diff_of_objects(seed, clear, static, max_hits, in_view) -> None:
+def test_reported_changes_equal_the_diff_of_objects(seed, clear, static, max_hits, in_view, release) -> None:
     rng = np.random.default_rng(seed)
     walls = rng.random((24, 30)) < 0.05
     cfg = MapperConfig(threshold=2.0, ageing=0.3, max_count=5.0, static_threshold=static,
-                       clear_along_ray=clear, max_hits_per_scan=max_hits, age_in_view_only=in_view)
+                       clear_along_ray=clear, max_hits_per_scan=max_hits, age_in_view_only=in_view,
+                       static_release_scans=release)
     m = ObjectMapper((24, 30), RES, (-0.4, 0.3), walls, cfg)
     n = 61
     angles = np.linspace(-math.pi / 2, math.pi / 2, n)
@@ -540,6 +612,10 @@ def test_real_pioneer_scans_build_objects_off_the_robot_path() -> None:
         {"clear_along_ray": -0.5},
         {"max_count": 1e9},
         {"age_in_view_only": 1},
+        {"static_release_scans": -1},
+        {"static_release_scans": 251},
+        {"static_release_scans": 2.0},
+        {"static_release_scans": True},
     ],
 )
 def test_bad_config_is_refused(kw) -> None:

@@ -272,6 +272,21 @@ def test_clear_objects_near_drops_learned_objects_and_reopens_the_path():
     assert isinstance(p.plan("g", (2.0, 2.0), (8.0, 2.0), reason="clear"), PlanOk)
 
 
+def test_a_no_path_says_whether_the_walls_or_the_learned_objects_close_the_way():
+    p = PathPlanner(room())
+    door = [(iy, 50) for iy in range(40, 50)]
+    p.apply_objects(np.array(door), np.zeros((0, 2), np.int64))     # objects fill the door
+    e = p.plan("g", (2.0, 2.0), (8.0, 2.0), reason="blocked")
+    assert isinstance(e, PlanFailure) and e.kind == "no_path"
+    assert e.reason.endswith("the map's walls leave a way, objects the robot has seen close it"), e.reason
+    g = room()
+    g.data[int(4 / 0.1):int(5 / 0.1), 50] = OCCUPIED                # the door walled up in the map
+    q = PathPlanner(g)
+    q.apply_objects(np.array([[20, 20]]), np.zeros((0, 2), np.int64))
+    e = q.plan("g", (2.0, 2.0), (8.0, 2.0))
+    assert e.kind == "no_path" and "walls leave a way" not in e.reason, e.reason
+
+
 def test_a_failed_replan_leaves_no_path_to_check_so_updates_do_not_replan_every_scan():
     p = PathPlanner(room())
     assert isinstance(p.plan("g", (2.0, 2.0), (8.0, 2.0)), PlanOk)
