@@ -384,6 +384,12 @@ class NavigatorNode:
             with self.bus.boundary(T.DEVICE.name, self.name):
                 self._device(d)
 
+    def _silence_reason(self, silent: float) -> str:
+        """The watchdog's fault: the silence, and what the devices said of it (a laser driver that
+        refuses its telegrams, a port gone), so a goal ended by it says the cause, not only the symptom."""
+        said = "; ".join(self._device_faults.values())
+        return f"no laser scan for {silent:.1f} s" + (f" ({said[:300]})" if said else "")
+
     def _device(self, d: m.DeviceStatus) -> None:
         if not d.ok:
             if d.device not in self._device_faults and len(self._device_faults) >= MAX_DEVICES:
@@ -611,7 +617,7 @@ class NavigatorNode:
             # the fault shows in the state, but no cmd_vel goes out with a stamp no scan had.
             self._mute = self._clock.last_stamp is None
             try:
-                self._apply(nav.Fault(stamp=self._stamp(stamp), reason=f"no laser scan for {silent:.1f} s"))
+                self._apply(nav.Fault(stamp=self._stamp(stamp), reason=self._silence_reason(silent)))
             finally:
                 muted, self._mute = self._mute, False
             if not muted and self._cmd is not None:

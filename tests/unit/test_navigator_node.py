@@ -175,3 +175,13 @@ def test_every_command_is_held_to_the_bases_limits():
     node._put_cmd(m.CmdVel(stamp=0.0, v=-5.0, w=3.0))
     node._put_cmd(m.CmdVel(stamp=0.1, v=0.3, w=-0.2))
     assert [(c.v, c.w) for c in sent] == [(-0.5, 1.0), (0.3, -0.2)]
+
+
+def test_a_silent_laser_fault_says_what_the_devices_said_of_it():
+    node, _ = _ticking()
+    assert node._silence_reason(3.04) == "no laser scan for 3.0 s"
+    node._device(m.DeviceStatus(stamp=1.0, device="lms200", ok=False,
+                                reason="bad_telegrams: 3 telegrams in a row refused"))
+    assert node._silence_reason(3.04) == ("no laser scan for 3.0 s "
+                                          "(lms200: bad_telegrams: 3 telegrams in a row refused)")
+    assert node.s.fault is not None and "bad_telegrams" in node.s.fault
