@@ -207,18 +207,21 @@ async def _another_daemon(bus: Bus, robot: str) -> str | None:
 
 
 async def run(cfg: C.Config, stop: asyncio.Event | None = None) -> int:
-    """Run the daemon until `stop` is set or SIGINT/SIGTERM; returns the exit status."""
+    """Run the daemon until `stop` is set or SIGINT/SIGTERM/SIGHUP; returns the exit status."""
     stop = stop or asyncio.Event()
     loop = asyncio.get_running_loop()
     guard = _ExitGuard(EXIT_GUARD_S)
 
-    def on_signal() -> None:
+    def on_signal(sig: signal.Signals) -> None:
+        if sig == signal.SIGHUP:       # the default would kill the process with the last command standing
+            log.warning("SIGHUP (the terminal closed, or kill -HUP; navd has no reload): stopping the robot and "
+                        "exiting as on SIGTERM")
         stop.set()
         guard.arm()
 
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         try:
-            loop.add_signal_handler(sig, on_signal)
+            loop.add_signal_handler(sig, on_signal, sig)
         except (NotImplementedError, RuntimeError):  # not the main thread
             pass
     took = warm_up()

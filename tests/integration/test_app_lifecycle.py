@@ -79,7 +79,8 @@ async def test_a_second_daemon_for_the_same_robot_does_not_start(monkeypatch, ca
             await watcher.close()
 
 
-async def test_sigterm_is_a_clean_exit_with_a_stop_command(tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGHUP])
+async def test_sigterm_or_sighup_is_a_clean_exit_with_a_stop_command(tmp_path, sig):
     daemon, ep = start_daemon(tmp_path)
     bus = await Bus.open("r1", mode="peer", connect=[ep])
     try:
@@ -88,7 +89,7 @@ async def test_sigterm_is_a_clean_exit_with_a_stop_command(tmp_path):
         seen = []
         bus.watch_alive(lambda node, up: seen.append((node, up)))
         await asyncio.sleep(0.3)
-        daemon.p.send_signal(signal.SIGTERM)
+        daemon.p.send_signal(sig)
         rc = await asyncio.to_thread(daemon.p.wait, 20)
         assert rc == 0, daemon.text()[-2000:]
         stop = await cmds.next(timeout=5)
