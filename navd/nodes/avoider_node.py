@@ -120,8 +120,8 @@ class AvoiderNode:
         # The target and the path are the daemon's own (the navigator's, the planner's, this process):
         # local, so no other session's put of them can steer the controller, ACL or not.
         targets = self.bus.subscribe(T.TARGET, latest_only=False, local=True)
-        updates = self.bus.subscribe(T.MAP_UPDATE)
-        geometry = self.bus.subscribe(T.MAP_GEOMETRY)
+        updates = self.bus.subscribe(T.MAP_UPDATE, local=True)          # the mapper's, in this process
+        geometry = self.bus.subscribe(T.MAP_GEOMETRY, local=True)      # the planner's
         paths = self.bus.subscribe(T.PATH, local=True)
         barrier = LockstepBarrier(self.bus, self.lockstep, self.lockstep_wait_s)
         pub = self.bus.publisher(T.AVOIDANCE)

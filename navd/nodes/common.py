@@ -31,7 +31,7 @@ class LockstepBarrier:
         from navd import topics as T    # (keeps this module importable without a bus)
         self.enabled = enabled
         self.timeout = timeout
-        self.sub = bus.subscribe(T.TICK_DONE) if enabled else None
+        self.sub = bus.subscribe(T.TICK_DONE, local=True) if enabled else None   # the navigator's, in process
         self._prev: float | None = None
         self.late = 0
 

@@ -71,8 +71,8 @@ class FleetNode:
 
     async def run(self, started: asyncio.Event) -> None:
         poses = self.bus.subscribe(self.pose_topic)
-        paths = self.bus.subscribe(T.PATH)
-        states = self.bus.subscribe(T.STATE, latest_only=False)
+        paths = self.bus.subscribe(T.PATH, local=True)                 # this robot's own, in this process
+        states = self.bus.subscribe(T.STATE, latest_only=False, local=True)
         fleet = self.bus.subscribe(T.FLEET, robot="*", latest_only=False)
         pub = self.bus.publisher(T.FLEET)
         self.bus.declare_alive(self.name)

@@ -95,8 +95,8 @@ class MapperNode:
     async def run(self, started: asyncio.Event) -> None:
         scans = self.bus.subscribe(T.SCAN)
         odoms = self.bus.subscribe(self.pose_topic)
-        geometry = self.bus.subscribe(T.MAP_GEOMETRY)
-        requests = self.bus.subscribe(T.PLAN_REQUEST)
+        geometry = self.bus.subscribe(T.MAP_GEOMETRY, local=True)      # the planner's, in this process
+        requests = self.bus.subscribe(T.PLAN_REQUEST, local=True)      # the navigator's
         self._pub = self.bus.publisher(T.MAP_UPDATE)
         self._angles = AngleCache()
         barrier = LockstepBarrier(self.bus, self.lockstep, self.lockstep_wait_s)

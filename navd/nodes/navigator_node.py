@@ -698,7 +698,7 @@ class NavigatorNode:
         self._result_pub = b.publisher(T.GOAL_RESULT)
         subs = dict(goal=b.subscribe(T.GOAL), cancel=b.subscribe(T.CANCEL), estop=b.subscribe(T.ESTOP),
                     path=b.subscribe(T.PATH, local=True),    # the planner's, in this process: nobody else's
-                    device=b.subscribe(T.DEVICE), progress=b.subscribe(T.PLANNER_PROGRESS))
+                    device=b.subscribe(T.DEVICE), progress=b.subscribe(T.PLANNER_PROGRESS, local=True))
         # fail safe: an e-stop request that is not clearly one (a wrong type, a missing or extra field,
         # garbage) engages; only a well-formed {"engage": false} releases
         estops = subs["estop"]

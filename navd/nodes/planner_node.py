@@ -371,8 +371,10 @@ class PlannerNode:
             await wake.wait()
 
     async def run(self, started: asyncio.Event) -> None:
-        requests = self.bus.subscribe(T.PLAN_REQUEST)
-        updates = self.bus.subscribe(T.MAP_UPDATE)
+        # The navigator's requests and the mapper's updates are this daemon's own: local, so no other
+        # session's put of them (a forged update removing a box) reaches the planner, ACL or not.
+        requests = self.bus.subscribe(T.PLAN_REQUEST, local=True)
+        updates = self.bus.subscribe(T.MAP_UPDATE, local=True)
         odoms = self.bus.subscribe(self.pose_topic)
         self._path_pub = self.bus.publisher(T.PATH)
         self._geometry_pub = self.bus.publisher(T.MAP_GEOMETRY)

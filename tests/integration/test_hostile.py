@@ -92,10 +92,12 @@ async def test_reproductions_do_not_stop_the_daemon(rig):
     assert daemon.alive(), daemon.text()[-3000:]
     s = await stats(bus)
     assert s.rejected["goal"]["invalid"] >= 1
-    assert s.rejected["plan_request"]["invalid"] >= 1
-    assert s.rejected["map_update"]["invalid"] >= 4
-    assert s.rejected["map_update"]["ValueError"] >= 1      # the planner's, caught at its loop
     assert s.rejected["scan"]["invalid"] >= 1
+    # plan requests, map updates and the map's geometry are the daemon's own (its nodes' in-process
+    # subscriptions): another session's puts of them, well formed or not, are not listened to at all
+    # (a forged update "removing" a learned box sent the next plan through it)
+    for own in ("plan_request", "map_update", "map_geometry"):
+        assert own not in s.rejected, s.rejected
 
     procs.append(start_sim(tmp, ep, "--start", "1.0,1.0,0.0"))
     states = bus.subscribe(T.STATE, latest_only=False)
@@ -114,17 +116,14 @@ async def test_reproductions_do_not_stop_the_daemon(rig):
     st = await wait_state(states, lambda s: s.goal_id == "after" and s.outcome is not None, 150, "outcome")
     assert st.outcome == "reached", st
     s = await stats(bus)
-    # the mapper reads map_geometry between scans
-    assert s.rejected["map_geometry"]["invalid"] >= 1
-    assert s.rejected["map_geometry"]["ValueError"] >= 1
-    assert "Traceback" in daemon.text() and "logged once per kind" in daemon.text()
-    assert daemon.text().count("failed with ValueError") == 2     # once per (source, kind)
+    assert not any(own in s.rejected for own in ("plan_request", "map_update", "map_geometry")), s.rejected
+    assert "Traceback" not in daemon.text()
     assert daemon.alive()
     # the same counts in `navctl status --json`
     out = await asyncio.to_thread(subprocess.run, [sys.executable, "-m", "navd.navctl", "--connect", ep,
                                                    "status", "--json"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
-    assert json.loads(out.stdout)["stats"]["rejected"]["map_update"]["ValueError"] >= 1
+    assert json.loads(out.stdout)["stats"]["rejected"]["goal"]["invalid"] >= 1
 
 
 # -- 2. poisoned stamps ------------------------------------------------------------------------
