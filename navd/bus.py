@@ -136,6 +136,10 @@ class Subscription(Generic[M]):
         self._fan: _Fan | None = None
         # what a payload that does not decode stands for, if anything (an e-stop: engage); None: dropped
         self.invalid: Callable[[], M] | None = None
+        # (message, the key it came on) -> why it is refused, or None: for a wildcard subscription whose
+        # messages name their sender (a fleet status must come on its own robot's key)
+        self.key_check: Callable[[M, str], str | None] | None = None
+        self._key = topic.key(robot)
         if local:
             # Fed only by this Bus's own Publisher of the key, never by zenoh: what no other process can put.
             bus._local.setdefault(topic.key(robot), []).append(self)
@@ -143,23 +147,23 @@ class Subscription(Generic[M]):
             self._fan = bus._fan(topic.key(robot))
             self._fan.add(self, first)
 
-    def _push(self, payload: bytes, encoding: str) -> bool:
+    def _push(self, payload: bytes, encoding: str, key: str = "") -> bool:
         """Queue a payload (any thread); True when the loop must be woken (the inbox was empty)."""
         if self._closed:
             return False
         if self._inbox.maxlen is not None and self._inbox.maxlen > 1 and len(self._inbox) >= self._inbox.maxlen:
             self.overflowed += 1       # the oldest goes: a flood must not grow memory without bound
-        self._inbox.append((payload, encoding))
+        self._inbox.append((payload, encoding, key))
         return len(self._inbox) == 1
 
     def _push_local(self, payload: bytes, encoding: str) -> None:
-        if self._push(payload, encoding):
+        if self._push(payload, encoding, self._key):
             try:
                 self._loop.call_soon_threadsafe(self._event.set)
             except RuntimeError:  # loop already closed: the process is ending
                 pass
 
-    def _decode(self, payload: bytes, encoding: str) -> M | None:
+    def _decode(self, payload: bytes, encoding: str, key: str = "") -> M | None:
         if self.overflowed != self._overflow_seen:
             n, self._overflow_seen = self.overflowed - self._overflow_seen, self.overflowed
             self.bus.errors[(self.topic.name, "overflow")] += n - 1     # report_error counts one more
@@ -175,6 +179,12 @@ class Subscription(Generic[M]):
                 return stand_in
             self.bus.report_error(self.topic.name, exc.kind, exc.detail)
             return None
+        if self.key_check is not None:
+            why = self.key_check(msg, key)
+            if why is not None:
+                self.rejected += 1
+                self.bus.report_error(self.topic.name, "invalid", why)
+                return None
         self.received += 1
         return msg
 
@@ -184,8 +194,7 @@ class Subscription(Generic[M]):
                 await self._event.wait()
             self._event.clear()
             while self._inbox:
-                payload, enc = self._inbox.popleft()
-                msg = self._decode(payload, enc)
+                msg = self._decode(*self._inbox.popleft())
                 if msg is not None:
                     yield msg
 
@@ -284,7 +293,9 @@ class _Fan:
 
     def _on_sample(self, sample: zenoh.Sample) -> None:  # zenoh thread
         payload, encoding = sample.payload.to_bytes(), str(sample.encoding)
-        wake = [s._event for s in self.subs if s._push(payload, encoding)]
+        subs = self.subs
+        key = str(sample.key_expr) if any(s.key_check is not None for s in subs) else ""
+        wake = [s._event for s in subs if s._push(payload, encoding, key)]
         if wake:
             try:
                 self.bus.loop.call_soon_threadsafe(_set_all, wake)

@@ -66,9 +66,12 @@ class FleetConfig:
     outline_points: int = 16        # points on each peer's outline for the controller
     max_wait_s: float = 30.0        # s of giving way to one peer before leaving it to the controller
     tie_m: float = 0.5              # m: nearer the conflict by less than this is a tie (the name decides)
+    max_peer_radius: float = 1.0    # m: a status claiming a bigger body is refused (what a peer masks
+    #                                 from the map, and clears when it leaves a spot, is its disc)
 
     def __post_init__(self) -> None:
-        for k in ("stale_s", "publish_period_s", "horizon_m", "path_step_m", "narrow_width", "max_wait_s"):
+        for k in ("stale_s", "publish_period_s", "horizon_m", "path_step_m", "narrow_width", "max_wait_s",
+                  "max_peer_radius"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"fleet.{k} must be a positive number, got {v!r}")

@@ -36,6 +36,15 @@ class FleetNode:
         self.sent = 0
         self._logged_wait: str | None = None
 
+    def _key_check(self, st: m.FleetStatus, key: str) -> str | None:
+        """A status speaks for the robot whose key it came on, and for a body this fleet can have."""
+        if key != T.FLEET.key(st.robot):
+            return f"a fleet status naming robot {st.robot!r} came on {key!r}: a robot speaks only for itself; refused"
+        if st.radius > self.cfg.max_peer_radius:
+            return (f"fleet status of {st.robot!r}: radius {st.radius:g} m is over [fleet] max_peer_radius "
+                    f"({self.cfg.max_peer_radius:g} m); refused")
+        return None
+
     def _take(self, st: m.FleetStatus) -> None:
         if st.robot == self.bus.robot:
             return
@@ -74,6 +83,7 @@ class FleetNode:
         paths = self.bus.subscribe(T.PATH, local=True)                 # this robot's own, in this process
         states = self.bus.subscribe(T.STATE, latest_only=False, local=True)
         fleet = self.bus.subscribe(T.FLEET, robot="*", latest_only=False)
+        fleet.key_check = self._key_check
         pub = self.bus.publisher(T.FLEET)
         self.bus.declare_alive(self.name)
         started.set()
