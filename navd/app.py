@@ -155,7 +155,7 @@ class Daemon:
                                    max_goal_outside=cfg.planner.max_goal_outside)
         if cfg.state.dir:
             self.keeper = StateKeeper(cfg.path(cfg.state.dir), cfg.state.save_period_s, prior, mapper_node,
-                                      planner_node, self.navigator)
+                                      planner_node, self.navigator, bus=bus)
             self.navigator.restored_goal = self.keeper.restore(cfg.state.age_on_restore)
             self.navigator.restored_estop = self.keeper.restored_estop
         known = None

@@ -41,7 +41,9 @@ PROMPT_SAVE_S = 0.1     # s: a goal or e-stop change is saved this soon (a burst
 class StateKeeper:
     name = "state"
 
-    def __init__(self, directory: Path, period_s: float, prior: Grid, mapper_node, planner_node, navigator_node):
+    def __init__(self, directory: Path, period_s: float, prior: Grid, mapper_node, planner_node, navigator_node,
+                 bus=None):
+        self.bus = bus                     # a save that fails is said on its errors topic
         self.dir = Path(directory)
         self.path = self.dir / P.FILE_NAME
         self.period_s = period_s
@@ -59,6 +61,7 @@ class StateKeeper:
         self._written = 0
         self._last_key: tuple | None = None
         self._failing = False
+        self._failed_kept: tuple | None = None   # the goal and e-stop of the last failure reported
 
     # -- restore -------------------------------------------------------------------------------
     def restore(self, age_on_restore: bool, now: float | None = None) -> P.GoalRecord | None:
@@ -158,6 +161,10 @@ class StateKeeper:
         data = P.encode(snap)
         with self._lock:
             if seq > self._written:          # a slow periodic write never replaces the final one
+                if not self.dir.is_dir():
+                    # removed while running (a clean-up, an operator): made again, or nothing is kept
+                    self.dir.mkdir(parents=True, exist_ok=True)
+                    log.warning("state dir %s was gone: made it again", self.dir)
                 P.write_atomic(self.path, data)
                 self._written = seq
         return 1e3 * (time.perf_counter() - t0), len(snap.cells) // 4
@@ -177,16 +184,28 @@ class StateKeeper:
         self.last_save_ms = (loop_ms, thread_ms)
         if self._failing:
             self._failing = False
+            self._failed_kept = None
             log.info("saving the learned map works again")
         level = logging.INFO if self.saves == 1 else logging.DEBUG
         log.log(level, "saved the learned map (%d counted cells): %.2f ms on the loop, %.2f ms in the writer",
                 n, loop_ms, thread_ms)
 
     def _failed(self, exc: Exception) -> None:
+        """A save that failed: logged once per spell of failures; said on `errors` at its start and
+        again whenever what failed to be kept changes (a goal, the e-stop), so an operator learns
+        that an e-stop engaged now would not survive a restart."""
         self._last_key = None                  # try again next period
+        nn = self.navigator_node
+        kept = (nn.estopped, nn.goal_record())
         if not self._failing:
             self._failing = True
             log.error("cannot save the learned map to %s: %s (will keep trying)", self.path, exc)
+        if self.bus is not None and kept != self._failed_kept:
+            what = "the e-stop (engaged), " if kept[0] else ""
+            what += f"goal {kept[1].goal_id}, " if kept[1] is not None else ""
+            self.bus.report_error(self.name, "save_failed", f"cannot save the state to {self.path}: {exc}; "
+                                  f"{what}the learned map would not survive a restart (will keep trying)")
+        self._failed_kept = kept
 
     async def save(self) -> None:
         prep = self._prepare()

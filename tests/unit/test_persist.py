@@ -320,3 +320,46 @@ def test_a_state_file_that_is_not_a_regular_file_is_a_clear_error_not_a_hang(tmp
     with pytest.raises(P.PersistError, match="named pipe"):
         P.read(fifo)
     assert P.read(tmp_path / "absent") is None
+
+
+def test_a_state_dir_removed_while_running_is_made_again_and_the_estop_still_kept(tmp_path):
+    import shutil
+    prior = _prior()
+    k1, _, _, _, navn = _daemon(prior, tmp_path / "state")
+    k1.save_now()
+    shutil.rmtree(tmp_path / "state")                 # a clean-up while the daemon runs
+    navn.s, _ = nav.step(navn.s, nav.EstopReceived(stamp=1.0, engaged=True), navn.cfg)
+    k1.save_now()
+    assert k1.saves == 2 and P.read(k1.path).estop is True
+
+
+class _Errors:
+    def __init__(self) -> None:
+        self.said: list[tuple[str, str, str]] = []
+
+    def report_error(self, source: str, kind: str, detail: str, goal_id: str | None = None) -> None:
+        self.said.append((source, kind, detail))
+
+
+def test_a_save_that_fails_is_said_on_errors_once_per_spell_and_again_for_an_estop(tmp_path):
+    import shutil
+    prior = _prior()
+    blocker = tmp_path / "not-a-dir"
+    blocker.write_text("a file where the state dir should be")
+    k, _, _, _, navn = _daemon(prior, blocker)
+    k.bus = errs = _Errors()
+    k.save_now()
+    k.save_now()                                       # the same failure again: said once
+    assert [(s, kind) for s, kind, _ in errs.said] == [("state", "save_failed")]
+    assert "not-a-dir" in errs.said[0][2] and "e-stop" not in errs.said[0][2]
+    navn.s, _ = nav.step(navn.s, nav.EstopReceived(stamp=1.0, engaged=True), navn.cfg)
+    k.save_now()                                       # the e-stop would not survive: said again
+    assert len(errs.said) == 2 and "e-stop (engaged)" in errs.said[1][2]
+    blocker.unlink()                                   # the disk is back: saved, and a new spell is said anew
+    k.save_now()
+    assert k.saves == 1 and P.read(k.path).estop is True
+    shutil.rmtree(k.dir)
+    blocker.write_text("again")
+    navn.s, _ = nav.step(navn.s, nav.EstopReceived(stamp=2.0, engaged=False), navn.cfg)
+    k.save_now()
+    assert len(errs.said) == 3
