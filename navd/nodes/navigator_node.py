@@ -282,7 +282,8 @@ class NavigatorNode:
 
     def _watch_bad_goals(self) -> None:
         """A goal that does not decode (a value out of bounds, a wrong type) is answered on errors by
-        the bus; if it names an id, its sender also gets that goal's result: refused, and why."""
+        the bus; if it names a new id, its sender also gets that goal's result: refused, and why (an id
+        that is active or has ended keeps its one result: see _bad_goal)."""
         loop = self.bus.loop
 
         def on_sample(sample) -> None:       # zenoh thread: hand the bytes to the loop
@@ -300,8 +301,17 @@ class NavigatorNode:
         except DecodeError as exc:
             detail = exc.detail
         gid = goal_id_of(payload)
-        if gid is not None:
-            self._publish_result(gid, m.GoalOutcome.REFUSED, detail)
+        if gid is None:
+            return
+        active = nav.is_active(self.s) and self.s.goal is not None and self.s.goal.goal_id == gid
+        if active or gid in self._results:
+            # That goal has (or will have) its one result: a malformed message must not add another
+            # nor replace it. Its sender learns on errors, with the id, that it was not taken.
+            what = "is active" if active else "has ended"
+            self.bus.report_error(T.GOAL.name, "invalid", f"goal {gid!r} {what}: this malformed goal message "
+                                  f"for it was ignored ({detail})", goal_id=gid)
+            return
+        self._publish_result(gid, m.GoalOutcome.REFUSED, detail)
 
     async def _cancels(self, sub):
         async for c in sub:

@@ -185,3 +185,33 @@ def test_a_silent_laser_fault_says_what_the_devices_said_of_it():
     assert node._silence_reason(3.04) == ("no laser scan for 3.0 s "
                                           "(lms200: bad_telegrams: 3 telegrams in a row refused)")
     assert node.s.fault is not None and "bad_telegrams" in node.s.fault
+
+
+class _Pub:
+    def __init__(self) -> None:
+        self.sent: list = []
+
+    def put(self, msg) -> None:
+        self.sent.append(msg)
+
+    def matching(self) -> bool:
+        return True
+
+
+def test_a_malformed_goal_naming_an_active_or_ended_goal_leaves_its_one_result_alone():
+    bus = _Bus()
+    node = NavigatorNode(bus, nav.NavigatorConfig())      # type: ignore[arg-type]
+    node._cmd, node._state_pub, node._targ, node._plan_req = _Pub(), _Pub(), _Pub(), _Pub()  # type: ignore[assignment]
+    results = node._result_pub = _Pub()                   # type: ignore[assignment]
+    node._apply(nav.MapReady(stamp=0.0))
+    node._apply(nav.GoalReceived(stamp=1.0, goal_id="g1", x=1.0, y=1.0))
+    node._bad_goal(b'{"id":"g1","x":1e9,"y":0}', "application/json")    # a re-aim with a typo
+    assert results.sent == [] and nav.is_active(node.s)
+    assert any("'g1' is active" in d for _, _, d in bus.reported)
+    node._apply(nav.CancelReceived(stamp=2.0, goal_id="g1"))
+    assert [r.outcome for r in results.sent] == [m.GoalOutcome.CANCELLED]
+    node._bad_goal(b'{"id":"g1"}', "application/json")                  # after it ended
+    assert len(results.sent) == 1 and node.result_answer({"id": "g1"}).outcome is m.GoalOutcome.CANCELLED
+    assert any("'g1' has ended" in d for _, _, d in bus.reported)
+    node._bad_goal(b'{"id":"g2","x":1e9,"y":0}', "application/json")    # a new id: refused, as before
+    assert [r.goal_id for r in results.sent] == ["g1", "g2"] and results.sent[-1].outcome is m.GoalOutcome.REFUSED
