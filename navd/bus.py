@@ -122,7 +122,7 @@ class Subscription(Generic[M]):
     """Samples of one topic, decoded on the asyncio loop. Iterate with ``async for``."""
 
     def __init__(self, bus: Bus, topic: T.Topic[M], robot: str, maxlen: int | None, local: bool = False,
-                 first: bool = False):
+                 first: bool = False, remote: bool = False):
         self.bus, self.topic, self.robot = bus, topic, robot
         self._loop = bus.loop
         self._inbox: collections.deque = collections.deque(maxlen=maxlen)
@@ -144,7 +144,8 @@ class Subscription(Generic[M]):
             # Fed only by this Bus's own Publisher of the key, never by zenoh: what no other process can put.
             bus._local.setdefault(topic.key(robot), []).append(self)
         else:
-            self._fan = bus._fan(topic.key(robot))
+            # remote: only what other sessions put (zenoh's allowed_origin), not this Bus's own
+            self._fan = bus._fan(topic.key(robot), remote)
             self._fan.add(self, first)
 
     def _push(self, payload: bytes, encoding: str, key: str = "") -> bool:
@@ -261,11 +262,13 @@ class _Fan:
     scans and poses) before the rest, so a scan's command is not queued behind the mapper's work
     on the same scan, whatever order zenoh would have called separate subscribers in."""
 
-    def __init__(self, bus: Bus, key: str):
-        self.bus, self.key = bus, key
+    def __init__(self, bus: Bus, key: str, remote: bool = False):
+        self.bus, self.key, self.remote = bus, key, remote
         self.subs: tuple[Subscription[Any], ...] = ()
         self._n_first = 0
-        self._zsub: zenoh.Subscriber | None = bus.session.declare_subscriber(key, self._on_sample)
+        origin = zenoh.Locality.REMOTE if remote else zenoh.Locality.ANY
+        self._zsub: zenoh.Subscriber | None = bus.session.declare_subscriber(key, self._on_sample,
+                                                                             allowed_origin=origin)
 
     def add(self, sub: Subscription[Any], first: bool) -> None:
         subs = list(self.subs)
@@ -282,8 +285,8 @@ class _Fan:
             self._n_first -= i < self._n_first
             self.subs = tuple(s for s in self.subs if s is not sub)
         if not self.subs:
-            if self.bus._fans.get(self.key) is self:
-                del self.bus._fans[self.key]
+            if self.bus._fans.get((self.key, self.remote)) is self:
+                del self.bus._fans[(self.key, self.remote)]
             try:
                 if self._zsub is not None:
                     self._zsub.undeclare()
@@ -347,7 +350,7 @@ class Bus:
         self._pubs: dict[tuple[str, str], Publisher[Any]] = {}
         self._others: list[Any] = []
         self._local: dict[str, list[Subscription]] = {}
-        self._fans: dict[str, _Fan] = {}
+        self._fans: dict[tuple[str, bool], _Fan] = {}
         self._tasks: set[asyncio.Task] = set()
         self.errors: collections.Counter = collections.Counter()
         self.clock_rebases: collections.Counter = collections.Counter()
@@ -372,21 +375,22 @@ class Bus:
     def publish(self, topic: T.Topic[M], msg: M) -> None:
         self.publisher(topic).put(msg)
 
-    def _fan(self, key: str) -> _Fan:
-        fan = self._fans.get(key)
+    def _fan(self, key: str, remote: bool = False) -> _Fan:
+        fan = self._fans.get((key, remote))
         if fan is None:
-            fan = self._fans[key] = _Fan(self, key)
+            fan = self._fans[(key, remote)] = _Fan(self, key, remote)
         return fan
 
     def subscribe(self, topic: T.Topic[M], robot: str | None = None, latest_only: bool | None = None,
-                  local: bool = False, first: bool = False) -> Subscription[M]:
+                  local: bool = False, first: bool = False, remote: bool = False) -> Subscription[M]:
         """`local`: only what this process's own publisher of the topic puts (e.g. the in-process base
         driver's cmd_vel: no sample from another session, whatever the ACL, can move the base).
+        `remote`: only what other sessions put (the complement of `local`).
         `first`: woken before this process's other subscriptions of the key (the control path)."""
         if latest_only is None:
             latest_only = not topic.reliable
         sub = Subscription(self, topic, robot or self.robot, maxlen=1 if latest_only else RELIABLE_INBOX,
-                           local=local, first=first)
+                           local=local, first=first, remote=remote)
         self._subs.append(sub)
         return sub
 

@@ -44,7 +44,10 @@ JUMP_SLACK_M = 0.2         # m of odometry step allowed beyond twice what v_max 
 JUMP_SLACK_RAD = 0.5       # rad, the same for the heading and w_max
 EARLY_CANCEL_S = 1.0       # a cancel for an id not seen yet cancels its goal if that comes this soon after
 EARLY_CANCELS = 64         # at most this many such cancels remembered (the oldest go)
-MAX_DEVICES = 32           # device names in fault at once (more are refused: bounded memory)
+MAX_DEVICES = 32           # remote device names in fault at once (more: DEVICE_TABLE holds the robot)
+MAX_REFUSED = 1024         # names of remote faults beyond MAX_DEVICES still waited for (more: until a restart)
+DEVICE_TABLE = "device table"   # the fault's name while remote device faults could not all be kept
+REMOTE = "remote"          # a device status from another session (the in-process drivers' are local)
 SENSOR_GRACE_S = 1.0       # s of wall clock at least before either fault (odometry may come at 10 Hz)
 
 
@@ -106,7 +109,11 @@ class NavigatorNode:
         self._clock_logged: set[str] = set()
         self._last_scan_wall = time.monotonic()
         self._watchdog_fault = False
-        self._device_faults: dict[str, str] = {}
+        # sensor checks and the in-process drivers by name (ODOMETRY, "p2os", ...); a device of another
+        # session by (REMOTE, name): another session's ok never clears a fault of the daemon's own drivers
+        self._device_faults: dict[str | tuple[str, str], str] = {}
+        self._refused_devices: dict[str, None] = {}   # remote faults past MAX_DEVICES, oldest first
+        self._refused_lost = False        # more than MAX_REFUSED of those: DEVICE_TABLE holds until a restart
         self._odom_seen: m.Odom | None = None     # the last odometry message ticked with, and when
         self._odom_wall = time.monotonic()        # (wall clock) a new one came: a stuck pose is a fault
         self._no_odom_since: float | None = None  # (wall clock) scans without any pose yet since then
@@ -389,10 +396,10 @@ class NavigatorNode:
             self._holding = False
             self._last_scan_wall = time.monotonic()
 
-    async def _devices(self, sub):
+    async def _devices(self, sub, local: bool):
         async for d in sub:
             with self.bus.boundary(T.DEVICE.name, self.name):
-                self._device(d)
+                self._device(d, local)
 
     def _silence_reason(self, silent: float) -> str:
         """The watchdog's fault: the silence, and what the devices said of it (a laser driver that
@@ -400,18 +407,45 @@ class NavigatorNode:
         said = "; ".join(self._device_faults.values())
         return f"no laser scan for {silent:.1f} s" + (f" ({said[:300]})" if said else "")
 
-    def _device(self, d: m.DeviceStatus) -> None:
+    def _device(self, d: m.DeviceStatus, local: bool = True) -> None:
+        """A device's status: from this process's own drivers (`local`) or from another session. A
+        fault is held by (origin, device) and cleared only by an ok from the same origin, so a remote
+        "p2os ok" cannot release the base driver's fault (it is refused on errors). Remote faults past
+        MAX_DEVICES are not dropped: DEVICE_TABLE holds the robot until each of them has said ok."""
+        key: str | tuple[str, str] = d.device if local else (REMOTE, d.device)
         if not d.ok:
-            if d.device not in self._device_faults and len(self._device_faults) >= MAX_DEVICES:
-                # bounded memory: names beyond these many are refused (the robot is stopped already)
-                self.bus.report_error(self.name, "invalid", f"device {d.device!r}: more than {MAX_DEVICES} "
-                                      f"devices in fault at once; refused")
+            if not local and key not in self._device_faults and \
+                    sum(isinstance(k, tuple) for k in self._device_faults) >= MAX_DEVICES:
+                self._table_full(d.device)
                 return
-            self._device_faults[d.device] = f"{d.device}: {d.reason}"
+            self._device_faults[key] = f"{d.device}: {d.reason}"
             self._apply(nav.Fault(stamp=self._stamp(), reason=f"{d.device}: {d.reason}"))
-        elif self._device_faults.pop(d.device, None) is not None and not self._device_faults \
-                and not self._watchdog_fault:
-            self._apply(nav.FaultCleared(stamp=self._stamp()))
+            return
+        if self._device_faults.pop(key, None) is not None:
+            if not self._device_faults and not self._watchdog_fault:
+                self._apply(nav.FaultCleared(stamp=self._stamp()))
+            return
+        if not local and self._refused_devices.pop(d.device, "absent") is None:
+            if not self._refused_devices and not self._refused_lost:
+                self._sensor_fault(DEVICE_TABLE, None, self._stamp())
+            return
+        if not local and d.device in self._device_faults:
+            self.bus.report_error(self.name, "invalid", f"device {d.device!r} ok from another session: the "
+                                  f"fault is the daemon's own driver's, and only it can clear it; the fault holds")
+
+    def _table_full(self, device: str) -> None:
+        """A remote device fault past MAX_DEVICES: remembered by name (bounded) and held as one fault."""
+        if len(self._refused_devices) < MAX_REFUSED:
+            self._refused_devices[device] = None
+            until = "each of them says ok"
+        else:
+            self._refused_lost = True
+            until = "the daemon restarts (too many to remember)"
+        why = f"more than {MAX_DEVICES} devices in fault at once (the last: {device!r}): stopping until {until}"
+        self.bus.report_error(self.name, "invalid", f"device {device!r}: {why}")
+        if DEVICE_TABLE in self._device_faults:
+            self._device_faults[DEVICE_TABLE] = f"{DEVICE_TABLE}: {why}"
+        self._sensor_fault(DEVICE_TABLE, why, self._stamp())
 
     async def on_avoidance(self, a: m.Avoidance, odom: m.Odom | None, problem: str | None = None) -> None:
         """The local controller's answer to one scan (and the pose it used): one Tick, its command.
@@ -708,7 +742,9 @@ class NavigatorNode:
         self._result_pub = b.publisher(T.GOAL_RESULT)
         subs = dict(goal=b.subscribe(T.GOAL), cancel=b.subscribe(T.CANCEL), estop=b.subscribe(T.ESTOP),
                     path=b.subscribe(T.PATH, local=True),    # the planner's, in this process: nobody else's
-                    device=b.subscribe(T.DEVICE), progress=b.subscribe(T.PLANNER_PROGRESS, local=True))
+                    device=b.subscribe(T.DEVICE, local=True),            # the in-process drivers'
+                    remote_device=b.subscribe(T.DEVICE, remote=True),    # any other session's
+                    progress=b.subscribe(T.PLANNER_PROGRESS, local=True))
         # fail safe: an e-stop request that is not clearly one (a wrong type, a missing or extra field,
         # garbage) engages; only a well-formed {"engage": false} releases
         estops = subs["estop"]
@@ -744,6 +780,7 @@ class NavigatorNode:
             tg.create_task(self._estops(subs["estop"]))
             tg.create_task(self._paths(subs["path"]))
             tg.create_task(self._planner_progress(subs["progress"]))
-            tg.create_task(self._devices(subs["device"]))
+            tg.create_task(self._devices(subs["device"], local=True))
+            tg.create_task(self._devices(subs["remote_device"], local=False))
             tg.create_task(self._watchdog())
             tg.create_task(self._state_timer())

@@ -6,7 +6,7 @@ import contextlib
 from navd import messages as m
 from navd import navigator as nav
 from navd import topics as T
-from navd.nodes.navigator_node import (LASER_VIEW, MAX_DEVICES, ODOMETRY, ODOMETRY_JUMP, ODOMETRY_SPEED,
+from navd.nodes.navigator_node import (DEVICE_TABLE, LASER_VIEW, MAX_DEVICES, ODOMETRY, ODOMETRY_JUMP, ODOMETRY_SPEED,
                                        SCAN_CLOCK, NavigatorNode)
 
 
@@ -27,13 +27,32 @@ def test_device_faults_under_ever_new_names_stay_bounded_and_still_hold_the_robo
     sent: list[m.CmdVel] = []
     node._cmd = type("P", (), {"put": lambda self, c: sent.append(c)})()   # type: ignore[assignment]
     for k in range(5 * MAX_DEVICES):
-        node._device(m.DeviceStatus(stamp=float(k), device=f"dev{k}", ok=False, reason="forged"))
-    assert len(node._device_faults) == MAX_DEVICES
+        node._device(m.DeviceStatus(stamp=float(k), device=f"dev{k}", ok=False, reason="forged"), local=False)
+    assert len(node._device_faults) == MAX_DEVICES + 1          # the 32 kept, and the full table
+    assert DEVICE_TABLE in node._device_faults and len(node._refused_devices) == 4 * MAX_DEVICES
     assert node.s.fault is not None and sent and sent[-1].v == 0.0   # in fault: the robot is held
     assert sum("more than" in d for _, _, d in bus.reported) == 4 * MAX_DEVICES
-    for k in range(MAX_DEVICES):                           # each real name's ok clears its own
-        node._device(m.DeviceStatus(stamp=1e3 + k, device=f"dev{k}", ok=True))
+    for k in range(MAX_DEVICES):                           # each kept name's ok clears its own ...
+        node._device(m.DeviceStatus(stamp=1e3 + k, device=f"dev{k}", ok=True), local=False)
+    assert list(node._device_faults) == [DEVICE_TABLE] and node.s.fault is not None   # ... the rest still hold
+    for k in range(MAX_DEVICES, 5 * MAX_DEVICES):
+        node._device(m.DeviceStatus(stamp=2e3 + k, device=f"dev{k}", ok=True), local=False)
     assert not node._device_faults and node.s.fault is None
+
+
+def test_another_sessions_ok_does_not_clear_the_daemons_own_driver_fault():
+    bus = _Bus()
+    node = NavigatorNode(bus, nav.NavigatorConfig())      # type: ignore[arg-type]
+    node._cmd = type("P", (), {"put": lambda self, c: None})()   # type: ignore[assignment]
+    node._device(m.DeviceStatus(stamp=1.0, device="p2os", ok=False, reason="port gone"), local=True)
+    node._device(m.DeviceStatus(stamp=2.0, device="p2os", ok=True), local=False)          # a forged ok
+    assert node.s.fault is not None and "port gone" in node.s.fault
+    assert any("only it can clear it" in d for _, _, d in bus.reported)
+    node._device(m.DeviceStatus(stamp=3.0, device="p2os", ok=False, reason="forged"), local=False)
+    node._device(m.DeviceStatus(stamp=4.0, device="p2os", ok=True), local=True)            # the driver's own
+    assert node.s.fault is not None and "forged" in node.s.fault     # the remote one is its own fault
+    node._device(m.DeviceStatus(stamp=5.0, device="p2os", ok=True), local=False)
+    assert node.s.fault is None and not node._device_faults
 
 
 def _ticking(pose_topic=None):
