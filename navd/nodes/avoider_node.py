@@ -31,6 +31,10 @@ def path_window(p: m.Path) -> PathWindow | None:
     return w
 
 
+LATE_SCAN_S = 0.5   # s: a scan at most this much older than the newest one driven on is late (dropped);
+                    # further back it is a restarted source (navd.clock re-bases it), driven on
+
+
 class _Log:
     """Messages of one topic in arrival order not yet taken; ``base`` of them have been taken
     since the node started (lockstep pairs by count: the navigator says how many it had sent)."""
@@ -66,6 +70,8 @@ class AvoiderNode:
         self._future: list[m.MapUpdate] = []         # updates of a geometry not yet announced
         self._targets_log, self._paths_log = _Log(), _Log()   # lockstep: messages in arrival order
         self._target: m.Target | None = None
+        self._driven: float | None = None    # the stamp of the newest scan driven on
+        self.late_scans = 0
 
     def _follow_map(self, geometry, updates, given: list | None = None) -> None:
         """Keep the known-object filter in step with what the mapper reported (see scanfilter)."""
@@ -129,6 +135,8 @@ class AvoiderNode:
         self.bus.declare_alive(self.name)
         started.set()
         async for scan in scans:
+            if self._late(scan.stamp):
+                continue
             odom = None
             if self.lockstep:
                 # the pose of this scan's instant, and the target, path and map updates the previous
@@ -164,6 +172,7 @@ class AvoiderNode:
                     a = self._scan(scan, odom, targets, angles, geometry, updates, paths)
             if a is None:
                 continue
+            self._driven = scan.stamp
             if self.sink is not None:
                 await self.sink(a, odom, problem)
             pub.put(a)                # for monitors and recordings, after the command is out
@@ -173,6 +182,17 @@ class AvoiderNode:
                     kw.walls, kw.resolution, kw.origin,
                     laser_pose((odom.x, odom.y, odom.theta), self.local.geometry.laser_offset),
                     np.asarray(scan.ranges, dtype=np.float64), angles(scan), scan.range_max)
+
+    def _late(self, stamp: float) -> bool:
+        """A scan not newer than the one driven on (a late or repeated delivery: a second route, a
+        replay) would steer by what the laser saw before: dropped, counted and said on errors."""
+        last = self._driven
+        if last is None or not (last - LATE_SCAN_S <= stamp <= last):
+            return False
+        self.late_scans += 1
+        self.bus.report_error(T.SCAN.name, "late", f"scan t={stamp:.3f} is not newer than the scan t={last:.3f} "
+                              f"already driven on: dropped (a late or repeated delivery)")
+        return True
 
     async def _upto(self, sub, log: "_Log", n: int) -> list:
         """Lockstep: the messages of `sub` numbered (since start) up to n not yet taken, waiting a

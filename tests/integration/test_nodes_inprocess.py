@@ -134,3 +134,48 @@ async def test_a_quiet_map_still_sends_an_update_every_half_second_of_scan_time(
     finally:
         await client.close()
         await bus.close()
+
+
+async def test_the_avoider_drops_a_scan_not_newer_than_the_one_it_drove_on():
+    """A late or repeated scan (a second route, a replay 0.4 s old) would steer by what the laser saw
+    before: the avoider answers each scan once, in stamp order, and says the late one on errors. A
+    source whose clock went back further than LATE_SCAN_S (a restarted simulator) is driven on."""
+    from navd import fuzzy
+    from navd.local import LocalControl
+    from navd.nodes.avoider_node import AvoiderNode
+
+    ep = loopback_endpoint()
+    bus = await Bus.open("r1", listen=[ep])
+    client = await Bus.open("r1", connect=[ep])
+    answered: list[float] = []
+
+    async def sink(a, odom, problem):
+        answered.append(a.stamp)
+
+    try:
+        node = AvoiderNode(bus, LocalControl(fuzzy.Avoider()), sink=sink)
+        errors = client.subscribe(T.ERRORS, latest_only=False)
+        async with asyncio.TaskGroup() as tg:
+            started = asyncio.Event()
+            task = tg.create_task(node.run(started))
+            await started.wait()
+            await asyncio.sleep(0.3)
+            odom, scan = client.publisher(T.ODOM), client.publisher(T.SCAN)
+            ranges = [8.0] * len(ANGLES)
+            for t in (1.0, 1.1, 1.2, 0.8, 1.2, 1.3, 0.05, 0.15):   # 0.8 late, 1.2 again, then a restart
+                odom.put(m.Odom(stamp=t, x=1.0, y=1.0, theta=0.0))
+                scan.put(m.Scan(stamp=t, angle_min=float(ANGLES[0]),
+                                angle_increment=float(ANGLES[1] - ANGLES[0]), range_max=8.0, ranges=ranges))
+                await asyncio.sleep(0.1)
+            for _ in range(20):
+                if len(answered) >= 6:
+                    break
+                await asyncio.sleep(0.05)
+            task.cancel()
+        assert answered == [1.0, 1.1, 1.2, 1.3, 0.05, 0.15]
+        assert node.late_scans == 2
+        said = [e for e in errors.drain() if e.kind == "late"]
+        assert said and "t=0.800 is not newer than the scan t=1.200" in said[0].detail
+    finally:
+        await client.close()
+        await bus.close()
