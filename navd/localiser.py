@@ -64,6 +64,18 @@ offset, then the weights are uniform. The reported n_eff is the value before res
 starts at ``_RECOVER_STD`` and doubles on every further lost update (up to ``_RECOVER_MAX``), so
 a small slip is found again fast and a large one eventually.
 
+*Unmapped objects in view*: a scan whose beams mostly end short of where the map puts the first
+wall along them (at the current estimate: a box, a person, a U of crates the prior map does not
+show), while hardly any goes through a mapped wall, says nothing the map can check: a wrong pose
+would send beams through walls too. Such a scan is *occluded*: the measurement step is skipped
+(odometry alone carries the particles; ``occluded`` counts these), it is never *lost*, and no
+recovery particles are spread. Without it, standing in a U of unmapped crates in a long featureless
+hall read as lost, and the recovery spread (metres along a hall that looks the same everywhere) let
+the estimate run 20 m down the hall. The expected range is found by sphere tracing the signed
+field from the laser (steps of the distance to the nearest face), so it costs a few steps per
+beam for one pose. Shares: ``_OCCLUDED_SHORT`` of the beams short by more than ``_LOST_SIGMAS``
+sigma_hit, at most ``_OCCLUDED_LONG`` long by as much.
+
 *Output*: the weighted mean (theta as a circular mean), the weighted covariance (theta
 differences wrapped about the mean), n_eff, and the correction ``map <- odom`` transform
 ``C = estimate o odom^-1``, so ``C o odom_pose`` corrects every odometry message between scans.
@@ -104,6 +116,8 @@ _LOST_SIGMAS = 3.0  # best particle's beams no better than this many sigma_hit o
 _INJECT_FRACTION = 0.5  # share of the set replaced by recovery particles when lost
 _RECOVER_STD = (0.5, 0.5)  # first recovery spread (m, rad); doubles per consecutive lost update
 _RECOVER_MAX = (4.0, math.pi)
+_OCCLUDED_SHORT = 0.5  # share of beams ending short of the mapped first wall (at the estimate) ...
+_OCCLUDED_LONG = 0.1  # ... with at most this share going through one: an occluded scan (not lost)
 _FIELD_STEP = 0.0125  # m: target cell size of the likelihood field
 _FIELD_BUDGET = 2_000_000  # field cells at most; 16 bytes each (field + 2 tables per range_max)
 
@@ -261,6 +275,52 @@ def _scan_loglik(p, beams, table, through, res, ox, oy, outside):  # type: ignor
 
 
 @njit(cache=True)
+def _beam_fit(pose, beams, off, field, res, ox, oy, tol):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled (a numba kernel: typed by numba)
+    """(short, long) counts of beams, for one pose: a beam ending more than ``tol`` before the first
+    mapped wall along it (the expected range: sphere tracing the signed field from the laser) is
+    short, one ending more than ``tol`` beyond it is long. Off the field the trace ends: the
+    expected range is then where it left (beams there are neither, unless they end short of it)."""
+    h, w = field.shape
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    lx = pose[0] + c * off
+    ly = pose[1] + s * off
+    n_short = 0
+    n_long = 0
+    for j in range(beams.shape[0]):
+        bx = beams[j, 0] - off
+        by = beams[j, 1]
+        r = math.sqrt(bx * bx + by * by)
+        if r <= 0.0:
+            continue
+        dx = (c * bx - s * by) / r
+        dy = (s * bx + c * by) / r
+        t = 0.0
+        hit = False
+        limit = r + tol + res
+        while t < limit:
+            fx = (lx + t * dx - ox) / res
+            fy = (ly + t * dy - oy) / res
+            if not (fx >= 0.0 and fy >= 0.0 and fx < w and fy < h):
+                break
+            d = field[int(fy), int(fx)]
+            if d <= 0.0:
+                hit = True
+                break
+            t += max(d, res)
+        if hit:
+            if r < t - tol:
+                n_short += 1
+            elif r > t + tol:
+                n_long += 1
+        elif t >= limit and r < limit:
+            # no wall along the whole beam (and beyond its end by tol): it ends in free space,
+            # short of anything the map shows
+            n_short += 1
+    return n_short, n_long
+
+
+@njit(cache=True)
 def _select_beams(r, a, range_max, k, u, off, back):  # type: ignore[no-untyped-def]  # pragma: no cover - compiled (a numba kernel: typed by numba)
     """Rows (ex, ey, qx, qy) in the robot frame for k returns spread evenly over the usable ones
     (finite, 0 < r < range_max), the comb offset by u in [0, 1) of its spacing: endpoint and the
@@ -360,6 +420,7 @@ def warm_up() -> None:
     _scan_loglik(p, beams, np.zeros((2, 2), np.float32), np.zeros((2, 2), np.float32), 1.0, 0.0, 0.0, -1.0)
     _motion(p, np.zeros((3, 2)), 0.1, 0.1, 0.1, 0.1, 0.1, 0.1)
     _select_beams(np.array([1.0, 9.0, np.nan]), np.zeros(3), 8.0, 2, 0.5, 0.0, 0.05)
+    _beam_fit(np.zeros(3), beams, 0.0, np.ones((2, 2)), 1.0, 0.0, 0.0, 0.3)
     _weighted_stats(p, np.full(2, 0.5))
     _systematic(np.full(2, 0.5), 0.5)
 
@@ -451,6 +512,7 @@ class Localiser:
         self.updates = 0  # measurement steps run
         self.resamples = 0
         self.lost_count = 0
+        self.occluded = 0  # measurement steps skipped: the scan was mostly of unmapped objects
 
     # ------------------------------------------------------------------ views
 
@@ -595,6 +657,13 @@ class Localiser:
             u = (self.updates * 0.6180339887498949) % 1.0
             beams = _select_beams(r, a, rmax, self.cfg.beams, u, self.laser_offset, self._back)
             k = beams.shape[0]
+            if k and self._occluded(beams):
+                # mostly unmapped objects in view: nothing to weigh (see the module notes); try
+                # again once the robot has moved on
+                k = 0
+                self.occluded += 1
+                self._force_update = False
+                self._last_update_odom = odom
             if k:
                 table, through, outside, lost_level = self._table(rmax)
                 ll = _scan_loglik(self._p, beams, table, through, self._fres,
@@ -629,6 +698,14 @@ class Localiser:
         return est
 
     # ------------------------------------------------------------------ steps
+
+    def _occluded(self, beams: np.ndarray) -> bool:
+        x, y, th, _ = self._mean()
+        tol = _LOST_SIGMAS * self.cfg.sigma_hit
+        n_short, n_long = _beam_fit(np.array([x, y, th]), beams, self.laser_offset, self._field, self._fres,
+                                    self.origin[0], self.origin[1], tol)
+        k = beams.shape[0]
+        return bool(n_short >= _OCCLUDED_SHORT * k and n_long <= _OCCLUDED_LONG * k)
 
     def _check_scan(self, ranges: np.ndarray, angles: np.ndarray, range_max: float) -> tuple[np.ndarray, np.ndarray]:
         rm = _finite("range_max", range_max)

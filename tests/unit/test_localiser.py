@@ -401,21 +401,19 @@ def test_runs_are_deterministic_per_seed(office):
 # ------------------------------------------------------------------ a lost filter
 
 
-def test_no_nan_when_every_beam_is_impossible():
-    # no walls at all: every return is unexplained for every particle
+def test_a_map_without_walls_explains_nothing_and_the_filter_keeps_odometry():
+    # no walls at all: every return ends short of any mapped wall (there is none), so every scan is
+    # occluded: no measurement, no lost, no recovery spread; odometry carries the particles
     loc = Localiser(np.zeros((50, 50), bool), 0.1, (0.0, 0.0), LocaliserConfig(particles=200))
     loc.reset((2.5, 2.5, 0.0))
     ranges = np.full(ANGLES.size, 2.0)
-    spread = []
     for k in range(6):
         est = loc.update((0.1 * k, 0.0, 0.0), ranges, ANGLES, RANGE_MAX, 0.1 * k)
-        assert est.updated and est.lost
+        assert not est.updated and not est.lost
         assert np.isfinite([est.x, est.y, est.theta, est.n_eff]).all() and np.isfinite(est.cov).all()
-        assert np.isfinite(loc.particles).all() and np.isfinite(loc.weights).all()
-        assert loc.weights.sum() == pytest.approx(1.0)
-        spread.append(float(np.std(loc.particles[:, 0])))
-    assert loc.lost_count == 6
-    assert spread[-1] > spread[0] > 0.1  # recovery particles, spreading wider each lost update
+        assert np.isfinite(loc.particles).all() and loc.weights.sum() == pytest.approx(1.0)
+    assert loc.lost_count == 0 and loc.occluded == 6
+    assert abs(est.x - 3.0) < 0.1 and abs(est.y - 2.5) < 0.1     # 0.5 m of odometry from the reset
 
 
 def test_lost_far_off_the_map_and_on_a_solid_map(office):
@@ -426,9 +424,10 @@ def test_lost_far_off_the_map_and_on_a_solid_map(office):
     w.add_robot("r", START)
     est = loc.update((0.0, 0.0, 0.0), w.scan("r"), w.laser_angles("r"), RANGE_MAX, 0.0)
     assert est.lost and np.isfinite([est.x, est.y, est.n_eff]).all()
+    # a solid map (no free cell: the field is inf) has no face to check a beam against: occluded
     loc = Localiser(np.ones((20, 20), bool), 0.1, (0.0, 0.0), LocaliserConfig(particles=50))
     est = loc.update((1.0, 1.0, 0.0), np.full(5, 0.5), np.linspace(-1, 1, 5), RANGE_MAX, 0.0)
-    assert est.lost and np.isfinite(loc.weights).all()
+    assert not est.lost and loc.occluded == 1 and np.isfinite(loc.weights).all()
 
 
 def test_lost_then_found_again(office):
@@ -515,3 +514,42 @@ def test_bad_update_input_is_refused_and_changes_nothing():
         loc.reset((1.0, 2.0))
     with pytest.raises(LocaliserError):
         loc.correct((1.0, float("inf"), 0.0))
+
+
+def test_a_u_of_unmapped_crates_in_a_featureless_hall_is_not_lost():
+    """A 30 m x 5 m hall (nothing along it to fix x) and a 3 m deep U of crates the map does not
+    show. Driving into the U, every beam ends short of the mapped walls: that is occlusion, not a
+    lost filter. Before, recovery particles spread metres along the hall and the estimate ran
+    ~20 m down it (the robot 'reached' a goal it was 20 m from). Odometry is perfect here: the
+    estimate must stay with it."""
+    res = 0.05
+    hall = np.zeros((100, 600), bool)
+    hall[:3, :] = hall[-3:, :] = True
+    hall[:, :3] = hall[:, -3:] = True
+    truth = hall.copy()
+    for x0, y0, x1, y1 in [(12.0, 1.4, 15.0, 1.6), (12.0, 3.4, 15.0, 3.6), (14.8, 1.4, 15.0, 3.6)]:
+        truth[int(y0 / res):int(y1 / res), int(x0 / res):int(x1 / res)] = True
+    w = World(truth, res, (0.0, 0.0), seed=3)
+    w.add_robot("r", Pose(2.0, 2.5, 0.0), laser=LaserSpec(noise_std=0.01))
+    loc = Localiser(hall, res, (0.0, 0.0), LocaliserConfig())
+    loc.reset((2.0, 2.5, 0.0))
+    ang = w.laser_angles("r")
+    worst = 0.0
+    turned = False
+    for k in range(400):               # 0.5 m/s into the U, turn about near its end, out
+        tp = w.true_pose("r")
+        if not turned and tp.x < 13.5:        # 0.4 m to stop at a_max: ~0.6 m from the U's end
+            w.set_command("r", 0.5, 0.0)
+        else:
+            turned = True
+            err = wrap(math.pi - tp.theta)
+            w.set_command("r", 0.5 if abs(err) < 0.2 else 0.0, max(-1.0, min(1.0, 2.0 * err)))
+        w.step(0.1)
+        tp = w.true_pose("r")
+        od, _, _ = w.odom("r")
+        est = loc.update((od.x, od.y, od.theta), w.scan("r"), ang, RANGE_MAX, w.time)
+        assert not est.lost, f"lost at k={k}, truth ({tp.x:.2f}, {tp.y:.2f})"
+        worst = max(worst, math.hypot(est.x - tp.x, est.y - tp.y))
+    assert w.collisions("r") == 0
+    assert loc.occluded > 20              # inside the U the map could check nothing
+    assert worst < 0.3, worst
