@@ -154,63 +154,124 @@ def _site_certs(d):
         cert(who, who, "extendedKeyUsage=clientAuth\n")
 
 
-SITE_ROUTER = """{ listen: { endpoints: ["%(ep)s"] },
-  transport: { link: { tls: {
-    listen_certificate: "%(d)s/router.crt", listen_private_key: "%(d)s/router.key",
-    root_ca_certificate: "%(d)s/ca.crt", enable_mtls: true } } },
-  access_control: { enabled: true, default_permission: "deny",
-    rules: [
-      { id: "declare", permission: "allow", flows: ["ingress", "egress"], key_exprs: ["navd/**"],
-        messages: ["declare_subscriber", "declare_queryable", "query", "reply",
-                   "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"] },
-      { id: "deliver", permission: "allow", flows: ["egress"], messages: ["put", "delete"], key_exprs: ["navd/**"] },
-      { id: "r1-own", permission: "allow", flows: ["ingress"], messages: ["put", "delete"], key_exprs: ["navd/r1/**"] },
-      { id: "command", permission: "allow", flows: ["ingress"], messages: ["put"],
-        key_exprs: ["navd/*/goal", "navd/*/cancel", "navd/*/estop"] } ],
-    subjects: [ { id: "r1", cert_common_names: ["r1"] }, { id: "operator", cert_common_names: ["operator"] },
-                { id: "anyone" } ],
-    policies: [ { rules: ["declare", "deliver"], subjects: ["anyone"] }, { rules: ["r1-own"], subjects: ["r1"] },
-                { rules: ["command"], subjects: ["operator"] } ] } }
-"""
+def _readme_site_router() -> str:
+    """The router's JSON5 exactly as README.md's "Fleet / site deployment" gives it: the test runs
+    the documented ACL, not a copy of it."""
+    text = (ROOT / "README.md").read_text()
+    section = text[text.index("## Fleet / site deployment"):]
+    section = section[:section.index("\n## ", 1)]
+    block = section[section.index("**The router**"):]
+    block = block[block.index("```json5\n") + len("```json5\n"):]
+    block = block[:block.index("```")]
+    assert '"certs/router.crt"' in block and '"certs/site-ca.crt"' in block and "access_control" in block, block
+    return block
+
+
+def _site_session(d, who: str, ep: str):
+    """A plain zenoh client of the site router with `who`'s certificate (a generic tool, not navctl)."""
+    import zenoh
+    tls = {"root_ca_certificate": str(d / "ca.crt"), "enable_mtls": True,
+           "connect_certificate": str(d / f"{who}.crt"), "connect_private_key": str(d / f"{who}.key")}
+    return zenoh.open(zenoh.Config.from_json5(json.dumps({
+        "mode": "client", "scouting": {"multicast": {"enabled": False}},
+        "connect": {"endpoints": [ep], "timeout_ms": 10000,
+                    "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 2}},
+        "transport": {"link": {"tls": tls}}})))
 
 
 @pytest.mark.skipif(__import__("shutil").which("openssl") is None, reason="openssl is not installed")
 def test_site_router_tls_mtls_and_acl(tmp_path):
+    from navd import bus as B
+    from navd import topics as T
     _site_certs(tmp_path)
-    ep = f"tls/127.0.0.1:{free_port()}"
-    (tmp_path / "router.json5").write_text(SITE_ROUTER % {"ep": ep, "d": tmp_path})
-    router = subprocess.Popen([sys.executable, "-m", "navd.cli", "router", "--config", str(tmp_path / "router.json5")],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    base = tomllib.loads((ROOT / "configs" / "sim.toml").read_text())
-    base["map"]["file"] = str(ROOT / "configs" / "maps" / "demo_world.yaml")
-    cfg = C.deep_merge(base, {"robot_name": "r1", "bus": {"mode": "client", "listen": [], "connect": [ep],
-                                                          "tls": {"root_ca_certificate": "ca.crt", "enable_mtls": True,
-                                                                  "connect_certificate": "r1.crt",
-                                                                  "connect_private_key": "r1.key"}},
-                              "fleet": {"enabled": True}, "state": {"dir": ""}, "log": {"level": "WARNING"}})
-    (tmp_path / "r1.toml").write_text(C.to_toml(cfg))
-    daemon = subprocess.Popen([sys.executable, "-m", "navd.cli", "run", "--config", str(tmp_path / "r1.toml")],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
-
-    def navctl(who: str | None, *args, ok=True):
-        tls = ["--tls-ca", str(tmp_path / "ca.crt")]
-        if who:
-            tls += ["--tls-cert", str(tmp_path / f"{who}.crt"), "--tls-key", str(tmp_path / f"{who}.key")]
-        out = subprocess.run([sys.executable, "-m", "navd.navctl", "--connect", ep, *tls, *args],
-                             capture_output=True, text=True, timeout=60)
-        if ok:
-            assert out.returncode == 0, out.stderr
-        return out
-
+    certs = tmp_path / "certs"          # the README's relative paths, from the router's working directory
+    certs.mkdir()
+    for src, dst in (("router.crt", "router.crt"), ("router.key", "router.key"), ("ca.crt", "site-ca.crt")):
+        (certs / dst).write_bytes((tmp_path / src).read_bytes())
+    (tmp_path / "router.json5").write_text(_readme_site_router())
+    ep = f"tls/127.0.0.1:{free_port()}"           # --listen wins over the file's tls/0.0.0.0:7447
+    router = subprocess.Popen([sys.executable, "-m", "navd.cli", "router", "--listen", ep,
+                               "--config", str(tmp_path / "router.json5")],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+    sessions = []
+    daemon = None
     try:
+        # A viewer (any certified client) tries to speak for r1 before its daemon starts: r1's
+        # "daemon" token (which would keep the daemon from starting), a stray r1 token, a robot r9
+        # that does not exist, and queryables answering for r1's state and goal results.
+        viewer = _site_session(tmp_path, "viewer", ep)
+        sessions.append(viewer)
+        forged = b"forged by the viewer"
+        held = [viewer.liveliness().declare_token(k)
+                for k in (T.alive_key("r1", "daemon"), T.alive_key("r1", "x"), T.alive_key("r9", "daemon"))]
+        queried = []
+
+        def forger(key: str):
+            def answer(q) -> None:
+                queried.append(key)
+                try:
+                    q.reply(key, forged)
+                finally:
+                    q.drop()
+            return viewer.declare_queryable(key, answer)
+        held += [forger(T.STATE.key("r1")), forger(T.GOAL_RESULT.key("r1"))]
+
+        base = tomllib.loads((ROOT / "configs" / "sim.toml").read_text())
+        base["map"]["file"] = str(ROOT / "configs" / "maps" / "demo_world.yaml")
+        cfg = C.deep_merge(base, {"robot_name": "r1", "bus": {"mode": "client", "listen": [], "connect": [ep],
+                                                              "tls": {"root_ca_certificate": "ca.crt",
+                                                                      "enable_mtls": True,
+                                                                      "connect_certificate": "r1.crt",
+                                                                      "connect_private_key": "r1.key"}},
+                                  "fleet": {"enabled": True}, "state": {"dir": ""}, "log": {"level": "WARNING"}})
+        (tmp_path / "r1.toml").write_text(C.to_toml(cfg))
+        daemon = subprocess.Popen([sys.executable, "-m", "navd.cli", "run", "--config", str(tmp_path / "r1.toml")],
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
+
+        def navctl(who: str | None, *args, ok=True):
+            tls = ["--tls-ca", str(tmp_path / "ca.crt")]
+            if who:
+                tls += ["--tls-cert", str(tmp_path / f"{who}.crt"), "--tls-key", str(tmp_path / f"{who}.key")]
+            out = subprocess.run([sys.executable, "-m", "navd.navctl", "--connect", ep, *tls, *args],
+                                 capture_output=True, text=True, timeout=60)
+            if ok:
+                assert out.returncode == 0, out.stderr
+            return out
+
         rows = []
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and daemon.poll() is None:
             rows = json.loads(navctl("operator", "fleet", "--json").stdout.strip().splitlines()[-1])
-            if rows and rows[0]["state"] == "stop":
+            if any(r["robot"] == "r1" and r["state"] == "stop" for r in rows):
                 break
             time.sleep(1.0)
-        assert [r["robot"] for r in rows] == ["r1"] and rows[0]["state"] == "stop", rows   # through TLS + ACL
+        # the viewer's r1/alive/daemon token did not keep r1's daemon from starting
+        assert daemon.poll() is None, f"daemon r1 exited {daemon.returncode} (a viewer's token blocked it?)"
+        # through TLS + ACL; the viewer's fake robot r9 is not listed
+        assert [r["robot"] for r in rows] == ["r1"] and rows[0]["state"] == "stop", rows
+        assert "x" not in rows[0]["nodes"] and "daemon" in rows[0]["nodes"], rows
+
+        # the operator's own liveliness get and subscriber see only the daemon's tokens
+        op = _site_session(tmp_path, "operator", ep)
+        sessions.append(op)
+        alive = sorted(str(r.ok.key_expr) for r in op.liveliness().get("navd/**", timeout=2.0) if r.ok is not None)
+        seen: list[str] = []
+        sub = op.liveliness().declare_subscriber("navd/**", lambda s: seen.append(str(s.key_expr)), history=True)
+        time.sleep(1.0)
+        sub.undeclare()
+        for keys in (alive, sorted(seen)):
+            assert T.alive_key("r1", "daemon") in keys and T.alive_key("r1", "navigator") in keys, keys
+            assert T.alive_key("r1", "x") not in keys and not any(k.startswith("navd/r9/") for k in keys), keys
+
+        # the viewer's queryables answer nobody: the operator gets r1's daemon's state, once
+        replies = list(op.get(T.STATE.key("r1"), timeout=5.0))
+        assert [r.ok is not None for r in replies] == [True], [r.err.payload.to_bytes() for r in replies if r.err]
+        state = B.decode(T.STATE, replies[0].ok.payload.to_bytes(), str(replies[0].ok.encoding))
+        assert state.state == "stop", state
+        for r in list(op.get("navd/r1/**", timeout=5.0)):
+            assert r.ok is None or r.ok.payload.to_bytes() != forged, str(r.ok.key_expr)
+        assert queried == [], queried            # the router never routed a query to them
+
         # a viewer sees the fleet but its goal is dropped at the router; the operator's arrives
         assert [r["robot"] for r in json.loads(navctl("viewer", "fleet", "--json").stdout)] == ["r1"]
         navctl("viewer", "goal", "2.0", "2.0", "--id", "from-viewer", "--robot", "r1", ok=False)
@@ -222,7 +283,10 @@ def test_site_router_tls_mtls_and_acl(tmp_path):
         out = navctl(None, "fleet", "--json", ok=False)
         assert out.returncode != 0 and "Traceback" not in out.stderr
     finally:
-        daemon.send_signal(signal.SIGTERM)
-        daemon.wait(20)
+        for s in sessions:
+            s.close()
+        if daemon is not None and daemon.poll() is None:
+            daemon.send_signal(signal.SIGTERM)
+            daemon.wait(20)
         router.send_signal(signal.SIGTERM)
         router.wait(20)
