@@ -432,7 +432,9 @@ class Bus:
         self._others.append(self.session.declare_queryable(key, lambda q: loop.call_soon_threadsafe(handle, q)))
 
     async def query(self, topic: T.Topic[M], timeout: float = 2.0, robot: str | None = None) -> M | None:
-        """Ask the topic's queryable for its current value; None when nobody answers."""
+        """Ask the topic's queryable for its current value; None when nobody answers. The first
+        reply that decodes is the answer: one that does not (a forged or foreign queryable) is
+        skipped and counted; only when every reply fails is that a DecodeError."""
         loop = self.loop
         done = loop.create_future()
         replies: list = []
@@ -443,11 +445,21 @@ class Bus:
         def on_done():
             loop.call_soon_threadsafe(lambda: None if done.done() else done.set_result(None))
 
-        self.session.get(topic.key(robot or self.robot), zenoh.handlers.Callback(on_reply, on_done), timeout=timeout)
+        # every reply (no consolidation: one per key would let a foreign queryable's hide the real one)
+        self.session.get(topic.key(robot or self.robot), zenoh.handlers.Callback(on_reply, on_done), timeout=timeout,
+                         consolidation=zenoh.ConsolidationMode.NONE)
         await done
+        bad: DecodeError | None = None
         for r in replies:
             if r.ok is not None:
-                return decode(topic, r.ok.payload.to_bytes(), str(r.ok.encoding))
+                try:
+                    return decode(topic, r.ok.payload.to_bytes(), str(r.ok.encoding))
+                except DecodeError as exc:
+                    self.errors[(topic.name, "reply")] += 1
+                    bad = bad or exc
+        if bad is not None:
+            raise DecodeError(bad.kind, f"the answer to a query of {topic.key(robot or self.robot)} does not "
+                                        f"decode: {bad.detail}")
         return None
 
     def declare_alive(self, node: str) -> None:

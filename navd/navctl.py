@@ -14,7 +14,7 @@ import zenoh
 
 from navd import messages as m
 from navd import topics as T
-from navd.bus import Bus, CredentialError, client_auth, merge_config, refusal
+from navd.bus import Bus, CredentialError, DecodeError, client_auth, merge_config, refusal
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
@@ -346,7 +346,10 @@ async def _fleet(args) -> int:
             robots = sorted(r for r, nodes in alive.items() if nodes and r != "sim")
             rows = []
             for r in robots:
-                st = await bus.query(T.STATE, timeout=args.timeout, robot=r)
+                try:
+                    st = await bus.query(T.STATE, timeout=args.timeout, robot=r)
+                except DecodeError:              # one robot's unreadable answer: the others still listed
+                    st = None
                 fs = statuses.get(r)
                 rows.append(_fleet_row(r, sorted(alive.get(r, ())), st, fs))
             if args.json:
@@ -642,6 +645,9 @@ def main(argv: list[str] | None = None) -> int:
     except CredentialError as exc:
         print(f"navctl: {exc}", file=sys.stderr)
         return 2
+    except DecodeError as exc:       # a reply nobody could read (a foreign or forged queryable)
+        print(f"navctl: {exc.detail}", file=sys.stderr)
+        return 1
     except zenoh.ZError:
         print(f"navctl: cannot reach robot {args.robot}: "
               f"{refusal(args.connect, args.user, bool(args.tls_ca))}", file=sys.stderr)

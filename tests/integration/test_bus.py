@@ -4,11 +4,12 @@ from __future__ import annotations
 import asyncio
 import json
 
+import pytest
 import zenoh
 
 from navd import messages as m
 from navd import topics as T
-from navd.bus import Bus, zenoh_config
+from navd.bus import Bus, DecodeError, zenoh_config
 from tests.conftest import free_port
 
 
@@ -109,6 +110,26 @@ async def test_query_and_liveliness():
         await b.close()
 
 
+async def test_a_query_skips_a_reply_that_does_not_decode_and_says_when_none_does():
+    ep, a, b = await _pair()
+    try:
+        junk = b"\xc1 not msgpack"
+        forger = a.session.declare_queryable(T.STATE.key("r1"), lambda q: q.reply(q.key_expr, junk))
+        await asyncio.sleep(0.3)
+        with pytest.raises(DecodeError, match="navd/r1/state does not decode"):
+            await b.query(T.STATE, timeout=1)
+        a.queryable(T.STATE, lambda params: m.State(stamp=3.0, state="stop"))
+        await asyncio.sleep(0.3)
+        for _ in range(3):                  # whichever reply comes first, the readable one is the answer
+            st = await b.query(T.STATE, timeout=1)
+            assert st is not None and st.state == "stop"
+        assert b.errors[("state", "reply")] >= 1        # counted (replies after the answer are not read)
+        forger.undeclare()
+    finally:
+        await a.close()
+        await b.close()
+
+
 async def test_one_zenoh_subscriber_per_key_wakes_the_control_path_first():
     ep, a, b = await _pair()
     try:
@@ -121,7 +142,7 @@ async def test_one_zenoh_subscriber_per_key_wakes_the_control_path_first():
         mapper = a.subscribe(T.SCAN)                       # declared first, as a node might be
         avoider = a.subscribe(T.SCAN, first=True)          # the control path
         other = a.subscribe(T.SCAN)
-        assert len(a._fans) == 1 and a._fans[T.SCAN.key("r1")].subs == (avoider, mapper, other)
+        assert len(a._fans) == 1 and a._fans[(T.SCAN.key("r1"), False)].subs == (avoider, mapper, other)
         tasks = [asyncio.create_task(consume(n, s)) for n, s in (("mapper", mapper), ("other", other),
                                                               ("avoider", avoider))]
         await asyncio.sleep(0.3)
