@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import re
 import signal
 import sys
 import time
@@ -17,6 +18,22 @@ from navd import topics as T
 from navd.bus import Bus, CredentialError, DecodeError, client_auth, merge_config, refusal
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+
+# Text from the network (goal ids, reasons, device names, robot names) may hold terminal escapes:
+# every line navctl prints shows control and bidi characters (a newline too: no forged second line) as
+# \xNN / \uNNNN instead of obeying them.
+_UNPRINTABLE = re.compile("[\x00-\x08\x0a-\x1f\x7f-\x9f\u200e\u200f\u202a-\u202e\u2066-\u2069]")
+
+
+def _visible(text: str) -> str:
+    return _UNPRINTABLE.sub(lambda c: f"\\x{ord(c.group()):02x}" if ord(c.group()) < 0x100
+                            else f"\\u{ord(c.group()):04x}", text)
+
+
+def _say(*parts: object, sep: str = " ", end: str = "\n", file=None, flush: bool = False) -> None:
+    print(_visible(sep.join(str(p) for p in parts)), end=end, file=file, flush=flush)
 
 
 def package_version() -> str:
@@ -70,7 +87,7 @@ async def _may_put(bus: Bus, topic: T.Topic, args) -> bool:
             return True
         await asyncio.sleep(0.05)
     who = f"user {args.user!r}" if args.user else "an anonymous client"
-    print(f"navctl: robot {args.robot} takes no {topic.name} from {who} (access control: not a role that "
+    _say(f"navctl: robot {args.robot} takes no {topic.name} from {who} (access control: not a role that "
           f"may put {topic.name}, or the daemon is not running)", file=sys.stderr)
     return False
 # Exit codes of `navctl goal` (and of the client's outcomes): 0 only for reached.
@@ -101,7 +118,7 @@ async def _goal(args) -> int:
     try:
         goal.validate()
     except ValueError as exc:
-        print(f"navctl: {exc}", file=sys.stderr)
+        _say(f"navctl: {exc}", file=sys.stderr)
         return EXIT_USAGE
     loop = asyncio.get_running_loop()
     interrupted = asyncio.Event()
@@ -125,24 +142,24 @@ async def _goal(args) -> int:
             for r in results.drain():
                 if r.goal_id == gid:
                     ok = r.outcome == m.GoalOutcome.REACHED
-                    print(_fmt_result(r), file=sys.stdout if ok else sys.stderr)
+                    _say(_fmt_result(r), file=sys.stdout if ok else sys.stderr)
                     return exit_code(r.outcome)
             for st in states.drain():
                 if st.goal_id != gid:
                     continue
                 if not accepted and st.state in ("follow_path", "avoid_obstacles", "recovery"):
                     accepted = True
-                    print(f"goal {gid} accepted: {_fmt_state(st)}", flush=True)
+                    _say(f"goal {gid} accepted: {_fmt_state(st)}", flush=True)
                     if not args.wait:
                         return EXIT_REACHED
                 elif args.wait and args.verbose:
-                    print(_fmt_state(st), flush=True)
+                    _say(_fmt_state(st), flush=True)
             await asyncio.sleep(0.05)
         if not accepted:
-            print(f"navctl: no answer for goal {gid} within {10.0 if not args.wait else args.timeout:g} s "
+            _say(f"navctl: no answer for goal {gid} within {10.0 if not args.wait else args.timeout:g} s "
                   f"(is robot {args.robot} running at {args.connect}?)", file=sys.stderr)
         else:
-            print(f"navctl: goal {gid}: no result within --timeout {args.timeout:g} s; it is still under way "
+            _say(f"navctl: goal {gid}: no result within --timeout {args.timeout:g} s; it is still under way "
                   f"(navctl cancel --id {gid} stops it)", file=sys.stderr)
         return EXIT_FAILED
     finally:
@@ -156,7 +173,7 @@ async def _goal(args) -> int:
 async def _interrupted(bus: Bus, args, gid: str, results) -> int:
     """Ctrl-C while waiting: cancel the goal this command sent (unless --detach), then exit 130."""
     if args.detach:
-        print(f"navctl: interrupted; goal {gid} keeps going (--detach)", file=sys.stderr)
+        _say(f"navctl: interrupted; goal {gid} keeps going (--detach)", file=sys.stderr)
         return EXIT_INTERRUPTED
     bus.publish(T.CANCEL, m.Cancel(id=gid))
     end = time.monotonic() + 3.0
@@ -166,9 +183,9 @@ async def _interrupted(bus: Bus, args, gid: str, results) -> int:
         except TimeoutError:
             break
         if r is not None and r.goal_id == gid:
-            print(f"navctl: interrupted; {_fmt_result(r)}", file=sys.stderr)
+            _say(f"navctl: interrupted; {_fmt_result(r)}", file=sys.stderr)
             return EXIT_INTERRUPTED
-    print(f"navctl: interrupted; cancel sent for goal {gid}, no answer within 3 s", file=sys.stderr)
+    _say(f"navctl: interrupted; cancel sent for goal {gid}, no answer within 3 s", file=sys.stderr)
     return EXIT_INTERRUPTED
 
 
@@ -188,16 +205,16 @@ async def _cancel(args) -> int:
             for r in results.drain():
                 if args.id in (None, "", r.goal_id):
                     if r.outcome == m.GoalOutcome.CANCELLED:
-                        print(f"cancelled goal {r.goal_id}" + (f" at ({r.x:.2f}, {r.y:.2f})" if r.x is not None else ""))
+                        _say(f"cancelled goal {r.goal_id}" + (f" at ({r.x:.2f}, {r.y:.2f})" if r.x is not None else ""))
                         return 0
-                    print(f"goal {r.goal_id} had already ended: {_fmt_result(r)}", file=sys.stderr)
+                    _say(f"goal {r.goal_id} had already ended: {_fmt_result(r)}", file=sys.stderr)
                     return 1
             for e in errors.drain():
                 if e.kind == "cancel_unmatched" and e.goal_id == (args.id or None):
-                    print(f"navctl: nothing cancelled: {e.detail}", file=sys.stderr)
+                    _say(f"navctl: nothing cancelled: {e.detail}", file=sys.stderr)
                     return 1
             await asyncio.sleep(0.05)
-        print(f"navctl: no answer to the cancel from robot {args.robot} at {args.connect} within "
+        _say(f"navctl: no answer to the cancel from robot {args.robot} at {args.connect} within "
               f"{args.timeout:g} s", file=sys.stderr)
         return 1
     finally:
@@ -223,12 +240,12 @@ async def _estop(args) -> int:
             if st is not None and st.estop == engage:
                 if engage:
                     held = f"; goal {st.goal_id} held (it resumes on release)" if st.goal_id and st.outcome is None else ""
-                    print(f"estop ENGAGED on robot {args.robot}: commanding zero velocity{held}")
+                    _say(f"estop ENGAGED on robot {args.robot}: commanding zero velocity{held}")
                 else:
-                    print(f"estop released on robot {args.robot}: state {st.state}"
+                    _say(f"estop released on robot {args.robot}: state {st.state}"
                           + (f", goal {st.goal_id} resumes" if st.goal_id and st.outcome is None else ""))
                 return 0
-        print(f"navctl: estop {'engage' if engage else 'release'} sent, but robot {args.robot} at {args.connect} "
+        _say(f"navctl: estop {'engage' if engage else 'release'} sent, but robot {args.robot} at {args.connect} "
               f"did not confirm within {args.timeout:g} s", file=sys.stderr)
         return 1
     finally:
@@ -257,7 +274,7 @@ async def _ask(args, topic):
     finally:
         await bus.close()
     if value is None:
-        print(f"navctl: no {topic.name} from robot {args.robot} at {args.connect}", file=sys.stderr)
+        _say(f"navctl: no {topic.name} from robot {args.robot} at {args.connect}", file=sys.stderr)
     return value
 
 
@@ -271,16 +288,16 @@ async def _status(args) -> int:
     finally:
         await bus.close()
     if st is None:
-        print(f"navctl: no {T.STATE.name} from robot {args.robot} at {args.connect}", file=sys.stderr)
+        _say(f"navctl: no {T.STATE.name} from robot {args.robot} at {args.connect}", file=sys.stderr)
         return 1
     if args.json:
         import msgspec
         out = msgspec.to_builtins(st)
         if stats is not None:
             out["stats"] = {"rejected": stats.rejected, "clock_rebases": stats.clock_rebases}
-        print(msgspec.json.encode(out).decode())
+        _say(msgspec.json.encode(out).decode())
     else:
-        print(_fmt_state(st))
+        _say(_fmt_state(st))
     return 0
 
 
@@ -295,7 +312,7 @@ async def _watch(args) -> int:
                 st = await sub.next(timeout=max(0.05, end - time.monotonic()))
             except TimeoutError:
                 break
-            print(_fmt_state(st), flush=True)
+            _say(_fmt_state(st), flush=True)
             n += 1
     finally:
         await bus.close()
@@ -354,17 +371,18 @@ async def _fleet(args) -> int:
                 rows.append(_fleet_row(r, sorted(alive.get(r, ())), st, fs))
             if args.json:
                 import msgspec
-                print(msgspec.json.encode(rows).decode())
+                _say(msgspec.json.encode(rows).decode())
             else:
                 if not once:
-                    print(f"\x1b[2J\x1b[H{time.strftime('%H:%M:%S')}  {len(rows)} robot(s) at {args.connect}")
-                print(f"{'robot':<10} {'state':<16} {'goal':<14} {'x':>7} {'y':>7} {'th_deg':>6}  {'remaining':>9}  note")
+                    sys.stdout.write("\x1b[2J\x1b[H")          # clear the screen: navctl's own escape
+                    _say(f"{time.strftime('%H:%M:%S')}  {len(rows)} robot(s) at {args.connect}")
+                _say(f"{'robot':<10} {'state':<16} {'goal':<14} {'x':>7} {'y':>7} {'th_deg':>6}  {'remaining':>9}  note")
                 for row in rows:
-                    print(f"{row['robot']:<10} {row['state'] or '-':<16} {row['goal'] or '-':<14} "
+                    _say(f"{row['robot']:<10} {row['state'] or '-':<16} {row['goal'] or '-':<14} "
                           f"{_num(row['x'])} {_num(row['y'])} {_num(row['theta_deg'], 6, 0)}  "
                           f"{_num(row['distance_remaining'], 9)}  {row['note']}", flush=True)
                 if not rows:
-                    print("(no robot alive)", flush=True)
+                    _say("(no robot alive)", flush=True)
             if once or time.monotonic() >= end:
                 break
             await asyncio.sleep(args.period)
@@ -409,7 +427,7 @@ async def _map(args) -> int:
     out = args.out or "map.png"
     why = _writable(out)
     if why is not None:
-        print(f"navctl: {why}", file=sys.stderr)
+        _say(f"navctl: {why}", file=sys.stderr)
         return 1
     bus = await _open(args)
     try:
@@ -420,7 +438,7 @@ async def _map(args) -> int:
     finally:
         await bus.close()
     if snap is None:
-        print(f"navctl: no {T.MAP.name} from robot {args.robot} at {args.connect}", file=sys.stderr)
+        _say(f"navctl: no {T.MAP.name} from robot {args.robot} at {args.connect}", file=sys.stderr)
         return 1
     try:
         if out.lower().endswith((".yaml", ".yml")):
@@ -437,10 +455,10 @@ async def _map(args) -> int:
                             title=title).save(out)
             written = out
     except (OSError, ValueError) as exc:
-        print(f"navctl: cannot write {out}: {getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
+        _say(f"navctl: cannot write {out}: {getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
         return 1
     where = "" if args.out else f" (no --out given: {Path(out).resolve()})"
-    print(f"map {snap.width}x{snap.height} at {snap.resolution} m, {snap.objects} object cells -> {written}{where}")
+    _say(f"map {snap.width}x{snap.height} at {snap.resolution} m, {snap.objects} object cells -> {written}{where}")
     return 0
 
 
@@ -559,7 +577,7 @@ async def _until_stopped(duration: float) -> None:
 async def _foxglove(args) -> int:
     from navd import foxglove_bridge as FB
     if not 0 <= args.port <= 65535:
-        print(f"navctl foxglove: --port {args.port} is not a port", file=sys.stderr)
+        _say(f"navctl foxglove: --port {args.port} is not a port", file=sys.stderr)
         return 2
     bus = await _open(args)
     stop = asyncio.Event()
@@ -572,7 +590,7 @@ async def _foxglove(args) -> int:
         await server
         return 0
     except (RuntimeError, OSError) as exc:          # the port is taken, the host is not ours
-        print(f"navctl foxglove: cannot serve on {args.host}:{args.port} ({exc})", file=sys.stderr)
+        _say(f"navctl foxglove: cannot serve on {args.host}:{args.port} ({exc})", file=sys.stderr)
         return 1
     finally:
         await bus.close()
@@ -585,17 +603,17 @@ async def _record(args) -> int:
     if why is None and Path(args.out).exists() and not args.force:
         why = f"{args.out} exists (--force overwrites it)"
     if why:
-        print(f"navctl record: {why}", file=sys.stderr)
+        _say(f"navctl record: {why}", file=sys.stderr)
         return 2
     bus = await _open(args)
     try:
         rec = FB.Recorder(bus.session, args.robot, args.out, overwrite=args.force)
-        print(f"navctl record: robot {args.robot} -> {args.out}" + (f" for {args.duration:g} s" if args.duration
+        _say(f"navctl record: robot {args.robot} -> {args.out}" + (f" for {args.duration:g} s" if args.duration
                                                                      else " until Ctrl-C"), flush=True)
         await _until_stopped(args.duration)
         rec.close()
         n = sum(rec.tap.counts.values())
-        print(f"navctl record: {n} messages, {Path(args.out).stat().st_size / 1e6:.2f} MB -> {args.out}"
+        _say(f"navctl record: {n} messages, {Path(args.out).stat().st_size / 1e6:.2f} MB -> {args.out}"
               + (f" ({rec.tap.dropped} dropped: the recorder fell behind)" if rec.tap.dropped else ""))
         return 0 if n else 1
     finally:
@@ -606,17 +624,17 @@ async def _replay(args) -> int:
     from pathlib import Path
     from navd import foxglove_bridge as FB
     if not Path(args.file).is_file():
-        print(f"navctl replay: no file {args.file}", file=sys.stderr)
+        _say(f"navctl replay: no file {args.file}", file=sys.stderr)
         return 2
     names = FB.SENSOR_TOPICS + (("goal",) if args.with_goals else ())
     try:
         msgs = FB.read_raw(args.file, names)
     except Exception as exc:        # not an MCAP file, a truncated one
-        print(f"navctl replay: {args.file}: not a readable MCAP recording ({type(exc).__name__}: {exc})",
+        _say(f"navctl replay: {args.file}: not a readable MCAP recording ({type(exc).__name__}: {exc})",
               file=sys.stderr)
         return 1
     if not msgs:
-        print(f"navctl replay: {args.file}: no recorded navd topics {', '.join(names)} (not a navd recording?)",
+        _say(f"navctl replay: {args.file}: no recorded navd topics {', '.join(names)} (not a navd recording?)",
               file=sys.stderr)
         return 1
     bus = await _open(args)
@@ -626,7 +644,7 @@ async def _replay(args) -> int:
         await asyncio.sleep(0.1)
     finally:
         await bus.close()
-    print(f"navctl replay: {fig['sent']} messages ({', '.join(names)}) of {fig['recorded_s']:.1f} s recorded "
+    _say(f"navctl replay: {fig['sent']} messages ({', '.join(names)}) of {fig['recorded_s']:.1f} s recorded "
           f"in {fig['wall_s']:.1f} s" + (f"; {fig['refused']} refused" if fig["refused"] else ""))
     return 0
 
@@ -638,18 +656,18 @@ def main(argv: list[str] | None = None) -> int:
         return int(exc.code or 0)
     why = T.robot_name_problem(getattr(args, "robot", "r1"))
     if why is not None:
-        print(f"navctl: --robot {args.robot!r}: a robot's name is {why}", file=sys.stderr)
+        _say(f"navctl: --robot {args.robot!r}: a robot's name is {why}", file=sys.stderr)
         return 2
     try:
         return _dispatch(args)
     except CredentialError as exc:
-        print(f"navctl: {exc}", file=sys.stderr)
+        _say(f"navctl: {exc}", file=sys.stderr)
         return 2
     except DecodeError as exc:       # a reply nobody could read (a foreign or forged queryable)
-        print(f"navctl: {exc.detail}", file=sys.stderr)
+        _say(f"navctl: {exc.detail}", file=sys.stderr)
         return 1
     except zenoh.ZError:
-        print(f"navctl: cannot reach robot {args.robot}: "
+        _say(f"navctl: cannot reach robot {args.robot}: "
               f"{refusal(args.connect, args.user, bool(args.tls_ca))}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:

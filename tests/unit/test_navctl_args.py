@@ -32,3 +32,16 @@ from navd import navctl
 def test_bad_arguments_exit_2_saying_why(capsys, argv, said):
     assert navctl.main(argv) == 2
     assert said in capsys.readouterr().err
+
+
+def test_text_from_the_network_cannot_drive_the_operators_terminal(capsys):
+    """A goal id, reason or device name holding terminal escapes (a cursor move, a title change, a
+    right-to-left override) is printed as visible \\xNN / \\uNNNN, never obeyed."""
+    from navd import messages as m
+    from navd.navctl import _fmt_result, _say
+    r = m.GoalResult(stamp=1.0, goal_id="g\x1b[2J\x1b]0;pwned\x07", outcome=m.GoalOutcome.REFUSED,
+                     reason="inside \u202eslaw a\r\nfake line")
+    _say(_fmt_result(r))
+    out = capsys.readouterr().out
+    assert out == "goal g\\x1b[2J\\x1b]0;pwned\\x07: refused (inside \\u202eslaw a\\x0d\\x0afake line)\n"
+    assert "\x1b" not in out and "\u202e" not in out and "\r" not in out
