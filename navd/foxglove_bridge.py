@@ -276,7 +276,7 @@ class Listener:
         log.info("foxglove goal %s -> (%.2f, %.2f)", goal.id, goal.x, goal.y)
 
 
-async def serve(bus: B.Bus, robot: str, host: str, port: int, allow_goals: bool = True,
+async def serve(bus: B.Bus, robot: str, host: str, port: int, allow_goals: bool = False,
                 stop: asyncio.Event | None = None, ready: Callable[[int], None] | None = None) -> int:
     """Run a Foxglove WebSocket server on host:port for `robot` until `stop` (or Ctrl-C)."""
     import foxglove

@@ -545,7 +545,11 @@ def _add_foxglove_parsers(sub) -> None:
     fx = sub.add_parser("foxglove", help="a Foxglove WebSocket server showing the robot live")
     fx.add_argument("--host", default="127.0.0.1", help="address to serve on (127.0.0.1)")
     fx.add_argument("--port", type=int, default=8765, help="port (8765; 0 = any free one)")
-    fx.add_argument("--read-only", action="store_true", help="no goals from Foxglove")
+    g = fx.add_mutually_exclusive_group()
+    # Off by default: any web page open in the operator's browser may open a WebSocket to 127.0.0.1,
+    # so a server that took goals unasked would let it drive the robot.
+    g.add_argument("--goals", action="store_true", help="take goals from Foxglove clients (off by default)")
+    g.add_argument("--read-only", action="store_true", help="no goals from Foxglove (the default)")
     fx.add_argument("--duration", type=_seconds, default=0.0, help="stop after this many seconds (0 = on Ctrl-C)")
     rc = sub.add_parser("record", help="record the robot's topics and the Foxglove channels to an MCAP file")
     rc.add_argument("--out", required=True, help="the .mcap file to write")
@@ -583,7 +587,7 @@ async def _foxglove(args) -> int:
     stop = asyncio.Event()
     try:
         server = asyncio.create_task(FB.serve(bus, args.robot, args.host, args.port,
-                                              allow_goals=not args.read_only, stop=stop))
+                                              allow_goals=args.goals, stop=stop))
         waiter = asyncio.create_task(_until_stopped(args.duration))
         done, _ = await asyncio.wait({server, waiter}, return_when=asyncio.FIRST_COMPLETED)
         stop.set()

@@ -123,11 +123,12 @@ async def test_live_view_channels_goal_from_foxglove_and_navctl_record(tmp_path)
     sim = start_sim(tmp_path, ep, "--start", "1.0,1.0,0.0")
     port = free_port()
     out = tmp_path / "live.mcap"
-    recorder = view = None
+    recorder = view = plain = None
     bus = await Bus.open("r1", mode="client", connect=[ep])
     try:
         await wait_alive(bus, DAEMON_NODES | {"sim"}, proc=daemon)
-        view = navctl("--connect", ep, "foxglove", "--port", str(port), "--duration", "120", log=tmp_path / "fox.log")
+        view = navctl("--connect", ep, "foxglove", "--goals", "--port", str(port), "--duration", "120",
+                      log=tmp_path / "fox.log")
         goals = bus.subscribe(T.GOAL)
         states = bus.subscribe(T.STATE, latest_only=False)
         recorder = navctl("--connect", ep, "record", "--out", str(out), "--duration", "8", log=tmp_path / "rec.log")
@@ -173,9 +174,27 @@ async def test_live_view_channels_goal_from_foxglove_and_navctl_record(tmp_path)
         assert ch["/scan"][1] == "foxglove.LaserScan" and ch["/tf"][2] > 10
         assert "MB ->" in recorder.text()
         assert daemon.alive() and view.alive()
+        # by default a viewer takes no goals: it does not offer client publishing (a web page open in
+        # the operator's browser could otherwise open ws://127.0.0.1 and send the robot goals)
+        port2 = free_port()
+        plain = navctl("--connect", ep, "foxglove", "--port", str(port2), "--duration", "60",
+                       log=tmp_path / "fox2.log")
+        ws2 = None
+        for _ in range(100):
+            try:
+                ws2 = await websockets.connect(f"ws://127.0.0.1:{port2}", subprotocols=["foxglove.sdk.v1"])
+                break
+            except OSError:
+                assert plain.alive(), plain.text()
+                await asyncio.sleep(0.2)
+        assert ws2 is not None, plain.text()
+        async with ws2:
+            info = json.loads(await ws2.recv())
+            assert info["op"] == "serverInfo" and "clientPublish" not in info["capabilities"]
+        assert "goals from Foxglove off" in plain.text()
     finally:
         await bus.close()
-        for p in (recorder, view, sim, daemon):
+        for p in (recorder, view, plain, sim, daemon):
             if p is not None:
                 p.stop()
 
