@@ -23,6 +23,7 @@ import math
 import time
 from collections.abc import AsyncIterator, Callable
 from typing import Any, Generic, TypeVar, cast
+from urllib.parse import quote, unquote
 
 import msgspec
 import zenoh
@@ -416,7 +417,10 @@ class Bus:
 
         def handle(q: zenoh.Query) -> None:
             try:
-                value = answer(dict(q.parameters))  # type: ignore[call-overload]  # iterable of pairs
+                # values come percent-encoded from Bus.query (an id may hold ';' or '='); a raw
+                # zenoh user's plain value has no '%' and reads the same
+                value = answer({unquote(k): unquote(v)
+                                for k, v in q.parameters})  # type: ignore[attr-defined]  # iterable of pairs
                 if inspect.isawaitable(value):
                     # The answer needs the owner's worker (e.g. the planner's): reply when it is ready,
                     # without holding up the loop.
@@ -431,10 +435,12 @@ class Bus:
 
         self._others.append(self.session.declare_queryable(key, lambda q: loop.call_soon_threadsafe(handle, q)))
 
-    async def query(self, topic: T.Topic[M], timeout: float = 2.0, robot: str | None = None) -> M | None:
+    async def query(self, topic: T.Topic[M], timeout: float = 2.0, robot: str | None = None,
+                    params: dict[str, str] | None = None) -> M | None:
         """Ask the topic's queryable for its current value; None when nobody answers. The first
         reply that decodes is the answer: one that does not (a forged or foreign queryable) is
-        skipped and counted; only when every reply fails is that a DecodeError."""
+        skipped and counted; only when every reply fails is that a DecodeError. ``params`` (e.g.
+        ``{"id": goal_id}``) go percent-encoded, so a value holding ';', '=' or '?' stays one value."""
         loop = self.loop
         done = loop.create_future()
         replies: list = []
@@ -446,7 +452,10 @@ class Bus:
             loop.call_soon_threadsafe(lambda: None if done.done() else done.set_result(None))
 
         # every reply (no consolidation: one per key would let a foreign queryable's hide the real one)
-        self.session.get(topic.key(robot or self.robot), zenoh.handlers.Callback(on_reply, on_done), timeout=timeout,
+        selector = topic.key(robot or self.robot)
+        if params:
+            selector += "?" + ";".join(f"{quote(k, safe='')}={quote(v, safe='')}" for k, v in params.items())
+        self.session.get(selector, zenoh.handlers.Callback(on_reply, on_done), timeout=timeout,
                          consolidation=zenoh.ConsolidationMode.NONE)
         await done
         bad: DecodeError | None = None

@@ -173,7 +173,7 @@ class NavClient:
     async def result(self, goal_id: str, timeout: float = 2.0) -> m.GoalResult | None:
         """The daemon's stored result of a goal that has ended (None: unknown or still running)."""
         timeout = _seconds("result", timeout)
-        r = await _query_with(self.bus, T.GOAL_RESULT, f"id={goal_id}", timeout)
+        r = await self.bus.query(T.GOAL_RESULT, timeout=timeout, params={"id": goal_id})
         return r if r is not None and r.goal_id == goal_id else None
 
     async def go(self, x: float, y: float, timeout: float | None = None, **kw) -> m.GoalResult:
@@ -190,26 +190,3 @@ class NavClient:
         """Engage (or release) the emergency stop."""
         self.bus.publish(T.ESTOP, m.Estop(engage=engage))
 
-
-async def _query_with(bus: Bus, topic: T.Topic, params: str, timeout: float):
-    """A query of `topic` with parameters (``id=...``), decoded; None when nobody answers."""
-    from navd.bus import decode
-    loop = bus.loop
-    done = loop.create_future()
-    replies: list = []
-
-    def on_reply(r):
-        loop.call_soon_threadsafe(replies.append, r)
-
-    def on_done() -> None:
-        def finish() -> None:
-            if not done.done():
-                done.set_result(None)
-        loop.call_soon_threadsafe(finish)
-
-    bus.session.get(f"{topic.key(bus.robot)}?{params}", zenoh.handlers.Callback(on_reply, on_done), timeout=timeout)
-    await done
-    for r in replies:
-        if r.ok is not None:
-            return decode(topic, r.ok.payload.to_bytes(), str(r.ok.encoding))
-    return None

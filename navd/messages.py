@@ -156,6 +156,7 @@ class ErrorKind(StrEnum):
     LOST = "lost"             # the localiser lost the robot's pose
     ODOMETRY_JUMP = "odometry_jump"   # the base's odometry jumped (not published)
     MISSING = "missing"       # a stream the daemon needs does not come (scans, but never odometry)
+    ADJUSTED = "adjusted"     # taken, with a value changed to what the robot can do (a goal's tolerance)
 
 
 class Msg(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

@@ -165,6 +165,9 @@ class NavigatorConfig:
     cruise_speed: float = 0.3            # m/s, the paper's simulation speed
     max_turn_rate: float = 1.0           # rad/s
     goal_tolerance: float = 0.15         # m, when the goal names none
+    # A goal's own tolerance below this is raised to it: the base cannot hold a pose finer (at 1 mm
+    # the robot circled the goal until the progress checker ended it "stuck", 0.17 m off)
+    min_goal_tolerance: float = 0.02     # m
     waypoint_tolerance: float = 0.25     # m
     lookahead: float = 0.5               # m, pure-pursuit look-ahead along the path
     rotate_in_place_angle: float = math.radians(60.0)
@@ -214,7 +217,7 @@ class NavigatorConfig:
     def __post_init__(self) -> None:
         for name in ("cruise_speed", "max_turn_rate", "goal_tolerance", "waypoint_tolerance",
                      "lookahead", "heading_tolerance", "align_gain", "approach_distance",
-                     "timeout_factor", "stale_after_s", "plan_timeout_s", "progress_distance",
+                     "min_goal_tolerance", "timeout_factor", "stale_after_s", "plan_timeout_s", "progress_distance",
                      "progress_time_s", "recovery_rotate", "recovery_backoff_speed"):
             _positive(name, getattr(self, name))
         for name in ("min_align_rate", "min_speed", "avoid_enter_dw", "avoid_enter_dv",
@@ -225,6 +228,8 @@ class NavigatorConfig:
         if not 0 < self.rotate_in_place_angle <= math.pi:
             raise NavigatorError("NavigatorConfig.rotate_in_place_angle must be in (0, pi] rad, "
                                  f"got {self.rotate_in_place_angle!r}")
+        if self.min_goal_tolerance > self.goal_tolerance:
+            raise NavigatorError("NavigatorConfig.min_goal_tolerance must not exceed goal_tolerance")
         if self.min_speed > self.cruise_speed:
             raise NavigatorError("NavigatorConfig.min_speed must not exceed cruise_speed")
         if self.min_align_rate > self.max_turn_rate:
@@ -614,6 +619,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig) ->
         tol = _num("GoalReceived.tolerance", ev.tolerance)
         if tol <= 0:
             raise InvalidEvent(f"GoalReceived.tolerance must be > 0 m, got {tol}")
+        tol = max(tol, cfg.min_goal_tolerance)   # finer than the base can hold (the node says so)
     goal = ActiveGoal(gid, x, y, theta, tol, now)
     effects: tuple[Effect, ...] = ()
     if is_active(s):

@@ -277,6 +277,11 @@ class NavigatorNode:
             with self.bus.boundary(T.GOAL.name, self.name):
                 gid = g.id or new_goal_id()
                 log.info("goal %s: (%.2f, %.2f)", gid, g.x, g.y)
+                floor = self.cfg.min_goal_tolerance
+                if g.tolerance is not None and g.tolerance < floor:
+                    self.bus.report_error(T.GOAL.name, "adjusted", f"goal {gid!r}: tolerance {g.tolerance:g} m is "
+                                          f"finer than the base can hold: taken as {floor:g} m "
+                                          f"([navigator] min_goal_tolerance)", goal_id=gid)
                 self._apply(nav.GoalReceived(stamp=self._stamp(), goal_id=gid, x=g.x, y=g.y, theta=g.theta,
                                              tolerance=g.tolerance))
                 early = self._early_cancels.pop(gid, None)

@@ -233,11 +233,18 @@ async def test_python_client_against_the_simulator(rig):
     async with await NavClient.connect(ep, robot="r1") as nav:
         await nav.wait_ready(timeout=30)
         assert nav.ready
-        gid = await nav.send_goal(3.5, 2.0)
+        errors = bus.subscribe(T.ERRORS, latest_only=False)
+        # an id holding the query's own separators is still looked up as one id; a tolerance finer
+        # than the base can hold (1 um) is taken as [navigator] min_goal_tolerance, and said
+        odd = "a;b=c&d?e#f%20 g"
+        gid = await nav.send_goal(3.5, 2.0, tolerance=1e-6, goal_id=odd)
         res = await nav.wait_result(gid, timeout=120)
-        assert res.outcome == m.GoalOutcome.REACHED and res.goal_id == gid
+        assert res.outcome == m.GoalOutcome.REACHED and res.goal_id == gid == odd
         assert math.hypot(res.x - 3.5, res.y - 2.0) < 0.3
         assert (await nav.result(gid)).outcome == "reached"
+        assert await nav.result("a") is None
+        said = [e for e in errors.drain() if e.kind == "adjusted"]
+        assert said and said[0].goal_id == odd and "taken as 0.02 m" in said[0].detail, said
         res = await nav.go(5.0, 5.0, timeout=30)         # inside the central block
         assert res.outcome == "refused" and res.nearest_free is not None
         st = await nav.state()

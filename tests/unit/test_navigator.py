@@ -243,6 +243,15 @@ def test_goal_tolerance_of_the_goal_is_used():
     assert only(eff, Finished).outcome.kind is OutcomeKind.REACHED
 
 
+def test_a_tolerance_finer_than_the_base_can_hold_is_raised_to_the_floor():
+    s, _ = step(initial_state(), GoalReceived(0.1, "g", 4, 4, None, 1e-9), CFG)
+    assert s.goal.tolerance == CFG.min_goal_tolerance == 0.02
+    s, _ = step(initial_state(), GoalReceived(0.1, "g", 4, 4, None, 0.05), CFG)
+    assert s.goal.tolerance == 0.05
+    with pytest.raises(NavigatorError, match="min_goal_tolerance must not exceed goal_tolerance"):
+        NavigatorConfig(goal_tolerance=0.1, min_goal_tolerance=0.2)
+
+
 def test_one_command_per_tick_in_every_state():
     seen = set()
     s = initial_state()
