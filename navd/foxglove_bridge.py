@@ -306,6 +306,9 @@ async def serve(bus: B.Bus, robot: str, host: str, port: int, allow_goals: bool 
 # -- recording --------------------------------------------------------------------------------------
 
 
+CHUNK_BYTES = 128 * 1024
+
+
 class Recorder:
     """An MCAP file of a robot's stream: the Foxglove channels and every navd topic as sent."""
 
@@ -314,7 +317,11 @@ class Recorder:
         import foxglove
         self.path = Path(path)
         self.ctx = foxglove.Context()
-        self.writer = foxglove.open_mcap(str(self.path), allow_overwrite=overwrite, context=self.ctx)
+        # Chunks of 128 KiB (the writer's default is 1 MiB, some 20 s of a robot's stream): a recorder
+        # that is killed loses at most the chunk it was writing (read_recording reads the rest)
+        opts = foxglove.mcap.MCAPWriteOptions(chunk_size=CHUNK_BYTES)
+        self.writer = foxglove.open_mcap(str(self.path), allow_overwrite=overwrite, context=self.ctx,
+                                         writer_options=opts)
         self.tap = Tap(session, robot, self.ctx, raw=True, clock=clock)
 
     def close(self) -> None:
@@ -339,18 +346,53 @@ SENSOR_TOPICS = ("scan", "odom")
 
 
 def read_raw(path: str | Path, names: tuple[str, ...]) -> list[tuple[int, str, bytes]]:
-    """(log_time ns, topic name, msgpack payload) of the recorded navd topics `names`, in time order."""
+    """(log_time ns, topic name, msgpack payload) of the recorded navd topics `names`, in time order
+    (of a recording that was cut off, what was written before the cut: see read_recording)."""
+    return read_recording(path, names)[0]
+
+
+def _wanted(channel, names: tuple[str, ...]) -> str | None:
+    if channel.message_encoding != RAW_ENCODING or not channel.topic.startswith(T.PREFIX + "/"):
+        return None
+    name = channel.topic.split("/", 2)[-1]
+    return name if name in names else None
+
+
+def read_recording(path: str | Path, names: tuple[str, ...]) -> tuple[list[tuple[int, str, bytes]], str | None]:
+    """read_raw's messages and, for a recording that was cut off (the recorder killed, the disk
+    full, the power gone: no summary, a chunk half written), a one-line note of where; the chunks
+    written whole before the cut are read in order. Raises for a file that is no MCAP at all."""
     from mcap.reader import make_reader
+    from mcap.records import Channel, Message
+    from mcap.stream_reader import StreamReader
     out = []
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        for _schema, channel, message in reader.iter_messages(log_time_order=True):
-            if channel.message_encoding != RAW_ENCODING or not channel.topic.startswith(T.PREFIX + "/"):
-                continue
-            name = channel.topic.split("/", 2)[-1]
-            if name in names:
-                out.append((message.log_time, name, bytes(message.data)))
-    return out
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            for _schema, channel, message in reader.iter_messages(log_time_order=True):
+                name = _wanted(channel, names)
+                if name is not None:
+                    out.append((message.log_time, name, bytes(message.data)))
+        return out, None
+    except Exception as whole:       # no footer or summary: read on from the start until the cut
+        out, channels, n_records = [], {}, 0
+        with open(path, "rb") as f:
+            try:
+                for rec in StreamReader(f, skip_magic=False, emit_chunks=False).records:
+                    n_records += 1
+                    if isinstance(rec, Channel):
+                        channels[rec.id] = rec
+                    elif isinstance(rec, Message) and rec.channel_id in channels:
+                        name = _wanted(channels[rec.channel_id], names)
+                        if name is not None:
+                            out.append((rec.log_time, name, bytes(rec.data)))
+                cut = f"left without a readable summary ({type(whole).__name__}: {whole})"
+            except Exception as exc:
+                if n_records == 0:
+                    raise whole from None      # not an MCAP file (or not even its header)
+                cut = f"cut off ({type(exc).__name__}: {exc})"
+        out.sort(key=lambda r: r[0])
+        return out, cut
 
 
 async def replay(bus: B.Bus, robot: str, path: str | Path, speed: float = 1.0,

@@ -567,7 +567,9 @@ async def _until_stopped(duration: float) -> None:
     import signal
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    # SIGHUP too: a recorder in a terminal that closes (an ssh session that drops) ends its file
+    # properly instead of dying with the last chunk unwritten
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         try:
             loop.add_signal_handler(sig, stop.set)
         except (NotImplementedError, RuntimeError):
@@ -632,11 +634,14 @@ async def _replay(args) -> int:
         return 2
     names = FB.SENSOR_TOPICS + (("goal",) if args.with_goals else ())
     try:
-        msgs = FB.read_raw(args.file, names)
-    except Exception as exc:        # not an MCAP file, a truncated one
+        msgs, cut = FB.read_recording(args.file, names)
+    except Exception as exc:        # not an MCAP file
         _say(f"navctl replay: {args.file}: not a readable MCAP recording ({type(exc).__name__}: {exc})",
               file=sys.stderr)
         return 1
+    if cut is not None:             # a recorder that was killed: what it wrote whole is still there
+        _say(f"navctl replay: {args.file}: the recording was {cut}; replaying the {len(msgs)} messages "
+             f"before it", file=sys.stderr)
     if not msgs:
         _say(f"navctl replay: {args.file}: no recorded navd topics {', '.join(names)} (not a navd recording?)",
               file=sys.stderr)

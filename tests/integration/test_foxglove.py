@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import signal
 import struct
 import subprocess
 import sys
@@ -64,12 +65,28 @@ async def test_record_a_scenario_and_replay_it_into_a_fresh_daemon(tmp_path):
                           ("/path", "foxglove.PosesInFrame"), ("/map", "foxglove.Grid"), ("/state", "navd.State")):
         assert ch[topic][1] == schema and ch[topic][2] > 0, topic
     # at simulated time: a scan is logged at the simulated time it was received, its own stamp or a
-    # step later (zenoh may hand a sample to the recorder's thread after the world's next half step)
+    # step or few later (zenoh may hand a sample to the recorder's callback after the world's next
+    # steps: seen 3 under a loaded machine); wall-clock stamps would be decades off
     with open(rec, "rb") as f:
         for _s, _c, msg in mcap_reader.make_reader(f).iter_messages(topics=["navd/r1/scan"]):
             lag = msg.log_time / 1e9 - decode(T.SCAN, msg.data).stamp
-            assert -1e-6 < lag <= sc.scan_period + 1e-6
+            assert -1e-6 < lag <= 5 * sc.scan_period + 1e-6
     recorded = first_plan(rec, "scenario")
+    # a recorder killed mid-run leaves no summary and a chunk half written: the chunks written
+    # whole before the cut still read, in order (the recorder writes 128 KiB chunks)
+    from navd.foxglove_bridge import read_recording
+    whole, cut = read_recording(rec, ("scan", "odom"))
+    assert cut is None and len(whole) > 80
+    data = rec.read_bytes()
+    cut_file = tmp_path / "cut.mcap"
+    cut_file.write_bytes(data[: len(data) * 2 // 3])
+    part, cut = read_recording(cut_file, ("scan", "odom"))
+    assert cut is not None and cut.startswith("cut off"), cut
+    assert 0 < len(part) < len(whole) and part == whole[: len(part)], (len(part), len(whole), len(data))
+    (tmp_path / "junk.mcap").write_bytes(b"not an mcap file at all")
+    from mcap.exceptions import McapError
+    with pytest.raises(McapError, match="invalid magic"):
+        read_recording(tmp_path / "junk.mcap", ("scan",))
 
     # a fresh daemon with the same config, fed the recorded scans, odometry and goal
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -91,6 +108,12 @@ async def test_record_a_scenario_and_replay_it_into_a_fresh_daemon(tmp_path):
         assert p.status == "ok", p
         assert np.allclose(p.waypoints, recorded.waypoints, atol=1e-9), (p.waypoints, recorded.waypoints)
         assert p.cost == pytest.approx(recorded.cost)
+        # navctl replay of the cut recording says so, and replays what was written whole
+        r = await asyncio.to_thread(subprocess.run, [sys.executable, "-m", "navd.navctl", "--connect", endpoint,
+                                                     "replay", str(cut_file), "--speed", "0"],
+                                    capture_output=True, text=True, timeout=60, cwd=ROOT)
+        assert r.returncode == 0 and "the recording was cut off" in r.stderr and \
+            f"replaying the {len(part)} messages" in r.stderr and f"{len(part)} messages" in r.stdout, r
     finally:
         if bus is not None:
             await bus.close()
@@ -123,7 +146,7 @@ async def test_live_view_channels_goal_from_foxglove_and_navctl_record(tmp_path)
     sim = start_sim(tmp_path, ep, "--start", "1.0,1.0,0.0")
     port = free_port()
     out = tmp_path / "live.mcap"
-    recorder = view = plain = None
+    recorder = view = plain = hup = None
     bus = await Bus.open("r1", mode="client", connect=[ep])
     try:
         await wait_alive(bus, DAEMON_NODES | {"sim"}, proc=daemon)
@@ -132,6 +155,8 @@ async def test_live_view_channels_goal_from_foxglove_and_navctl_record(tmp_path)
         goals = bus.subscribe(T.GOAL)
         states = bus.subscribe(T.STATE, latest_only=False)
         recorder = navctl("--connect", ep, "record", "--out", str(out), "--duration", "8", log=tmp_path / "rec.log")
+        # one until told to stop: the terminal it runs in closes (SIGHUP)
+        hup = navctl("--connect", ep, "record", "--out", str(tmp_path / "hup.mcap"), log=tmp_path / "hup.log")
         ws = None
         for _ in range(100):                      # the viewer's process starts up
             try:
@@ -173,6 +198,9 @@ async def test_live_view_channels_goal_from_foxglove_and_navctl_record(tmp_path)
         assert ch["navd/r1/scan"][0] == "msgpack" and ch["navd/r1/scan"][2] > 10
         assert ch["/scan"][1] == "foxglove.LaserScan" and ch["/tf"][2] > 10
         assert "MB ->" in recorder.text()
+        hup.p.send_signal(signal.SIGHUP)
+        assert await asyncio.to_thread(hup.p.wait, 30) == 0, hup.text()
+        assert channels_of(tmp_path / "hup.mcap")["navd/r1/scan"][2] > 10     # a whole file: its summary
         assert daemon.alive() and view.alive()
         # by default a viewer takes no goals: it does not offer client publishing (a web page open in
         # the operator's browser could otherwise open ws://127.0.0.1 and send the robot goals)
@@ -194,7 +222,7 @@ async def test_live_view_channels_goal_from_foxglove_and_navctl_record(tmp_path)
         assert "goals from Foxglove off" in plain.text()
     finally:
         await bus.close()
-        for p in (recorder, view, plain, sim, daemon):
+        for p in (recorder, hup, view, plain, sim, daemon):
             if p is not None:
                 p.stop()
 
