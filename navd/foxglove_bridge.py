@@ -15,6 +15,7 @@ sender published them (a JSON goal, cancel or estop is stored re-encoded as msgp
 from __future__ import annotations
 
 import asyncio
+import collections
 import logging
 import queue
 import threading
@@ -232,6 +233,10 @@ class Tap:
 # -- the live view ----------------------------------------------------------------------------------
 
 
+KEEP = 64                      # the newest goals sent and refusals kept for a look
+MAX_CLIENT_CHANNELS = 1024     # client-advertised channels over all clients
+
+
 class Listener:
     """foxglove-sdk ServerListener: a client subscribing to a latched channel gets its newest
     message again; goals a Foxglove user publishes (a client channel whose topic ends in "goal",
@@ -243,14 +248,26 @@ class Listener:
         self._on_subscribe = on_subscribe
         self._map_from_odom = map_from_odom
         self._channels: dict[tuple[int, int], str] = {}
-        self.sent: list[m.Goal] = []
-        self.refused: list[str] = []
+        # bounded: a client flooding the server (goals, junk, advertisements) costs no memory
+        self.sent: collections.deque[m.Goal] = collections.deque(maxlen=KEEP)
+        self.refused: collections.deque[str] = collections.deque(maxlen=KEEP)
+        self.n_sent = self.n_refused = 0
+
+    def _refuse(self, why: str) -> None:
+        self.refused.append(why)
+        self.n_refused += 1
+        if self.n_refused <= 20 or self.n_refused % 1000 == 0:
+            log.warning("foxglove client message refused (%d so far): %s", self.n_refused, why)
 
     def on_subscribe(self, client, channel) -> None:
         if self._on_subscribe is not None and channel.topic in LATCHED:
             self._on_subscribe(channel.topic)
 
     def on_client_advertise(self, client, channel) -> None:
+        if len(self._channels) >= MAX_CLIENT_CHANNELS and (client.id, channel.id) not in self._channels:
+            self._refuse(f"client {client.id} advertises {channel.topic!r}: over {MAX_CLIENT_CHANNELS} client "
+                         f"channels open")
+            return
         self._channels[(client.id, channel.id)] = channel.topic
         log.info("foxglove client %d advertises %s (%s)", client.id, channel.topic, channel.encoding)
 
@@ -260,19 +277,19 @@ class Listener:
     def on_message_data(self, client, client_channel_id: int, data: bytes) -> None:
         topic = self._channels.get((client.id, client_channel_id), "")
         if self._publish is None:
-            self.refused.append(f"{topic}: read-only viewer")
+            self._refuse(f"{topic}: read-only viewer (navctl foxglove --goals takes goals)")
             return
         if not topic.rstrip("/").endswith("goal"):
-            self.refused.append(f"{topic}: not a goal topic")
+            self._refuse(f"{topic}: not a goal topic")
             return
         try:
             goal = FC.goal_from_client(bytes(data), self._map_from_odom(), f"fox-{uuid.uuid4().hex[:8]}")
         except FC.GoalInputError as exc:
-            self.refused.append(str(exc))
-            log.warning("foxglove goal on %s refused: %s", topic, exc)
+            self._refuse(f"goal on {topic}: {exc}")
             return
         self._publish(goal)
         self.sent.append(goal)
+        self.n_sent += 1
         log.info("foxglove goal %s -> (%.2f, %.2f)", goal.id, goal.x, goal.y)
 
 

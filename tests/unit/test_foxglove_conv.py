@@ -209,6 +209,28 @@ def test_bad_goals_from_foxglove_are_refused_with_a_reason(payload):
     assert str(e.value)
 
 
+def test_a_client_flooding_the_bridge_costs_no_memory():
+    from types import SimpleNamespace as NS
+    from navd.foxglove_bridge import KEEP, MAX_CLIENT_CHANNELS, Listener
+    sent: list = []
+    lis = Listener(sent.append, lambda: (0.0, 0.0, 0.0))
+    client = NS(id=7)
+    for i in range(MAX_CLIENT_CHANNELS + 500):           # advertisements without end
+        lis.on_client_advertise(client, NS(id=i, topic=f"/r{i}/goal", encoding="json"))
+    assert len(lis._channels) == MAX_CLIENT_CHANNELS and lis.n_refused == 500
+    for _ in range(5000):                                # junk on an advertised goal channel
+        lis.on_message_data(client, 0, b"not json")
+    lis.on_message_data(client, 1, b'{"x": 1.0, "y": 2.0}')
+    assert lis.n_refused == 5500 and len(lis.refused) == KEEP and "goal on /r0/goal" in lis.refused[-1]
+    assert [(g.x, g.y) for g in sent] == [(1.0, 2.0)] and lis.n_sent == 1
+    lis.on_message_data(client, MAX_CLIENT_CHANNELS + 3, b'{"x": 1.0, "y": 2.0}')   # never advertised
+    assert lis.n_sent == 1 and "not a goal topic" in lis.refused[-1]
+    ro = Listener(None, lambda: (0.0, 0.0, 0.0))
+    ro.on_client_advertise(client, NS(id=1, topic="/goal", encoding="json"))
+    ro.on_message_data(client, 1, b'{"x": 1.0, "y": 2.0}')
+    assert ro.n_sent == 0 and "read-only viewer" in ro.refused[-1]
+
+
 def test_the_shipped_layout_uses_only_channels_the_bridge_logs():
     import json
     import re
