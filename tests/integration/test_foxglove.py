@@ -127,6 +127,17 @@ def navctl(*args: str, log: Path) -> Proc:
     return Proc(["-m", "navd.navctl", *args], log)
 
 
+async def ws_connect(websockets, port: int, viewer: Proc):
+    """A WebSocket client of the viewer on 127.0.0.1:port, once its process has started up."""
+    for _ in range(100):
+        try:
+            return await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
+        except OSError:
+            assert viewer.alive(), viewer.text()
+            await asyncio.sleep(0.2)
+    raise AssertionError(f"no viewer on port {port}: {viewer.text()}")
+
+
 async def ws_messages(ws, n_channels_needed: set[str], timeout: float = 30.0) -> dict[str, dict]:
     """Read the server's advertisements until every channel in `n_channels_needed` is there."""
     chans: dict[str, dict] = {}
@@ -157,15 +168,7 @@ async def test_live_view_channels_goal_from_foxglove_and_navctl_record(tmp_path)
         recorder = navctl("--connect", ep, "record", "--out", str(out), "--duration", "8", log=tmp_path / "rec.log")
         # one until told to stop: the terminal it runs in closes (SIGHUP)
         hup = navctl("--connect", ep, "record", "--out", str(tmp_path / "hup.mcap"), log=tmp_path / "hup.log")
-        ws = None
-        for _ in range(100):                      # the viewer's process starts up
-            try:
-                ws = await websockets.connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"])
-                break
-            except OSError:
-                assert view.alive(), view.text()
-                await asyncio.sleep(0.2)
-        assert ws is not None, view.text()
+        ws = await ws_connect(websockets, port, view)
         async with ws:
             info = json.loads(await ws.recv())
             assert info["op"] == "serverInfo" and "clientPublish" in info["capabilities"]
@@ -207,15 +210,7 @@ async def test_live_view_channels_goal_from_foxglove_and_navctl_record(tmp_path)
         port2 = free_port()
         plain = navctl("--connect", ep, "foxglove", "--port", str(port2), "--duration", "60",
                        log=tmp_path / "fox2.log")
-        ws2 = None
-        for _ in range(100):
-            try:
-                ws2 = await websockets.connect(f"ws://127.0.0.1:{port2}", subprotocols=["foxglove.sdk.v1"])
-                break
-            except OSError:
-                assert plain.alive(), plain.text()
-                await asyncio.sleep(0.2)
-        assert ws2 is not None, plain.text()
+        ws2 = await ws_connect(websockets, port2, plain)
         async with ws2:
             info = json.loads(await ws2.recv())
             assert info["op"] == "serverInfo" and "clientPublish" not in info["capabilities"]
