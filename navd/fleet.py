@@ -149,7 +149,8 @@ class PassageWidth:
         n = max(2, int(math.ceil(self.reach / (0.5 * self.res))))
         self._steps = np.linspace(0.0, self.reach, n + 1)[1:]
         self._dx, self._dy = np.cos(_DIRS), np.sin(_DIRS)
-        self._cache: dict[tuple[int, int], float] = {}
+        self._grid = np.full(self.walls.shape, np.nan, dtype=np.float32)
+        self._off: dict[tuple[int, int], float] = {}
 
     def _runs(self, x: float, y: float, dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
         """Free distance from (x, y) along each unit (dx, dy), up to ``reach`` (inf beyond)."""
@@ -164,27 +165,60 @@ class PassageWidth:
         first = np.argmax(hit, axis=1)
         return np.where(hit.any(axis=1), self._steps[first], np.inf)
 
+    def _cell(self, cx: int, cy: int) -> float:
+        x = self.origin[0] + (cx + 0.5) * self.res
+        y = self.origin[1] + (cy + 0.5) * self.res
+        return float((self._runs(x, y, self._dx, self._dy) + self._runs(x, y, -self._dx, -self._dy)).min())
+
     def __call__(self, x: float, y: float) -> float:
-        key = (int(math.floor((x - self.origin[0]) / self.res)), int(math.floor((y - self.origin[1]) / self.res)))
-        v = self._cache.get(key)
-        if v is None:
-            cx = self.origin[0] + (key[0] + 0.5) * self.res
-            cy = self.origin[1] + (key[1] + 0.5) * self.res
-            v = float((self._runs(cx, cy, self._dx, self._dy) + self._runs(cx, cy, -self._dx, -self._dy)).min())
-            if len(self._cache) > 200_000:
-                self._cache.clear()
-            self._cache[key] = v
-        return v
+        return float(self.along(np.array([[x, y]]))[0])
 
     def along(self, path: np.ndarray) -> np.ndarray:
-        """The width at each point of ``path``."""
+        """The width at each point of ``path`` (each cell computed once, and kept: on the grid in
+        an array, off it in a bounded dict)."""
         p = np.asarray(path, dtype=np.float64).reshape(-1, 2)
-        return np.array([self(float(x), float(y)) for x, y in p])
+        ix = np.floor((p[:, 0] - self.origin[0]) / self.res)
+        iy = np.floor((p[:, 1] - self.origin[1]) / self.res)
+        h, w = self.walls.shape
+        on = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+        out = np.empty(len(p))
+        jx, jy = ix[on].astype(np.int64), iy[on].astype(np.int64)
+        got = self._grid[jy, jx]
+        todo = np.isnan(got)
+        if todo.any():
+            for cx, cy in np.unique(np.stack([jx[todo], jy[todo]], axis=1), axis=0):
+                self._grid[cy, cx] = self._cell(int(cx), int(cy))
+            got = self._grid[jy, jx]
+        out[on] = got
+        for k in np.flatnonzero(~on):
+            if not (math.isfinite(ix[k]) and math.isfinite(iy[k])):
+                out[k] = math.inf            # nowhere near a wall of this map
+                continue
+            key = (int(ix[k]), int(iy[k]))
+            v = self._off.get(key)
+            if v is None:
+                if len(self._off) > 100_000:
+                    self._off.clear()
+                v = self._off[key] = self._cell(*key)
+            out[k] = v
+        return out
 
 
 def _arclength(pts: np.ndarray) -> np.ndarray:
     seg = np.hypot(*np.diff(pts, axis=0).T) if len(pts) > 1 else np.zeros(0)
     return np.concatenate([[0.0], np.cumsum(seg)])
+
+
+def clip_arc(pts: np.ndarray, length: float) -> np.ndarray:
+    """The start of polyline ``pts`` up to ``length`` metres along it (cut between points)."""
+    if len(pts) < 2:
+        return pts
+    s = _arclength(pts)
+    k = int(np.searchsorted(s, length, side="right"))
+    if k >= len(pts):
+        return pts
+    f = (length - s[k - 1]) / max(s[k] - s[k - 1], 1e-12)
+    return np.vstack([pts[:k], pts[k - 1] + f * (pts[k] - pts[k - 1])])
 
 
 def conflict(mine: np.ndarray, theirs: np.ndarray, reach: float) -> int | None:
@@ -223,15 +257,20 @@ def must_yield(me: Peer, peers: list[Peer], cfg: FleetConfig, width: PassageWidt
     ``waiting_for`` the peer it gives way to now (kept while the conflict lasts: no flip-flop)."""
     if not me.active or len(me.path) == 0:
         return Advice()
-    mine = me.points()
+    # a path is read up to twice the shared horizon: a status whose path runs on for kilometres
+    # (255 points between a doorway and 5 km off, say) would cost minutes of resampling
+    keep = 2.0 * cfg.horizon_m
+    mine = clip_arc(me.points(), keep)
     s_mine = _arclength(mine)
     for p in sorted(peers, key=lambda q: q.name):
         if p.name == me.name or not p.active or len(p.path) == 0:
             continue                     # a parked robot is an obstacle of the map, not a rival
         if waited is not None and waited.get(p.name, 0.0) >= cfg.max_wait_s:
             continue
-        theirs = p.points()
+        theirs = clip_arc(p.points(), keep)
         reach = me.radius + p.radius + cfg.margin
+        if math.hypot(p.x - me.x, p.y - me.y) > s_mine[-1] + _arclength(theirs)[-1] + reach:
+            continue                     # too far apart for any two points to meet
         i = conflict(mine, theirs, reach)
         if i is None:
             continue

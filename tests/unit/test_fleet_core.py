@@ -94,6 +94,27 @@ def test_the_robot_nearer_the_doorway_goes_first_whatever_its_name():
     assert not must_yield(far, [b], CFG, WIDTH).wait
 
 
+def test_a_status_whose_path_zigzags_kilometres_away_costs_milliseconds():
+    # 256 points (the message's cap) alternating between the doorway and 5 km off: the narrow-place
+    # search sampled the whole 1 270 km every half cell (5e7 samples, minutes on the daemon's
+    # loop: no velocity command went out)
+    a = robot("r1", 3.8, 3.0, 0.0, [(8.0, 3.0)])
+    pts = np.array([(5.0 + 0.01 * i, 3.0) if i % 2 else (5000.0, 3.0) for i in range(255)])
+    forged = Peer("r0", 6.3, 3.0, math.pi, 0.3, path=pts, active=True)
+    width = PassageWidth(door_world(), RES, (0.0, 0.0), reach=CFG.narrow_width)
+    looked_up = []
+    real = width.along
+    width.along = lambda pts: (looked_up.append(len(pts)), real(pts))[1]
+    adv = must_yield(a, [forged], CFG, width)
+    # a path is read up to twice the shared horizon: a few hundred samples, not 5e7
+    assert sum(looked_up) <= 4 * 2 * CFG.horizon_m / (0.5 * RES)
+    assert np.count_nonzero(~np.isnan(width._grid)) + len(width._off) < 1000   # cells computed
+    assert not adv.wait        # along its own path the doorway lies 10 km on: r1 is nearer and goes
+    # the width along a path is the per-point width, each cell computed once
+    dense = line((3.0, 3.0), (7.0, 3.2), (5.05, 2.6), step=0.01)
+    assert np.array_equal(WIDTH.along(dense), np.array([WIDTH(float(x), float(y)) for x, y in dense]))
+
+
 def test_following_through_a_doorway_the_one_ahead_is_not_stopped():
     ahead = robot("r2", 5.4, 3.0, math.pi, [(2.0, 3.0)])  # already past the doorway
     behind = robot("r1", 6.6, 3.05, math.pi, [(2.0, 3.1)])
