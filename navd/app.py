@@ -170,7 +170,8 @@ class Daemon:
         self.nodes = [*self.drivers, *loc_nodes, planner_node, self.navigator,
                       AvoiderNode(bus, LocalControl(fuzzy.Avoider(cfg.avoider, rb), rb, guard_cfg=cfg.guard,
                                                     known_walls=known, controller=make_controller(cfg, rb)),
-                                  pose, lockstep=lockstep, sink=self.navigator.on_avoidance, fleet=fleet_view,
+                                  pose, lockstep=lockstep, sink=self.navigator.on_avoidance,
+                                  on_late=self.navigator.on_late_scan, fleet=fleet_view,
                                   min_fov=math.radians(cfg.monitor.min_scan_fov_deg)),
                       mapper_node, *fleet_nodes, JsonMirrorNode(bus, hold=self.navigator.restore_reported)]
 

@@ -48,12 +48,14 @@ class AvoiderNode:
     name = "avoider"
 
     def __init__(self, bus: Bus, local: LocalControl, pose_topic: T.Topic[m.Odom] = T.ODOM, *,
-                 lockstep: bool = False, lockstep_wait_s: float = 1.0, sink=None,
+                 lockstep: bool = False, lockstep_wait_s: float = 1.0, sink=None, on_late=None,
                  fleet: FleetView | None = None, min_fov: float = math.radians(90.0)):
         # sink(avoidance, odom, problem): awaited with each scan's answer before it is published
         # (the navigator node, in process: the command then leaves without another bus hop);
-        # problem: why the scan cannot be driven on (navd.laser.coverage_problem), or None
+        # problem: why the scan cannot be driven on (navd.laser.coverage_problem), or None;
+        # on_late(stamp, driven): told of each scan dropped as late (the navigator's silence reason)
         self.sink = sink
+        self.on_late = on_late
         self.min_fov = min_fov
         self._blind = BlindWatch()          # no returns where the given map has walls: a blind laser
         self._blind_verdict: str | None = None
@@ -71,6 +73,7 @@ class AvoiderNode:
         self._targets_log, self._paths_log = _Log(), _Log()   # lockstep: messages in arrival order
         self._target: m.Target | None = None
         self._driven: float | None = None    # the stamp of the newest scan driven on
+        self._driven_ranges: list[float] | None = None   # and its readings
         self.late_scans = 0
 
     def _follow_map(self, geometry, updates, given: list | None = None) -> None:
@@ -135,7 +138,7 @@ class AvoiderNode:
         self.bus.declare_alive(self.name)
         started.set()
         async for scan in scans:
-            if self._late(scan.stamp):
+            if self._late(scan):
                 continue
             odom = None
             if self.lockstep:
@@ -172,7 +175,7 @@ class AvoiderNode:
                     a = self._scan(scan, odom, targets, angles, geometry, updates, paths)
             if a is None:
                 continue
-            self._driven = scan.stamp
+            self._driven, self._driven_ranges = scan.stamp, scan.ranges
             if self.sink is not None:
                 await self.sink(a, odom, problem)
             pub.put(a)                # for monitors and recordings, after the command is out
@@ -183,15 +186,21 @@ class AvoiderNode:
                     laser_pose((odom.x, odom.y, odom.theta), self.local.geometry.laser_offset),
                     np.asarray(scan.ranges, dtype=np.float64), angles(scan), scan.range_max)
 
-    def _late(self, stamp: float) -> bool:
+    def _late(self, scan: m.Scan) -> bool:
         """A scan not newer than the one driven on (a late or repeated delivery: a second route, a
-        replay) would steer by what the laser saw before: dropped, counted and said on errors."""
-        last = self._driven
+        replay) would steer by what the laser saw before: dropped, counted and said on errors. A
+        scan with the same stamp but other readings is new, its clock standing still: driven on
+        (the navigator's frozen-clock watch stops the robot if the clock stays stuck)."""
+        last, stamp = self._driven, scan.stamp
         if last is None or not (last - LATE_SCAN_S <= stamp <= last):
+            return False
+        if stamp == last and scan.ranges != self._driven_ranges:
             return False
         self.late_scans += 1
         self.bus.report_error(T.SCAN.name, "late", f"scan t={stamp:.3f} is not newer than the scan t={last:.3f} "
                               f"already driven on: dropped (a late or repeated delivery)")
+        if self.on_late is not None:
+            self.on_late(stamp, last)
         return True
 
     async def _upto(self, sub, log: "_Log", n: int) -> list:

@@ -108,6 +108,7 @@ class NavigatorNode:
         self._clock = SourceClock("scan")
         self._clock_logged: set[str] = set()
         self._last_scan_wall = time.monotonic()
+        self._late_scan: tuple[float, float, float] | None = None   # (wall, stamp, driven) of the last dropped as late
         self._watchdog_fault = False
         # sensor checks and the in-process drivers by name (ODOMETRY, "p2os", ...); a device of another
         # session by (REMOTE, name): another session's ok never clears a fault of the daemon's own drivers
@@ -406,11 +407,22 @@ class NavigatorNode:
             with self.bus.boundary(T.DEVICE.name, self.name):
                 self._device(d, local)
 
+    def on_late_scan(self, stamp: float, driven: float) -> None:
+        """The avoider dropped a scan as late (not newer than the one driven on): kept for the
+        watchdog, whose silence is then not a silent laser but a clock that stands still or a replay."""
+        self._late_scan = (time.monotonic(), stamp, driven)
+
     def _silence_reason(self, silent: float) -> str:
         """The watchdog's fault: the silence, and what the devices said of it (a laser driver that
         refuses its telegrams, a port gone), so a goal ended by it says the cause, not only the symptom."""
         said = "; ".join(self._device_faults.values())
-        return f"no laser scan for {silent:.1f} s" + (f" ({said[:300]})" if said else "")
+        late = self._late_scan
+        coming = late is not None and time.monotonic() - late[0] < min(1.0, silent)
+        if coming and SCAN_CLOCK not in self._device_faults:
+            assert late is not None
+            said = (f"{SCAN_CLOCK}: scans come, but none newer than t={late[2]:.3f} (the last t={late[1]:.3f}): "
+                    f"late or repeated, dropped; a sensor clock standing still?") + (f"; {said}" if said else "")
+        return f"no {'new ' if coming else ''}laser scan for {silent:.1f} s" + (f" ({said[:300]})" if said else "")
 
     def _device(self, d: m.DeviceStatus, local: bool = True) -> None:
         """A device's status: from this process's own drivers (`local`) or from another session. A

@@ -36,6 +36,8 @@ class Robot:
         self.cmd = m.CmdVel(stamp=0.0, v=0.0, w=0.0)
         self.odom_on = True
         self.frozen: float | None = None
+        self.replay = False                 # send the last scan (and odometry) again, unchanged
+        self._last: tuple[m.Odom, m.Scan] | None = None
 
     @property
     def x(self) -> float:
@@ -46,11 +48,15 @@ class Robot:
         w = self.world
         t = w.time if self.frozen is None else self.frozen
         pose, v, om = w.odom("r1")
+        odom = m.Odom(stamp=t, x=pose.x, y=pose.y, theta=pose.theta, v=v, w=om)
+        scan = m.Scan(stamp=t, angle_min=float(self.angles[0]), angle_increment=float(self.angles[1] - self.angles[0]),
+                      range_max=8.0, ranges=w.scan("r1").tolist())
+        if self.replay and self._last is not None:
+            odom, scan = self._last
+        self._last = (odom, scan)
         if self.odom_on:
-            self.odom_pub.put(m.Odom(stamp=t, x=pose.x, y=pose.y, theta=pose.theta, v=v, w=om))
-        self.scan_pub.put(m.Scan(stamp=t, angle_min=float(self.angles[0]),
-                                 angle_increment=float(self.angles[1] - self.angles[0]), range_max=8.0,
-                                 ranges=w.scan("r1").tolist()))
+            self.odom_pub.put(odom)
+        self.scan_pub.put(scan)
         await asyncio.sleep(0.1)
         for c in self.cmds.drain():
             self.cmd = c
@@ -115,14 +121,19 @@ async def test_an_estop_request_that_is_not_clearly_a_release_engages(tmp_path):
             plain.close()
 
 
-async def test_scan_stamps_that_stand_still_are_a_fault_and_the_goal_still_ends(tmp_path):
+@pytest.mark.parametrize("replay", [False, True], ids=["new_readings", "one_scan_replayed"])
+async def test_scan_stamps_that_stand_still_are_a_fault_and_the_goal_still_ends(tmp_path, replay):
     """A sensor clock stuck at one value: the daemon's time would stand still with it (no deadline,
-    no fault grace would ever run out). The robot is stopped, and the goal ends `fault`."""
+    no fault grace would ever run out). The robot is stopped, and the goal ends `fault`, saying the
+    clock: with new readings under the stuck stamp (driven on until the frozen-clock watch stops the
+    robot), and with one scan sent again and again (each dropped as a repeat: the laser is not silent,
+    its scans are not new)."""
     async with daemon_rig(tmp_path) as (ep, bus, procs):
         robot = Robot(bus)
         results = bus.subscribe(T.GOAL_RESULT, latest_only=False)
         await robot.set_off(bus)
         robot.frozen = robot.world.time                                 # the clock sticks from here on
+        robot.replay = replay
         got: list = []
         for _ in range(300):                                            # 30 s at most
             await robot.step()

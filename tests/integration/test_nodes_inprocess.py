@@ -152,8 +152,9 @@ async def test_the_avoider_drops_a_scan_not_newer_than_the_one_it_drove_on():
     async def sink(a, odom, problem):
         answered.append(a.stamp)
 
+    told: list[tuple[float, float]] = []
     try:
-        node = AvoiderNode(bus, LocalControl(fuzzy.Avoider()), sink=sink)
+        node = AvoiderNode(bus, LocalControl(fuzzy.Avoider()), sink=sink, on_late=lambda t, d: told.append((t, d)))
         errors = client.subscribe(T.ERRORS, latest_only=False)
         async with asyncio.TaskGroup() as tg:
             started = asyncio.Event()
@@ -162,18 +163,21 @@ async def test_the_avoider_drops_a_scan_not_newer_than_the_one_it_drove_on():
             await asyncio.sleep(0.3)
             odom, scan = client.publisher(T.ODOM), client.publisher(T.SCAN)
             ranges = [8.0] * len(ANGLES)
-            for t in (1.0, 1.1, 1.2, 0.8, 1.2, 1.3, 0.05, 0.15):   # 0.8 late, 1.2 again, then a restart
+            # 0.8 late, 1.2 again (the same readings), 1.3 with new readings (a clock standing
+            # still: driven on), then a restart
+            for t, r in ((1.0, 8.0), (1.1, 8.0), (1.2, 8.0), (0.8, 8.0), (1.2, 8.0), (1.3, 8.0), (1.3, 7.5),
+                         (0.05, 8.0), (0.15, 8.0)):
                 odom.put(m.Odom(stamp=t, x=1.0, y=1.0, theta=0.0))
                 scan.put(m.Scan(stamp=t, angle_min=float(ANGLES[0]),
-                                angle_increment=float(ANGLES[1] - ANGLES[0]), range_max=8.0, ranges=ranges))
+                                angle_increment=float(ANGLES[1] - ANGLES[0]), range_max=8.0, ranges=[r] * len(ranges)))
                 await asyncio.sleep(0.1)
             for _ in range(20):
-                if len(answered) >= 6:
+                if len(answered) >= 7:
                     break
                 await asyncio.sleep(0.05)
             task.cancel()
-        assert answered == [1.0, 1.1, 1.2, 1.3, 0.05, 0.15]
-        assert node.late_scans == 2
+        assert answered == [1.0, 1.1, 1.2, 1.3, 1.3, 0.05, 0.15]
+        assert node.late_scans == 2 and told == [(0.8, 1.2), (1.2, 1.2)]
         said = [e for e in errors.drain() if e.kind == "late"]
         assert said and "t=0.800 is not newer than the scan t=1.200" in said[0].detail
     finally:

@@ -206,6 +206,13 @@ def test_a_silent_laser_fault_says_what_the_devices_said_of_it():
     assert node.s.fault is not None and "bad_telegrams" in node.s.fault
 
 
+def test_a_laser_whose_scans_are_all_dropped_as_late_is_not_called_silent():
+    node, _ = _ticking()
+    node.on_late_scan(4.2, 4.2)                     # the avoider dropped a repeat of the scan t=4.2
+    why = node._silence_reason(3.04)
+    assert why.startswith("no new laser scan for 3.0 s (scan clock: scans come, but none newer than t=4.200"), why
+
+
 class _Pub:
     def __init__(self) -> None:
         self.sent: list = []
