@@ -321,6 +321,10 @@ class Tick:
     stamp: float
     pose: tuple[float, float, float]
     avoid: AvoidInput | None = None
+    # wall seconds since the last plan request went out (real time only; None: message time alone).
+    # The planner computes in wall time: a driver whose clock runs faster than the wall (a lockstep
+    # simulator paired with a real-time daemon) must not time a plan of 0.3 s out as 5 s.
+    plan_wait_wall: float | None = None
 
 
 @dataclass(frozen=True)
@@ -827,7 +831,8 @@ def _on_tick(s: NavState, ev: Tick, now: float, cfg: NavigatorConfig,
             return s, (ZERO,)
         return _request(s, pose, now, s.plan_reason or "goal", 1)
     if s.state is Phase.PLAN_PATH:
-        if s.plan_requested_at is not None and now - s.plan_requested_at > cfg.plan_timeout_s:
+        if s.plan_requested_at is not None and now - s.plan_requested_at > cfg.plan_timeout_s and \
+                (ev.plan_wait_wall is None or ev.plan_wait_wall > cfg.plan_timeout_s):
             if s.plan_attempts <= cfg.plan_retries:
                 return _request(s, pose, now, s.plan_reason or "goal", s.plan_attempts + 1)
             return _finish(s, now, OutcomeKind.FAULT,

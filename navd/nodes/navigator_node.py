@@ -108,6 +108,7 @@ class NavigatorNode:
         self._clock = SourceClock("scan")
         self._clock_logged: set[str] = set()
         self._last_scan_wall = time.monotonic()
+        self._request_wall = time.monotonic()   # when the last plan request went out
         self._late_scan: tuple[float, float, float] | None = None   # (wall, stamp, driven) of the last dropped as late
         self._watchdog_fault = False
         # sensor checks and the in-process drivers by name (ODOMETRY, "p2os", ...); a device of another
@@ -165,6 +166,7 @@ class NavigatorNode:
                     self._put_cmd(cmd)
             elif isinstance(eff, nav.RequestPlan):
                 self._last_request = self._last_stamp
+                self._request_wall = time.monotonic()
                 self._plan_req.put(m.PlanRequest(stamp=self._last_stamp, goal_id=eff.goal_id,
                                                  start_x=eff.start[0], start_y=eff.start[1], start_theta=eff.start[2],
                                                  goal_x=eff.goal[0], goal_y=eff.goal[1], reason=m.PlanReason(eff.reason)))
@@ -530,7 +532,8 @@ class NavigatorNode:
         self._odometry_watch(odom)
         self._sensor_fault(LASER_VIEW, None if problem is None else f"{problem}: stopping", self._last_stamp)
         self._pose = (odom.x, odom.y, odom.theta)
-        self._apply(nav.Tick(stamp=self._last_stamp, pose=self._pose, avoid=a))
+        self._apply(nav.Tick(stamp=self._last_stamp, pose=self._pose, avoid=a,
+                             plan_wait_wall=None if self.lockstep else time.monotonic() - self._request_wall))
         if log.isEnabledFor(logging.DEBUG):
             log.debug("tick %.2f pose (%.2f, %.2f, %.2f) avoid v=%.2f w=%.2f active=%s nearest=%.2f "
                       "v_limit=%.2f %s -> %s wp %d", a.stamp, *self._pose, a.v, a.w, a.active, a.nearest,

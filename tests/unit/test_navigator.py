@@ -206,6 +206,18 @@ def test_planner_silence_is_retried_then_a_fault():
     assert s.state is Phase.STOP
 
 
+def test_a_driver_clock_faster_than_the_wall_does_not_time_a_plan_out():
+    # a lockstep simulator with a real-time daemon: 8 s of scans go by in 0.3 s of wall time while
+    # the planner works; the plan is not late until the wall clock says so too
+    cfg = NavigatorConfig(plan_timeout_s=5.0, plan_retries=0)
+    s, eff = run(initial_state(), [MapReady(0), GoalReceived(0, "g", 3, 0), Tick(0.0, (0, 0, 0))], cfg)
+    assert len([e for e in eff if isinstance(e, RequestPlan)]) == 1
+    s, eff = run(s, [Tick(8.0, (0, 0, 0), plan_wait_wall=0.3)], cfg)
+    assert eff == [ZERO] and s.state is Phase.PLAN_PATH
+    s, eff = run(s, [Tick(9.0, (0, 0, 0), plan_wait_wall=5.5)], cfg)
+    assert only(eff, Finished).outcome.kind is OutcomeKind.FAULT
+
+
 # -- following and reaching -------------------------------------------------------------------
 
 
