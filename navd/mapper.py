@@ -108,6 +108,9 @@ class MapperConfig:
     max_count: float | None = None  # None: 2 x threshold
     max_hits_per_scan: int | None = 1  # None: every endpoint in a cell counts
     min_range: float = 0.0  # readings at or below it are no-returns (e.g. the robot's own body)
+    max_range: float = 20.0  # m: readings at or beyond it are no-returns for the map, whatever the
+    #                          scan's own range_max (a reading through a window 60 m off, or a forged
+    #                          scan of 999 m readings, neither maps nor grows the map 100-fold)
     clear_along_ray: float = 0.0  # count removed from cells a return ray crosses; 0 = off
     age_in_view_only: bool = False  # True: only cells this scan sees empty age (see "Ageing in view")
     static_release_scans: int = 0  # with ageing in view: a static object seen empty this many scans
@@ -140,6 +143,8 @@ class MapperConfig:
             raise MapperError(f"max_hits_per_scan must be None or an int >= 1, got {mh!r}")
         if _finite("min_range", self.min_range) < 0:
             raise MapperError(f"min_range must be >= 0 m, got {self.min_range!r}")
+        if not self.min_range < _finite("max_range", self.max_range) <= 1000.0:
+            raise MapperError(f"max_range must be in (min_range, 1000] m, got {self.max_range!r}")
         if _finite("clear_along_ray", self.clear_along_ray) < 0:
             raise MapperError(f"clear_along_ray must be >= 0, got {self.clear_along_ray!r}")
         if not isinstance(self.age_in_view_only, bool):
@@ -569,6 +574,7 @@ class ObjectMapper:
         rmax = _finite("range_max", range_max)
         if rmax <= 0:
             raise MapperError(f"range_max must be > 0 m, got {range_max!r}")
+        rmax = self.range_max(rmax)
         self.stamp = _finite("stamp", stamp)
         r = np.ascontiguousarray(ranges, dtype=np.float64)
         a = np.ascontiguousarray(angles, dtype=np.float64)
@@ -622,6 +628,11 @@ class ObjectMapper:
         self._state[0] = 0
         self._state[1] = 0
         return MapUpdate(added=_EMPTY_CELLS, removed=removed, off_map_hits=0, hits=0)
+
+    def range_max(self, scan_range_max: float) -> float:
+        """The range from which a reading is a no-return for the map: the scan's, capped at
+        ``max_range``."""
+        return min(float(scan_range_max), self.cfg.max_range)
 
     def clear_near(self, x: float, y: float, radius: float) -> MapUpdate:
         """Forget the counts and objects whose cell centres lie within radius m of (x, y) (the

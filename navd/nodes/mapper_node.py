@@ -179,14 +179,15 @@ class MapperNode:
         pose = laser_pose((odom.x, odom.y, odom.theta), self.laser_offset)
         ranges = np.asarray(scan.ranges, dtype=np.float64)
         angs = angles(scan)
+        rmax = self.mapper.range_max(scan.range_max)       # [mapper] max_range caps what the scan says
         if self.fleet is not None:
-            ranges, angs = self._fleet_filter(pose, ranges, angs, scan.range_max, now)
+            ranges, angs = self._fleet_filter(pose, ranges, angs, rmax, now)
         upd = self.mapper.update(pose, ranges, angs, scan.range_max, now)
         box = None
         if upd.off_map_hits:
             mp = self.mapper
             # hits just beyond a wall at the map's edge are the wall's: they neither warn nor grow the map
-            box = hits_outside(pose, ranges, angles(scan), scan.range_max, mp.origin, mp.resolution, mp.shape,
+            box = hits_outside(pose, ranges, angs, rmax, mp.origin, mp.resolution, mp.shape,
                                walls=mp.walls)
         if box is not None:
             if self.off_map_events == 0:

@@ -1,11 +1,13 @@
 """Growing the map when the robot leaves it: grid padding, mapper and planner keep world positions."""
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from navd.grid import OCCUPIED, UNKNOWN, Grid, MapError, empty
-from navd.mapper import MapperConfig, ObjectMapper
+from navd.mapper import MapperConfig, MapperError, ObjectMapper
 from navd.planner import PathPlanner, PlanOk
 
 
@@ -194,3 +196,30 @@ def test_hits_just_beyond_a_wall_at_the_map_edge_are_the_walls_and_do_not_grow_i
     open_east = walls.copy()
     open_east[:, -1] = False
     assert hits_outside(pose, np.array([2.03]), a, 8.0, (0.0, 0.0), 0.05, walls.shape, open_east) is not None
+
+
+def test_readings_beyond_the_mappers_max_range_neither_map_nor_grow_the_map():
+    # a forged (or through-a-window) scan of 999 m readings with range_max 1000: every bound of the
+    # schema holds, and it grew a 10 m room to the 4e6-cell cap in two scans. [mapper] max_range
+    # (20 m) makes such readings no returns for the map; a real hit 15 m off still grows it.
+    from navd import messages as m
+    from navd.nodes.common import AngleCache
+    from navd.nodes.mapper_node import MapperNode
+    walls = np.zeros((200, 200), bool)
+    om = ObjectMapper(walls.shape, 0.05, (0.0, 0.0), walls, MapperConfig.simulation())
+    node = MapperNode(None, om)
+    node._angles = AngleCache()
+    sent: list[m.MapUpdate] = []
+    node._pub = type("Pub", (), {"put": staticmethod(sent.append)})()
+    n = 4096
+    odom = m.Odom(stamp=0.0, x=2.0, y=2.0, theta=0.0)
+    for k in range(3):
+        node._scan(m.Scan(stamp=0.1 * k, angle_min=-math.pi, angle_increment=2 * math.pi / n, range_max=1000.0,
+                          ranges=[999.0] * n), odom)
+    assert node.off_map_events == 0 and not any(u.off_map_box or u.added for u in sent)
+    assert not om.objects.any()
+    # a return 15 m off, within max_range, is the world beyond the map: it grows it
+    node._scan(m.Scan(stamp=0.4, angle_min=0.0, angle_increment=0.01, range_max=1000.0, ranges=[15.0] * 3), odom)
+    assert node.off_map_events == 1 and sent[-1].off_map_box is not None and sent[-1].off_map_box[2] > 16.9
+    with pytest.raises(MapperError, match="max_range"):
+        MapperConfig(max_range=0.0)

@@ -584,7 +584,9 @@ def test_real_pioneer_scans_build_objects_off_the_robot_path() -> None:
     d = np.hypot(cx[:, None] - path[None, :, 0], cy[:, None] - path[None, :, 1]).min(axis=1)
     assert d.min() > 0.3
     # a grid covering only part of the building: hits off it are counted, nothing raises
-    small = ObjectMapper((150, 200), res, (-10.0, 0.0), None, MapperConfig.simulation())
+    # (the LMS in cm mode reads to 81 m, and this part of the building is seen from afar: the
+    # default max_range of 20 m would leave it empty)
+    small = ObjectMapper((150, 200), res, (-10.0, 0.0), None, MapperConfig.simulation(max_range=81.0))
     flagged = 0
     for pose, r, stamp in scans:
         u = small.update(pose, r, angles, 81.0, stamp)
