@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import time
 
 import numpy as np
 
@@ -74,6 +75,10 @@ class AvoiderNode:
         self._target: m.Target | None = None
         self._driven: float | None = None    # the stamp of the newest scan driven on
         self._driven_ranges: list[float] | None = None   # and its readings
+        # what is late is judged from here: the newest stamp driven on, but in real time no further
+        # ahead than the wall clock has gone since the one before (a scan stamped 0.45 s ahead must
+        # not make the laser's next four late)
+        self._late_ref: tuple[float, float] | None = None   # (stamp, wall)
         self.late_scans = 0
 
     def _follow_map(self, geometry, updates, given: list | None = None) -> None:
@@ -175,7 +180,7 @@ class AvoiderNode:
                     a = self._scan(scan, odom, targets, angles, geometry, updates, paths)
             if a is None:
                 continue
-            self._driven, self._driven_ranges = scan.stamp, scan.ranges
+            self._drove(scan, time.monotonic())
             if self.sink is not None:
                 await self.sink(a, odom, problem)
             pub.put(a)                # for monitors and recordings, after the command is out
@@ -186,15 +191,29 @@ class AvoiderNode:
                     laser_pose((odom.x, odom.y, odom.theta), self.local.geometry.laser_offset),
                     np.asarray(scan.ranges, dtype=np.float64), angles(scan), scan.range_max)
 
+    def _drove(self, scan: m.Scan, wall: float) -> None:
+        self._driven, self._driven_ranges = scan.stamp, scan.ranges
+        ref = self._late_ref
+        if self.lockstep or ref is None or scan.stamp < ref[0]:
+            self._late_ref = (scan.stamp, wall)
+        else:
+            # no further ahead than the wall clock went (a reference a little behind the stream only
+            # lets through a scan within that jitter of the newest: a repeat is still caught below)
+            self._late_ref = (min(scan.stamp, ref[0] + max(0.0, wall - ref[1])), wall)
+
     def _late(self, scan: m.Scan) -> bool:
         """A scan not newer than the one driven on (a late or repeated delivery: a second route, a
         replay) would steer by what the laser saw before: dropped, counted and said on errors. A
         scan with the same stamp but other readings is new, its clock standing still: driven on
-        (the navigator's frozen-clock watch stops the robot if the clock stays stuck)."""
+        (the navigator's frozen-clock watch stops the robot if the clock stays stuck). In real time
+        a stamp that ran ahead of the wall clock counts only as far as the wall clock went."""
         last, stamp = self._driven, scan.stamp
-        if last is None or not (last - LATE_SCAN_S <= stamp <= last):
+        if last is None or self._late_ref is None:
             return False
-        if stamp == last and scan.ranges != self._driven_ranges:
+        if stamp == last:
+            if scan.ranges != self._driven_ranges:
+                return False
+        elif not (self._late_ref[0] - LATE_SCAN_S <= stamp < self._late_ref[0]):
             return False
         self.late_scans += 1
         self.bus.report_error(T.SCAN.name, "late", f"scan t={stamp:.3f} is not newer than the scan t={last:.3f} "

@@ -33,3 +33,32 @@ def test_window_follows_the_robot_and_refinds_it_after_a_jump():
     w.ahead((9.0, 0.0, 0.0), 1.0)          # beyond the forward search: the whole path is searched
     assert w.index == 90
     assert path_window(_path([], [])) is None            # nothing to follow
+
+
+def test_a_scan_stamped_ahead_of_the_wall_clock_does_not_make_the_lasers_next_scans_late():
+    # a forged scan stamped 0.45 s ahead of the real stream: before, the real scans of the next
+    # 0.45 s were all dropped as late (the robot steered by the forged ones alone, or stood still)
+    from navd import fuzzy
+    from navd.local import LocalControl
+    from navd.nodes.avoider_node import AvoiderNode
+    said: list[str] = []
+    bus = type("Bus", (), {"report_error": staticmethod(lambda src, kind, detail, **kw: said.append(kind))})()
+    node = AvoiderNode(bus, LocalControl(fuzzy.Avoider()))
+
+    def scan(t, r=8.0):
+        return m.Scan(stamp=t, angle_min=-1.0, angle_increment=0.01, range_max=8.0, ranges=[r] * 200)
+
+    taken = []
+    for t, wall, r in ((1.0, 100.0, 8.0), (1.1, 100.1, 7.9), (1.55, 100.15, 1.0),   # the forged one
+                       (1.2, 100.2, 7.8), (1.3, 100.3, 7.7),                          # the laser goes on
+                       (1.25, 100.35, 7.0), (1.3, 100.4, 7.7)):                       # late, repeated
+        s = scan(t, r)
+        if not node._late(s):
+            node._drove(s, wall)
+            taken.append(t)
+    assert taken == [1.0, 1.1, 1.55, 1.2, 1.3]
+    assert said == ["late", "late"] and node.late_scans == 2
+    # in lockstep the stamps are the simulator's and the reference is the newest stamp
+    lock = AvoiderNode(bus, LocalControl(fuzzy.Avoider()), lockstep=True)
+    lock._drove(scan(5.0), 0.0)
+    assert lock._late(scan(4.9)) and not lock._late(scan(5.1))

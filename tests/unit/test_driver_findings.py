@@ -170,3 +170,16 @@ def test_lms_parking_at_9600_or_during_discovery_only_stops_the_stream():
     assert [r.data for r in _requests(q)] == [b"\x25"]
     q.tick(0.6)
     assert q.parked
+
+
+def test_a_stop_stamped_before_the_last_command_is_still_taken():
+    # a command stamped 0.45 s ahead (the answer to a forged scan) must not keep the base from
+    # stopping when the daemon's next answer, stamped with the real scan, is a stop
+    from drivers.p2os.config import P2OSConfig
+    from drivers.p2os.driver import P2OSDriver
+    d = P2OSDriver(P2OSConfig())
+    assert d.set_command(0.4, 0.0, 10.45)
+    assert d.set_command(0.3, 0.1, 10.1) is False      # a drive command out of order: ignored
+    assert d.set_command(0.0, 0.0, 10.1)                # a stop: taken
+    assert d.set_command(0.2, 0.0, 10.2)                # and what follows it is ordered from there
+    assert d.set_command(0.2, 0.0, 10.15) is False
