@@ -352,6 +352,7 @@ class FleetView:
         self.peers: dict[str, Peer] = {}
         self.parked: dict[str, tuple[float, float, float]] = {}   # where a standing peer stood (x, y, r)
         self._left: list[tuple[float, float, float]] = []
+        self._parked_new: list[tuple[float, float, float]] = []
         self.advice = Advice()
         self.waited: dict[str, float] = {}
         self._wait_since: float | None = None
@@ -374,7 +375,9 @@ class FleetView:
         self.peers[p.name] = p
         cfg = self.cfg
         if self.mapped(p):
-            self.parked.setdefault(p.name, (p.x, p.y, p.radius))
+            if p.name not in self.parked:
+                self.parked[p.name] = (p.x, p.y, p.radius)
+                self._parked_new.append((p.x, p.y, p.radius + cfg.mask_margin))
         else:
             spot = self.parked.get(p.name)
             if spot is not None and math.hypot(p.x - spot[0], p.y - spot[1]) > spot[2]:
@@ -404,6 +407,12 @@ class FleetView:
         """(K, 3) discs of the peers not mapped, grown by ``mask_margin``: hits there are left out."""
         rows = [(p.x, p.y, p.radius + self.cfg.mask_margin) for p in self.peers.values() if not self.mapped(p)]
         return np.array(rows, dtype=np.float64).reshape(-1, 3)
+
+    def parked_spots(self) -> list[tuple[float, float, float]]:
+        """Spots (x, y, radius, the same numbers :meth:`left_spots` gives when the peer leaves)
+        peers have parked on since the last call: what is mapped there now is not theirs."""
+        out, self._parked_new = self._parked_new, []
+        return out
 
     def left_spots(self) -> list[tuple[float, float, float]]:
         """Spots (x, y, radius) peers stood on and have left since the last call: forget the

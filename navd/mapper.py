@@ -634,10 +634,22 @@ class ObjectMapper:
         ``max_range``."""
         return min(float(scan_range_max), self.cfg.max_range)
 
-    def clear_near(self, x: float, y: float, radius: float) -> MapUpdate:
+    def objects_near(self, x: float, y: float, radius: float) -> np.ndarray:
+        """(K, 2) world centres (x, y) of the object cells within radius m of (x, y): what was there
+        (kept by :meth:`clear_near`'s ``keep``; centres, so the map may grow in between)."""
+        found = disc_window(self.shape, self.resolution, self.origin, x, y, radius)
+        if found is None:
+            return np.zeros((0, 2))
+        win, disc = found
+        cells = np.argwhere(disc & self._objects[win]) + np.array([win[0].start, win[1].start])
+        return np.column_stack([self.origin[0] + (cells[:, 1] + 0.5) * self.resolution,
+                                self.origin[1] + (cells[:, 0] + 0.5) * self.resolution])
+
+    def clear_near(self, x: float, y: float, radius: float, keep: np.ndarray | None = None) -> MapUpdate:
         """Forget the counts and objects whose cell centres lie within radius m of (x, y) (the
-        navigator's "clear" recovery); walls stay. Cells stay on the ageing list with count 0 and
-        leave it at the next ageing pass, as after a ray clears them."""
+        navigator's "clear" recovery); walls stay, and so do the cells whose centres are in ``keep``
+        ((K, 2) world points, as :meth:`objects_near` gives). Cells stay on the ageing list with
+        count 0 and leave it at the next ageing pass, as after a ray clears them."""
         if not all(math.isfinite(v) for v in (x, y, radius)) or radius < 0:
             raise MapperError(f"clear_near needs a finite point and radius >= 0, got ({x!r}, {y!r}), {radius!r}")
         found = disc_window(self.shape, self.resolution, self.origin, x, y, radius)
@@ -645,6 +657,13 @@ class ObjectMapper:
             return MapUpdate(added=_EMPTY_CELLS, removed=_EMPTY_CELLS, off_map_hits=0, hits=0)
         win, disc = found
         y0, x0 = win[0].start, win[1].start
+        if keep is not None and len(keep):
+            k = np.asarray(keep, dtype=np.float64).reshape(-1, 2)
+            kx = np.floor((k[:, 0] - self.origin[0]) / self.resolution).astype(np.int64) - x0
+            ky = np.floor((k[:, 1] - self.origin[1]) / self.resolution).astype(np.int64) - y0
+            inside = (ky >= 0) & (ky < disc.shape[0]) & (kx >= 0) & (kx < disc.shape[1])
+            disc = disc.copy()
+            disc[ky[inside], kx[inside]] = False
         gone = disc & self._objects[win]
         removed = (np.argwhere(gone) + np.array([y0, x0])).astype(np.int32)
         self._q[win][disc] = 0

@@ -39,6 +39,7 @@ class MapperNode:
                  fleet: FleetView | None = None):
         self.clear_radius = clear_radius
         self.fleet = fleet          # navd.fleet.FleetView, or None: a robot alone
+        self._before_parked: dict[tuple[float, float, float], np.ndarray] = {}   # spot -> objects there on parking
         self.pose_topic = pose_topic
         # In lockstep every scan gets a map update, empty or not, so the planner can acknowledge
         # each scan and the navigator knows when the map the scan caused is in.
@@ -219,8 +220,16 @@ class MapperNode:
         from navd.fleet import hit_mask
         view = self.fleet
         assert view is not None
-        for x, y, r in view.left_spots():
-            upd = self.mapper.clear_near(x, y, r)
+        before = self._before_parked
+        for spot in view.parked_spots():
+            # what is mapped where a peer parks is not its body: kept when it leaves (two forged
+            # statuses, parked on a box then gone, had erased the box, static cells and all)
+            if len(before) >= 256:
+                del before[next(iter(before))]
+            before[spot] = self.mapper.objects_near(*spot)
+        for spot in view.left_spots():
+            x, y, r = spot
+            upd = self.mapper.clear_near(x, y, r, keep=before.pop(spot, None))
             removed = upd.removed.tolist()
             for i in range(0, len(removed), m.MAX_POINTS):
                 self._pub.put(m.MapUpdate(stamp=now, version=self.version, added=[],

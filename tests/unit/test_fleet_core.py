@@ -294,3 +294,42 @@ def test_robot_robot_contact_is_a_collision_for_both():
         w.step(0.05)
     assert not w.in_contact("r1") and not w.in_contact("r2")
     assert w.collisions("r1") == 1 and w.collisions("r2") == 1
+
+
+def test_a_peer_that_parks_on_a_box_and_leaves_takes_only_its_own_cells_with_it():
+    # two forged statuses on the made-up robot's own key: parked on a learned box, then gone 50 m
+    # off. The mapper forgot everything within 1.15 m of the spot, the box (static) included.
+    from navd import messages as m
+    from navd.mapper import MapperConfig, ObjectMapper
+    from navd.nodes.mapper_node import MapperNode
+    om = ObjectMapper((200, 200), 0.05, (0.0, 0.0), None,
+                      MapperConfig(threshold=7.0, ageing=0.14, static_threshold=10.0))
+    ang = np.linspace(-0.2, 0.2, 41)
+    for k in range(40):                               # a box's face at x = 4.8, seen from (2, 5)
+        om.update((2.0, 5.0, 0.0), (4.8 - 2.0) / np.cos(ang), ang, 8.0, 0.1 * k)
+    box = om.objects.copy()
+    assert box.sum() > 5 and om.static_mask()[box].all()
+    view = FleetView("r1", 0.275, CFG, None)
+    node = MapperNode(None, om, fleet=view)
+    sent: list[m.MapUpdate] = []
+    node._pub = type("Pub", (), {"put": staticmethod(sent.append)})()
+    no = (np.zeros(0), np.zeros(0))
+
+    view.update_peer(Peer("ghost", 5.0, 5.0, 0.0, v=0.0, radius=1.0, active=False, stamp=1.0))
+    node._fleet_filter((2.0, 5.0, 0.0), *no, 8.0, 1.0)
+    view.update_peer(Peer("ghost", 55.0, 55.0, 0.0, v=0.5, radius=1.0, active=True, stamp=2.0,
+                          path=np.array([[56.0, 55.0]])))
+    node._fleet_filter((2.0, 5.0, 0.0), *no, 8.0, 1.1)
+    assert np.array_equal(om.objects, box) and not any(u.removed for u in sent)
+    # a robot that really stood there: the cells its body made while parked go when it leaves
+    view.update_peer(Peer("r2", 5.6, 5.0, 0.0, v=0.0, radius=0.275, active=False, stamp=3.0))
+    node._fleet_filter((2.0, 5.0, 0.0), *no, 8.0, 1.2)
+    for k in range(20):                               # its front at x = 5.325, behind the box (no ray-cast here)
+        a2 = np.array([-0.01, 0.0, 0.01])
+        om.update((2.0, 5.0, 0.0), np.full(3, 5.325 - 2.0) / np.cos(a2), a2, 8.0, 2.0 + 0.1 * k)
+    body = om.objects & ~box
+    assert body.any()
+    view.update_peer(Peer("r2", 7.0, 5.0, 0.0, v=0.3, radius=0.275, active=True, stamp=4.0,
+                          path=np.array([[8.0, 5.0]])))
+    node._fleet_filter((2.0, 5.0, 0.0), *no, 8.0, 3.0)
+    assert not (om.objects & body).any() and np.array_equal(om.objects & box, box)
