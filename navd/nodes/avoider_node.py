@@ -213,7 +213,9 @@ class AvoiderNode:
         if stamp == last:
             if scan.ranges != self._driven_ranges:
                 return False
-        elif not (self._late_ref[0] - LATE_SCAN_S <= stamp < self._late_ref[0]):
+        elif not (last - LATE_SCAN_S <= stamp < self._late_ref[0]):
+            # further back than LATE_SCAN_S below the newest is a restarted source, as before;
+            # above the reference, the stream caught up with a stamp that ran ahead
             return False
         self.late_scans += 1
         self.bus.report_error(T.SCAN.name, "late", f"scan t={stamp:.3f} is not newer than the scan t={last:.3f} "

@@ -58,6 +58,12 @@ def test_a_scan_stamped_ahead_of_the_wall_clock_does_not_make_the_lasers_next_sc
             taken.append(t)
     assert taken == [1.0, 1.1, 1.55, 1.2, 1.3]
     assert said == ["late", "late"] and node.late_scans == 2
+    # a simulator whose stamps run faster than the wall (lockstep, with a real-time daemon) leaves
+    # the reference behind; when it restarts, its first scans are a new source, not late
+    fast = AvoiderNode(bus, LocalControl(fuzzy.Avoider()))
+    for k in range(80):
+        fast._drove(scan(0.1 * k), 200.0 + 0.003 * k)
+    assert fast._late_ref[0] < 0.5 and not fast._late(scan(0.05)) and not fast._late(scan(0.3))
     # in lockstep the stamps are the simulator's and the reference is the newest stamp
     lock = AvoiderNode(bus, LocalControl(fuzzy.Avoider()), lockstep=True)
     lock._drove(scan(5.0), 0.0)
