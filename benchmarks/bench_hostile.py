@@ -10,7 +10,12 @@ client sends, as an attacker with a generic tool would:
    (NaN, ±inf, ±1e308, negative and huge sizes, 5000-character strings, far-future stamps); the
    daemon's exit count is printed (should be 0) with the rejection counts of its stats queryable;
 2. a warm-up of 1 000 garbage payloads, then `garbage` more: VmRSS of the daemon from
-   /proc/<pid>/status before and after (growth should stay within 20 MB).
+   /proc/<pid>/status before and after (growth should stay within 20 MB);
+3. `far` scans of 4 096 readings at 999 m (range_max 1000, every bound of the schema kept) with
+   odometry inside the map: the map's size and the daemon's RSS before and after (the map should
+   not grow: `[mapper] max_range`);
+4. the fleet's give-way check (pure core, no daemon) against 256 forged active peers whose 256-point
+   paths cross a doorway: the median time per check.
 
 Figures depend on a shared CPU and are indicative.
 """
@@ -19,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import random
 import sys
 import tempfile
@@ -29,6 +35,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import zenoh  # noqa: E402
 
+from navd import bus as B  # noqa: E402
+from navd import messages as m  # noqa: E402
 from navd import topics as T  # noqa: E402
 from navd.bus import Bus, zenoh_config  # noqa: E402
 from tests.integration import hostile as H  # noqa: E402
@@ -108,6 +116,23 @@ async def main(args) -> int:
             after = rss_mb(daemon.p.pid)
             print(f"garbage flood: RSS {before:.1f} MB -> {after:.1f} MB after {args.garbage} payloads "
                   f"(growth {after - before:+.1f} MB); daemon alive: {daemon.alive()}")
+
+            snap0 = await bus.query(T.MAP, timeout=3.0)
+            before = rss_mb(daemon.p.pid)
+            n = 4096
+            for k in range(args.far):
+                t = 1000.0 + 0.1 * k
+                plain.put(T.ODOM.key("r1"), B.encode(m.Odom(stamp=t, x=2.0, y=2.0, theta=0.0)),
+                          encoding=zenoh.Encoding(B.MSGPACK))
+                plain.put(T.SCAN.key("r1"), B.encode(m.Scan(stamp=t, angle_min=-math.pi, angle_increment=2 * math.pi / n,
+                                                             range_max=1000.0, ranges=[999.0] * n)),
+                          encoding=zenoh.Encoding(B.MSGPACK))
+                await asyncio.sleep(0.1)
+            await asyncio.sleep(1.0)
+            snap1 = await bus.query(T.MAP, timeout=3.0)
+            after = rss_mb(daemon.p.pid)
+            print(f"far readings: {args.far} scans of {n} readings at 999 m: map {_size(snap0)} -> {_size(snap1)} cells, "
+                  f"RSS {before:.1f} -> {after:.1f} MB; daemon alive: {daemon.alive()}")
         finally:
             if plain is not None:
                 plain.close()
@@ -115,7 +140,33 @@ async def main(args) -> int:
             daemon.stop()
             if args.keep_log:
                 Path(args.keep_log).write_text(logfile.read_text(errors="replace"))
+    fleet_forged()
     return 0
+
+
+def _size(snap) -> str:
+    return f"{snap.width}x{snap.height}" if snap is not None else "?"
+
+
+def fleet_forged(peers: int = 256, calls: int = 7) -> None:
+    import numpy as np
+
+    from navd.fleet import Peer, PassageWidth, must_yield
+    from tests.unit.test_fleet_core import CFG, RES, door_world, robot
+    rng = np.random.default_rng(0)
+    width = PassageWidth(door_world(), RES, (0.0, 0.0), reach=CFG.narrow_width)
+    me = robot("r1", 3.8, 3.0, 0.0, [(8.0, 3.0)])
+    forged = [Peer(f"f{k:03d}", 6.5, 3.0, math.pi, 0.3, active=True,
+                   path=np.stack([np.linspace(6.5, 3.0, 256), 3.0 + 0.3 * rng.standard_normal(256)], axis=1))
+              for k in range(peers)]
+    took = []
+    for _ in range(calls):
+        t = time.perf_counter()
+        must_yield(me, forged, CFG, width)
+        took.append(1000 * (time.perf_counter() - t))
+    took.sort()
+    print(f"fleet give-way check, {peers} forged active peers with 256-point paths through a doorway: "
+          f"median {took[len(took) // 2]:.1f} ms per check (min {took[0]:.1f}, max {took[-1]:.1f})")
 
 
 if __name__ == "__main__":
@@ -123,5 +174,6 @@ if __name__ == "__main__":
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--per-topic", type=int, default=120)
     ap.add_argument("--garbage", type=int, default=10_000)
+    ap.add_argument("--far", type=int, default=20, help="scans of far readings (section 3)")
     ap.add_argument("--keep-log", help="copy the daemon's log here")
     sys.exit(asyncio.run(main(ap.parse_args())))
