@@ -140,6 +140,9 @@ class Subscription(Generic[M]):
         # (message, the key it came on) -> why it is refused, or None: for a wildcard subscription whose
         # messages name their sender (a fleet status must come on its own robot's key)
         self.key_check: Callable[[M, str], str | None] | None = None
+        # the payloads an overflow dropped, for a consumer that answers each message (goals: a result
+        # for every goal), at most `keep_dropped(n)` of them; None: not kept
+        self.dropped: collections.deque | None = None
         self._key = topic.key(robot)
         if local:
             # Fed only by this Bus's own Publisher of the key, never by zenoh: what no other process can put.
@@ -154,9 +157,27 @@ class Subscription(Generic[M]):
         if self._closed:
             return False
         if self._inbox.maxlen is not None and self._inbox.maxlen > 1 and len(self._inbox) >= self._inbox.maxlen:
-            self.overflowed += 1       # the oldest goes: a flood must not grow memory without bound
+            try:                       # the oldest goes: a flood must not grow memory without bound
+                old = self._inbox.popleft()   # (the loop may take it first: then that one is not dropped)
+            except IndexError:
+                old = None
+            if old is not None:
+                self.overflowed += 1
+                if self.dropped is not None:
+                    self.dropped.append(old)
         self._inbox.append((payload, encoding, key))
         return len(self._inbox) == 1
+
+    def keep_dropped(self, n: int) -> None:
+        """Keep the last ``n`` payloads an overflow drops (see :meth:`take_dropped`)."""
+        self.dropped = collections.deque(self.dropped or (), maxlen=n)
+
+    def take_dropped(self) -> list[tuple[bytes, str, str]]:
+        """The (payload, encoding, key) an overflow dropped since the last call (loop thread)."""
+        out: list[tuple[bytes, str, str]] = []
+        while self.dropped:
+            out.append(self.dropped.popleft())
+        return out
 
     def _push_local(self, payload: bytes, encoding: str) -> None:
         if self._push(payload, encoding, self._key):

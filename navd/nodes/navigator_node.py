@@ -29,7 +29,7 @@ from navd import messages as m
 from navd import navigator as nav
 from navd import persist as P
 from navd import topics as T
-from navd.bus import Bus, DecodeError, Publisher, Subscription, decode, finite_or_none
+from navd.bus import RELIABLE_INBOX, Bus, DecodeError, Publisher, Subscription, decode, finite_or_none
 from navd.clock import SourceClock
 
 log = logging.getLogger("navd.navigator")
@@ -277,6 +277,14 @@ class NavigatorNode:
 
     async def _goals(self, sub):
         async for g in sub:
+            for payload, _enc, _key in sub.take_dropped():
+                # a flood filled the inbox: the goals it pushed out each get their one result
+                gid = goal_id_of(payload)
+                if gid is not None and gid not in self._results and not (
+                        self.s.goal is not None and self.s.goal.goal_id == gid):
+                    self._publish_result(gid, m.GoalOutcome.REFUSED,
+                                         f"dropped: goals came faster than the navigator takes them (more than "
+                                         f"{RELIABLE_INBOX} waiting); send it again")
             with self.bus.boundary(T.GOAL.name, self.name):
                 gid = g.id or new_goal_id()
                 log.info("goal %s: (%.2f, %.2f)", gid, g.x, g.y)
@@ -770,6 +778,9 @@ class NavigatorNode:
         estops = subs["estop"]
         assert isinstance(estops, Subscription)
         estops.invalid = lambda: m.Estop(engage=True)
+        goals = subs["goal"]
+        assert isinstance(goals, Subscription)
+        goals.keep_dropped(RELIABLE_INBOX)     # goals a flood pushes out still get their result
         b.queryable(T.STATE, lambda params: self.state_message())
         b.queryable(T.GOAL_RESULT, self.result_answer)
         self._watch_bad_goals()

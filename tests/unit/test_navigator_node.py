@@ -113,6 +113,9 @@ class _Sub:
             raise StopAsyncIteration
         return self.items.pop(0)
 
+    def take_dropped(self) -> list:
+        return []
+
 
 class _Pub:
     def __init__(self) -> None:
@@ -241,3 +244,53 @@ def test_a_malformed_goal_naming_an_active_or_ended_goal_leaves_its_one_result_a
     assert any("'g1' has ended" in d for _, _, d in bus.reported)
     node._bad_goal(b'{"id":"g2","x":1e9,"y":0}', "application/json")    # a new id: refused, as before
     assert [r.goal_id for r in results.sent] == ["g1", "g2"] and results.sent[-1].outcome is m.GoalOutcome.REFUSED
+
+
+def test_goals_an_overflowing_inbox_dropped_each_get_their_one_result():
+    # a flood of goals faster than the loop takes them: the inbox keeps the newest 4096 and the
+    # ones it pushed out used to get no result at all (their senders waited for ever)
+    import asyncio
+    import threading
+
+    from navd import bus as B
+    from navd.bus import RELIABLE_INBOX, Subscription
+
+    async def main():
+        b = type("B", (), {"loop": asyncio.get_running_loop(), "_fan": lambda *a: type("F", (), {"add": lambda *a: None})(),
+                           "errors": __import__("collections").Counter(), "report_error": lambda *a, **k: None,
+                           "boundary": lambda self, *a: contextlib.nullcontext()})()
+        sub = Subscription(b, T.GOAL, "r1", maxlen=RELIABLE_INBOX)
+        node, _ = _ticking()
+        results: list[m.GoalResult] = []
+        node._result_pub = type("P", (), {"put": lambda self, r: results.append(r)})()   # type: ignore[assignment]
+        node._publish_target = lambda: None              # type: ignore[method-assign]
+        node._publish_state = lambda: None               # type: ignore[method-assign]
+        node._plan_req = type("P", (), {"put": lambda self, r: None})()   # type: ignore[assignment]
+        n = RELIABLE_INBOX + 25
+
+        def flood():                                     # zenoh's thread, while the loop is busy
+            for k in range(n):
+                sub._push(B.encode(m.Goal(id=f"g{k}", x=1.0, y=1.0)), B.MSGPACK)
+        sub.keep_dropped(RELIABLE_INBOX)
+        t = threading.Thread(target=flood)
+        t.start()
+        t.join()
+        sub._event.set()
+        task = asyncio.ensure_future(node._goals(sub))
+        for _ in range(3000):                            # 30 s at most
+            await asyncio.sleep(0.01)
+            if not sub._inbox:
+                break
+        await asyncio.sleep(0.05)
+        if task.done():
+            task.result()                                # an error in the goal task shows here
+        task.cancel()
+        return results, sub
+
+    results, sub = asyncio.run(main())
+    dropped = [r for r in results if r.reason.startswith("dropped")]
+    assert sub.overflowed == 25 and [r.goal_id for r in dropped] == [f"g{k}" for k in range(25)]
+    assert all(r.outcome == m.GoalOutcome.REFUSED for r in dropped)
+    ids = [r.goal_id for r in results]
+    # one result each: the dropped refused, the others preempted by the next; the last is active
+    assert len(ids) == len(set(ids)) and set(ids) == {f"g{k}" for k in range(RELIABLE_INBOX + 24)}
