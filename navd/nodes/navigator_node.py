@@ -20,6 +20,7 @@ import dataclasses
 import collections
 import logging
 import math
+import threading
 import time
 import uuid
 
@@ -109,6 +110,9 @@ class NavigatorNode:
         self._clock_logged: set[str] = set()
         self._last_scan_wall = time.monotonic()
         self._request_wall = time.monotonic()   # when the last plan request went out
+        self._bad_lock = threading.Lock()        # the raw goal watch (_watch_bad_goals): payloads waiting
+        self._bad_waiting = 0                    # for the loop, and those skipped as a flood
+        self._bad_skipped = 0
         self._late_scan: tuple[float, float, float] | None = None   # (wall, stamp, driven) of the last dropped as late
         self._watchdog_fault = False
         # sensor checks and the in-process drivers by name (ODOMETRY, "p2os", ...); a device of another
@@ -308,8 +312,14 @@ class NavigatorNode:
         the bus; if it names a new id, its sender also gets that goal's result: refused, and why (an id
         that is active or has ended keeps its one result: see _bad_goal)."""
         loop = self.bus.loop
+        lock = self._bad_lock
 
         def on_sample(sample) -> None:       # zenoh thread: hand the bytes to the loop
+            with lock:                       # at most RELIABLE_INBOX waiting: a flood costs no memory
+                if self._bad_waiting >= RELIABLE_INBOX:
+                    self._bad_skipped += 1
+                    return
+                self._bad_waiting += 1
             try:
                 loop.call_soon_threadsafe(self._bad_goal, sample.payload.to_bytes(), str(sample.encoding))
             except RuntimeError:             # the loop has closed: the process is ending
@@ -318,6 +328,11 @@ class NavigatorNode:
         self._raw_goals = self.bus.session.declare_subscriber(T.GOAL.key(self.bus.robot), on_sample)
 
     def _bad_goal(self, payload: bytes, encoding: str) -> None:
+        with self._bad_lock:
+            self._bad_waiting -= 1
+        self._check_bad_goal(payload, encoding)
+
+    def _check_bad_goal(self, payload: bytes, encoding: str) -> None:
         try:
             decode(T.GOAL, payload, encoding)
             return                           # a good goal: the goal task serves it

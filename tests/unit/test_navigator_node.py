@@ -234,15 +234,15 @@ def test_a_malformed_goal_naming_an_active_or_ended_goal_leaves_its_one_result_a
     results = node._result_pub = _Pub()                   # type: ignore[assignment]
     node._apply(nav.MapReady(stamp=0.0))
     node._apply(nav.GoalReceived(stamp=1.0, goal_id="g1", x=1.0, y=1.0))
-    node._bad_goal(b'{"id":"g1","x":1e9,"y":0}', "application/json")    # a re-aim with a typo
+    node._check_bad_goal(b'{"id":"g1","x":1e9,"y":0}', "application/json")    # a re-aim with a typo
     assert results.sent == [] and nav.is_active(node.s)
     assert any("'g1' is active" in d for _, _, d in bus.reported)
     node._apply(nav.CancelReceived(stamp=2.0, goal_id="g1"))
     assert [r.outcome for r in results.sent] == [m.GoalOutcome.CANCELLED]
-    node._bad_goal(b'{"id":"g1"}', "application/json")                  # after it ended
+    node._check_bad_goal(b'{"id":"g1"}', "application/json")                  # after it ended
     assert len(results.sent) == 1 and node.result_answer({"id": "g1"}).outcome is m.GoalOutcome.CANCELLED
     assert any("'g1' has ended" in d for _, _, d in bus.reported)
-    node._bad_goal(b'{"id":"g2","x":1e9,"y":0}', "application/json")    # a new id: refused, as before
+    node._check_bad_goal(b'{"id":"g2","x":1e9,"y":0}', "application/json")    # a new id: refused, as before
     assert [r.goal_id for r in results.sent] == ["g1", "g2"] and results.sent[-1].outcome is m.GoalOutcome.REFUSED
 
 
@@ -294,3 +294,30 @@ def test_goals_an_overflowing_inbox_dropped_each_get_their_one_result():
     ids = [r.goal_id for r in results]
     # one result each: the dropped refused, the others preempted by the next; the last is active
     assert len(ids) == len(set(ids)) and set(ids) == {f"g{k}" for k in range(RELIABLE_INBOX + 24)}
+
+
+def test_the_raw_goal_watch_keeps_at_most_an_inbox_of_payloads_waiting_for_the_loop():
+    # every goal sample is also handed to the loop to answer a malformed one with a result; a flood
+    # faster than the loop queued a callback (and its payload) per sample without bound
+    import asyncio
+
+    from navd.bus import RELIABLE_INBOX
+
+    async def main():
+        got = {}
+        bus = _Bus()
+        bus.loop = asyncio.get_running_loop()            # type: ignore[attr-defined]
+        bus.robot = "r1"                                 # type: ignore[attr-defined]
+        bus.session = type("S", (), {"declare_subscriber": lambda self, key, cb: got.setdefault("cb", cb)})()  # type: ignore[attr-defined]
+        node = NavigatorNode(bus, nav.NavigatorConfig())  # type: ignore[arg-type]
+        node._watch_bad_goals()
+        sample = type("Sa", (), {"payload": type("P", (), {"to_bytes": lambda self: b"\xc1 junk"})(),
+                                 "encoding": "application/msgpack"})()
+        for _ in range(RELIABLE_INBOX + 900):            # the loop does not run meanwhile
+            got["cb"](sample)
+        held = (node._bad_waiting, node._bad_skipped)
+        await asyncio.sleep(0.1)                          # the loop takes them
+        return held, node._bad_waiting
+
+    (waiting, skipped), after = asyncio.run(main())
+    assert (waiting, skipped) == (RELIABLE_INBOX, 900) and after == 0
