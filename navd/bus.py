@@ -20,6 +20,7 @@ import inspect
 import json
 import logging
 import math
+import threading
 import time
 from collections.abc import AsyncIterator, Callable
 from typing import Any, Generic, TypeVar, cast
@@ -40,6 +41,9 @@ M = TypeVar("M", bound=m.Msg)
 # A reliable topic's inbox holds this many samples at most: far more than any consumer falls behind
 # in normal work (one scan's traffic is a handful), little enough that a flood cannot exhaust memory.
 RELIABLE_INBOX = 4096
+# A queryable hands at most this many queries to the loop at a time; more wait for none (a flood of
+# gets, each an encoded map snapshot, must not queue without bound)
+MAX_QUERIES_WAITING = 64
 
 MSGPACK = "application/msgpack"
 JSON = "application/json"
@@ -421,6 +425,12 @@ class Bus:
         `answer` may return an awaitable of the value."""
         key = topic.key(self.robot)
         loop = self.loop
+        lock = threading.Lock()
+        waiting = [0]       # queries handed to the loop and not yet answered (a flood is answered by none)
+
+        def done() -> None:
+            with lock:
+                waiting[0] -= 1
 
         def reply(q: zenoh.Query, value: msgspec.Struct | None) -> None:
             if value is None:
@@ -435,8 +445,10 @@ class Bus:
                 log.warning("query on %s failed: %s", key, exc)
             finally:
                 q.drop()
+                done()
 
         def handle(q: zenoh.Query) -> None:
+            later = False
             try:
                 # values come percent-encoded from Bus.query (an id may hold ';' or '='); a raw
                 # zenoh user's plain value has no '%' and reads the same
@@ -448,13 +460,29 @@ class Bus:
                     task = loop.create_task(reply_later(q, value))
                     self._tasks.add(task)
                     task.add_done_callback(self._tasks.discard)
+                    later = True
                     return
                 reply(q, value)
             except Exception as exc:  # never let a query kill the loop
                 log.warning("query on %s failed: %s", key, exc)
-            q.drop()
+            finally:
+                if not later:
+                    q.drop()
+                    done()
 
-        self._others.append(self.session.declare_queryable(key, lambda q: loop.call_soon_threadsafe(handle, q)))
+        def on_query(q: zenoh.Query) -> None:          # zenoh's thread
+            with lock:
+                if waiting[0] >= MAX_QUERIES_WAITING:
+                    self.errors[(topic.name, "query_flood")] += 1
+                    q.drop()                           # unanswered: the querier's get times out
+                    return
+                waiting[0] += 1
+            try:
+                loop.call_soon_threadsafe(handle, q)
+            except RuntimeError:                       # the loop has closed
+                q.drop()
+
+        self._others.append(self.session.declare_queryable(key, on_query))
 
     async def query(self, topic: T.Topic[M], timeout: float = 2.0, robot: str | None = None,
                     params: dict[str, str] | None = None) -> M | None:

@@ -174,3 +174,41 @@ async def test_one_zenoh_subscriber_per_key_wakes_the_control_path_first():
     finally:
         await b.close()
         await a.close()
+
+
+async def test_a_flood_of_queries_waits_for_none_beyond_a_bound_and_the_queryable_goes_on():
+    # each get used to queue a loop callback (and, for an answer that waits on a worker, a task);
+    # a flood faster than the answers grew both without bound
+    from navd.bus import MAX_QUERIES_WAITING
+    ep, a, b = await _pair()
+    release = asyncio.Event()
+    asked = 0
+
+    async def slow():
+        await release.wait()
+        return m.State(stamp=3.0, state="stop")
+
+    def answer(params):
+        nonlocal asked
+        asked += 1
+        return slow()
+
+    try:
+        a.queryable(T.STATE, answer)
+        await asyncio.sleep(0.3)
+        gets = [b.session.get(T.STATE.key("r1"), timeout=5.0) for _ in range(4 * MAX_QUERIES_WAITING)]
+        for _ in range(100):
+            await asyncio.sleep(0.05)
+            if a.errors[(T.STATE.name, "query_flood")] >= 3 * MAX_QUERIES_WAITING:
+                break
+        assert asked == MAX_QUERIES_WAITING
+        assert a.errors[(T.STATE.name, "query_flood")] == 3 * MAX_QUERIES_WAITING
+        release.set()
+        await asyncio.sleep(0.3)
+        answered = sum(1 for g in gets for r in g if r.ok is not None)
+        assert answered == MAX_QUERIES_WAITING
+        st = await b.query(T.STATE, timeout=2)          # the flood is over: answered again
+        assert st is not None and st.state == "stop"
+    finally:
+        await a.close()
+        await b.close()
