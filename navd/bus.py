@@ -574,7 +574,7 @@ class Bus:
     def stats(self) -> m.Stats:
         """The rejection and clock counts, as the stats queryable answers them."""
         rejected: dict[str, dict[str, int]] = {}
-        for (source, kind), n in self.errors.items():
+        for (source, kind), n in list(self.errors.items()):   # (zenoh threads count too)
             rejected.setdefault(source[:m.MAX_ID], {})[kind[:m.MAX_LABEL]] = min(n, 2**31 - 1)
         return m.Stats(stamp=time.monotonic(), rejected=rejected,
                        clock_rebases={k[:m.MAX_ID]: min(n, 2**31 - 1) for k, n in self.clock_rebases.items()})
