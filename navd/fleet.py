@@ -65,13 +65,15 @@ class FleetConfig:
     lead_s: float = 1.0             # s: the controller also keeps clear of a peer up to this far ahead
     outline_points: int = 16        # points on each peer's outline for the controller
     max_wait_s: float = 30.0        # s of giving way to one peer before leaving it to the controller
+    max_total_wait_s: float = 120.0  # s of giving way in all for one goal (to any peers): then no more
+    #                                  (made-up peer names, one after another, each max_wait_s)
     tie_m: float = 0.5              # m: nearer the conflict by less than this is a tie (the name decides)
     max_peer_radius: float = 1.0    # m: a status claiming a bigger body is refused (what a peer masks
     #                                 from the map, and clears when it leaves a spot, is its disc)
 
     def __post_init__(self) -> None:
         for k in ("stale_s", "publish_period_s", "horizon_m", "path_step_m", "narrow_width", "max_wait_s",
-                  "max_peer_radius"):
+                  "max_total_wait_s", "max_peer_radius"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"fleet.{k} must be a positive number, got {v!r}")
@@ -257,6 +259,8 @@ def must_yield(me: Peer, peers: list[Peer], cfg: FleetConfig, width: PassageWidt
     ``waiting_for`` the peer it gives way to now (kept while the conflict lasts: no flip-flop)."""
     if not me.active or len(me.path) == 0:
         return Advice()
+    if waited is not None and sum(waited.values()) >= cfg.max_total_wait_s:
+        return Advice()                  # given way long enough for this goal: the controller's now
     # a path is read up to twice the shared horizon: a status whose path runs on for kilometres
     # (255 points between a doorway and 5 km off, say) would cost minutes of resampling
     keep = 2.0 * cfg.horizon_m

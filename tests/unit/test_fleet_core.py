@@ -162,6 +162,18 @@ def test_the_wait_is_kept_while_the_conflict_lasts_then_ends_and_max_wait_caps_i
     assert short.decide((b.x, b.y, b.theta), b.path, True, 0.0).wait
     assert short.decide((b.x, b.y, b.theta), b.path, True, 2.0).wait
     assert not short.decide((b.x, b.y, b.theta), b.path, True, 3.5).wait   # left to the controller
+    # made-up names, one after another in the doorway, each for max_wait_s: at most
+    # max_total_wait_s in all for the goal
+    capped = FleetView("r2", 0.275, FleetConfig(enabled=True, max_wait_s=3.0, max_total_wait_s=7.0), WIDTH)
+    t, held = 0.0, 0.0
+    for k in range(10):
+        capped.update_peer(robot(f"ghost{k}", a.x, a.y, a.theta, [(8.0, 3.0)]))
+        capped.peers = {f"ghost{k}": capped.peers[f"ghost{k}"]}   # the one before has gone
+        for _ in range(8):
+            if capped.decide((b.x, b.y, b.theta), b.path, True, t).wait:
+                held += 0.5
+            t += 0.5
+    assert 6.5 <= held <= 8.0 and sum(capped.waited.values()) == pytest.approx(held, abs=0.5)
 
 
 # -- what the mapper and the controller get ------------------------------------------------------
