@@ -168,8 +168,8 @@ class P2OSDriver(SerialDriver):
     def set_command(self, v: float, w: float, stamp: float | None = None) -> bool:
         """A fresh velocity command (m/s, rad/s). Returns False when it is ignored (estop, or
         older than the last one accepted, unless it is a stop: a stop is always taken, and orders
-        what follows, so a command stamped ahead, answering a forged scan, cannot keep the base
-        from stopping)."""
+        what follows, so a command stamped ahead of the caller's clock cannot keep the base from
+        stopping)."""
         if not (isinstance(v, (int, float)) and isinstance(w, (int, float))
                 and math.isfinite(v) and math.isfinite(w)):
             raise DriverError(f"velocity command must be finite numbers, got v={v!r} w={w!r}")
