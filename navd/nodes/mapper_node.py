@@ -183,7 +183,7 @@ class MapperNode:
         rmax = self.mapper.range_max(scan.range_max)       # [mapper] max_range caps what the scan says
         if self.fleet is not None:
             ranges, angs = self._fleet_filter(pose, ranges, angs, rmax, now)
-        upd = self.mapper.update(pose, ranges, angs, scan.range_max, now)
+        upd = self.mapper.update(pose, ranges, angs, rmax, now)
         box = None
         if upd.off_map_hits:
             mp = self.mapper

@@ -223,3 +223,25 @@ def test_readings_beyond_the_mappers_max_range_neither_map_nor_grow_the_map():
     assert node.off_map_events == 1 and sent[-1].off_map_box is not None and sent[-1].off_map_box[2] > 16.9
     with pytest.raises(MapperError, match="max_range"):
         MapperConfig(max_range=0.0)
+
+
+def test_off_map_hits_are_found_after_the_fleet_filter_left_out_a_peers_readings():
+    # the filter drops the readings on a moving peer; the off-map check was then given the whole
+    # scan's bearings for fewer readings (an IndexError: the scan's map update was lost)
+    from navd import messages as m
+    from navd.fleet import FleetConfig, FleetView, Peer
+    from navd.nodes.common import AngleCache
+    from navd.nodes.mapper_node import MapperNode
+    om = ObjectMapper((100, 100), 0.05, (0.0, 0.0), np.zeros((100, 100), bool), MapperConfig.simulation())
+    view = FleetView("r1", 0.275, FleetConfig(enabled=True), None)
+    view.update_peer(Peer("r2", 3.0, 2.0, 0.0, v=0.3, radius=0.275, active=True, stamp=1.0,
+                          path=np.array([[4.0, 2.0]])))
+    node = MapperNode(None, om, fleet=view)
+    node._angles = AngleCache()
+    sent: list[m.MapUpdate] = []
+    node._pub = type("Pub", (), {"put": staticmethod(sent.append)})()
+    # the middle bearings hit the peer 1 m ahead; the others reach 6 m, past the 5 m map
+    ranges = [6.0] * 8 + [0.73] * 5 + [6.0] * 8
+    node._scan(m.Scan(stamp=1.0, angle_min=-0.5, angle_increment=0.05, range_max=8.0, ranges=ranges),
+               m.Odom(stamp=1.0, x=2.0, y=2.0, theta=0.0))
+    assert node.off_map_events == 1 and sent and sent[-1].off_map_box is not None
