@@ -318,6 +318,7 @@ class NavigatorNode:
             with lock:                       # at most RELIABLE_INBOX waiting: a flood costs no memory
                 if self._bad_waiting >= RELIABLE_INBOX:
                     self._bad_skipped += 1
+                    self.bus.errors[(T.GOAL.name, "watch_flood")] += 1    # stats shows it
                     return
                 self._bad_waiting += 1
             try:

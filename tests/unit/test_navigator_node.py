@@ -1,6 +1,7 @@
 """The navigator node's own bookkeeping, without a bus (a stand-in records what it reports)."""
 from __future__ import annotations
 
+import collections
 import contextlib
 
 from navd import messages as m
@@ -13,6 +14,7 @@ from navd.nodes.navigator_node import (DEVICE_TABLE, LASER_VIEW, MAX_DEVICES, OD
 class _Bus:
     def __init__(self) -> None:
         self.reported: list[tuple[str, str, str]] = []
+        self.errors: collections.Counter = collections.Counter()
 
     def report_error(self, source: str, kind: str, detail: str, goal_id: str | None = None) -> None:
         self.reported.append((source, kind, detail))
@@ -317,7 +319,8 @@ def test_the_raw_goal_watch_keeps_at_most_an_inbox_of_payloads_waiting_for_the_l
             got["cb"](sample)
         held = (node._bad_waiting, node._bad_skipped)
         await asyncio.sleep(0.1)                          # the loop takes them
-        return held, node._bad_waiting
+        return held, node._bad_waiting, bus.errors[(T.GOAL.name, "watch_flood")]
 
-    (waiting, skipped), after = asyncio.run(main())
+    (waiting, skipped), after, counted = asyncio.run(main())
     assert (waiting, skipped) == (RELIABLE_INBOX, 900) and after == 0
+    assert counted == 900                                 # in the stats (navctl status --json)
