@@ -22,7 +22,7 @@ from navd.laser import coverage_problem, laser_pose
 from navd.local import LocalAnswer, LocalControl, PathWindow
 from navd.navigator import GIVE_WAY
 from navd.scanfilter import BlindWatch
-from navd.nodes.common import AngleCache, LockstepBarrier
+from navd.nodes.common import AngleCache, LockstepBarrier, subscribe_pose
 
 
 def path_window(p: m.Path) -> PathWindow | None:
@@ -129,7 +129,7 @@ class AvoiderNode:
 
     async def run(self, started: asyncio.Event) -> None:
         scans = self.bus.subscribe(T.SCAN, first=True)       # the control path: woken before the mapper
-        odoms = self.bus.subscribe(self.pose_topic, first=True)
+        odoms = subscribe_pose(self.bus, self.pose_topic, first=True)
         # Queued, not latest-only: in lockstep the count of targets received is what is waited for.
         # The target and the path are the daemon's own (the navigator's, the planner's, this process):
         # local, so no other session's put of them can steer the controller, ACL or not.

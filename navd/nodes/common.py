@@ -6,6 +6,14 @@ import numpy as np
 from navd import messages as m
 
 
+def subscribe_pose(bus, topic, **kw):
+    """The pose a node steers or maps by: the base's `odom` from a driver or simulator (any session
+    the ACL lets write it), or the localiser's `pose`, which only this process writes (a topic with
+    no outside writers): taken from this process alone, so another session's put of it is never
+    the robot's pose, ACL or not."""
+    return bus.subscribe(topic, local=not topic.writers, **kw)
+
+
 class AngleCache:
     """Laser angles for a scan layout, computed once per (n, angle_min, increment)."""
 

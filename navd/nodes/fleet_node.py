@@ -17,6 +17,7 @@ from navd import messages as m
 from navd import topics as T
 from navd.bus import Bus
 from navd.fleet import FleetView, Peer, thin_path
+from navd.nodes.common import subscribe_pose
 
 log = logging.getLogger("navd.fleet")
 
@@ -79,7 +80,7 @@ class FleetNode:
                              waiting=adv.wait, waiting_for=adv.waiting_for, yields=view.yields)
 
     async def run(self, started: asyncio.Event) -> None:
-        poses = self.bus.subscribe(self.pose_topic)
+        poses = subscribe_pose(self.bus, self.pose_topic)
         paths = self.bus.subscribe(T.PATH, local=True)                 # this robot's own, in this process
         states = self.bus.subscribe(T.STATE, latest_only=False, local=True)
         fleet = self.bus.subscribe(T.FLEET, robot="*", latest_only=False)

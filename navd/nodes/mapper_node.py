@@ -18,7 +18,7 @@ from navd.bus import Bus
 from navd.clock import SourceClock
 from navd.mapper import ObjectMapper
 from navd.robot import PIONEER, RobotGeometry
-from navd.nodes.common import AngleCache, LockstepBarrier
+from navd.nodes.common import AngleCache, LockstepBarrier, subscribe_pose
 from navd.laser import coverage_problem, hits_outside, laser_pose
 from navd.fleet import FleetView
 
@@ -95,7 +95,7 @@ class MapperNode:
 
     async def run(self, started: asyncio.Event) -> None:
         scans = self.bus.subscribe(T.SCAN)
-        odoms = self.bus.subscribe(self.pose_topic)
+        odoms = subscribe_pose(self.bus, self.pose_topic)
         geometry = self.bus.subscribe(T.MAP_GEOMETRY, local=True)      # the planner's, in this process
         requests = self.bus.subscribe(T.PLAN_REQUEST, local=True)      # the navigator's
         self._pub = self.bus.publisher(T.MAP_UPDATE)

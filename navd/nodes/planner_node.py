@@ -32,6 +32,7 @@ import numpy as np
 from navd import messages as m
 from navd import topics as T
 from navd.bus import BOUNDARY_ERRORS, Bus
+from navd.nodes.common import subscribe_pose
 from navd.planner import PathPlanner, PlanFailure, PlanOk
 
 log = logging.getLogger("navd.planner")
@@ -375,7 +376,7 @@ class PlannerNode:
         # session's put of them (a forged update removing a box) reaches the planner, ACL or not.
         requests = self.bus.subscribe(T.PLAN_REQUEST, local=True)
         updates = self.bus.subscribe(T.MAP_UPDATE, local=True)
-        odoms = self.bus.subscribe(self.pose_topic)
+        odoms = subscribe_pose(self.bus, self.pose_topic)
         self._path_pub = self.bus.publisher(T.PATH)
         self._geometry_pub = self.bus.publisher(T.MAP_GEOMETRY)
         self._progress_pub = self.bus.publisher(T.PLANNER_PROGRESS)

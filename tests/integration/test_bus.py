@@ -212,3 +212,25 @@ async def test_a_flood_of_queries_waits_for_none_beyond_a_bound_and_the_queryabl
     finally:
         await a.close()
         await b.close()
+
+
+async def test_the_nodes_take_the_localisers_pose_from_this_process_only():
+    # With the localiser on, the nodes steer and map by `pose`; a forged one from another session
+    # (no ACL) turned the robot off its path and grew the map from a made-up position. The base's
+    # `odom` comes from a driver or simulator in another session, so it stays remote-capable.
+    from navd.nodes.common import subscribe_pose
+
+    ep, a, b = await _pair()
+    try:
+        pose, odom = subscribe_pose(a, T.POSE), subscribe_pose(a, T.ODOM)
+        await asyncio.sleep(0.3)
+        b.publish(T.POSE, m.Odom(stamp=1.0, x=9.0, y=9.0, theta=3.0))      # the forgery
+        b.publish(T.ODOM, m.Odom(stamp=1.0, x=1.0, y=1.0, theta=0.0))      # the simulator's odometry
+        assert (await odom.next(timeout=3)).x == 1.0
+        await asyncio.sleep(0.3)
+        assert pose.latest() is None
+        a.publish(T.POSE, m.Odom(stamp=1.1, x=1.05, y=1.0, theta=0.0))     # the daemon's localiser
+        assert (await pose.next(timeout=3)).x == 1.05
+    finally:
+        await b.close()
+        await a.close()
