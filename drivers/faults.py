@@ -3,8 +3,8 @@
 A driver holds at most one active fault code (``self.fault``). :meth:`FaultReporter._set_fault`
 reports a fault once when it starts or changes, never again while it persists (a port retried
 every half second must not flood the bus); :meth:`FaultReporter._clear_fault` reports the
-recovery once, when the next good session starts. Subscriber callbacks run on the event loop
-through :meth:`FaultReporter._call`, which counts and logs (once) whatever they raise so that a
+recovery once, when the next good session delivers (P2OS: its first SIP; LMS: its first scan).
+Subscriber callbacks run on the event loop through :meth:`FaultReporter._call`, which counts and logs (once) whatever they raise so that a
 subscriber's bug cannot stop a driver that keeps a robot under control.
 """
 

@@ -219,7 +219,7 @@ class P2OSDriver(SerialDriver):
             return
         now = time.monotonic()
         self.proto.start(now)
-        start = now
+        start, echoes = now, self.proto.echoes
         try:
             link.write(self.proto.data_to_send())
             while not self._closing:
@@ -230,8 +230,10 @@ class P2OSDriver(SerialDriver):
                 link.write(self.proto.data_to_send())
                 if not self.proto.connected:
                     if now - start > cfg.handshake_timeout_s:
+                        echo = (" (the line echoes what is sent: a loopback or another device, not a "
+                                "robot)") if self.proto.echoes > echoes else ""
                         self._set_fault("no_response",
-                                        f"no P2OS handshake on {cfg.port} at {cfg.baud} baud")
+                                        f"no P2OS handshake on {cfg.port} at {cfg.baud} baud{echo}")
                         break
                 elif now - max(self.proto.last_sip, self._connected_at) > cfg.silence_s:
                     self._set_fault("silent", f"no SIP for {cfg.silence_s:.2f} s")
@@ -267,6 +269,9 @@ class P2OSDriver(SerialDriver):
                 odom = msgspec.structs.replace(ev, x=x, y=y, theta=th, stamp=self.clock())
                 self.last_odom = odom
                 self.stats.odometry += 1
+                # a fault clears on the first SIP of a session, not on the handshake: a line that
+                # answers the handshake and then sends nothing must not flap "recovered" / "silent"
+                self._clear_fault()
                 self._call(self.on_odom, odom)
             elif isinstance(ev, Connected):
                 self._on_connected(ev, now)
@@ -306,7 +311,6 @@ class P2OSDriver(SerialDriver):
             log.warning("p2os: the robot reports %r (%s) but [drivers.p2os] robot_model = %r; "
                         "using the configured %s factors", ev.subclass, ev.reported_model,
                         configured, configured)
-        self._clear_fault()
         self._call(self.on_info, self.info)
 
     def _control(self, now: float) -> None:

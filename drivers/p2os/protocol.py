@@ -259,6 +259,7 @@ class P2OSProtocol(SansIOProtocol[Event]):
         self.use_vel2 = use_vel2
         self.pulse_s = pulse_s
         self.sync_retry_s = sync_retry_s
+        self.echoes = 0     # SYNC2 commands that came back as sent (an echoing line, not a robot)
         self.reset_odometry_on_connect = reset_odometry
         self.max_jump_mm = max_jump_mm
         self.max_jump_rad = max_jump_rad
@@ -443,6 +444,12 @@ class P2OSProtocol(SansIOProtocol[Event]):
             self._send(now, Cmd.SYNC2)
             self._sync_sent = now
         else:
+            if bytes(payload) == bytes((Cmd.SYNC2,)):
+                # our own SYNC2 come back: a real reply carries the name, class and subclass. A line
+                # that echoes (a loopback plug, a modem, the wrong port) passes SYNC0 and SYNC1, which
+                # a robot echoes too, and must not count as a robot
+                self.echoes += 1
+                return
             try:
                 self.robot_id = pk.decode_sync2_reply(payload)
             except PacketError:

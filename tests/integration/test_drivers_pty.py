@@ -219,6 +219,62 @@ async def test_p2os_silent_device_faults_and_recovers(tmp_path):
                     what="recovered")
 
 
+async def test_p2os_line_that_echoes_is_no_response_not_a_robot(tmp_path, caplog):
+    # A TX-RX loopback (or a device that echoes) passed the handshake on its echoed SYNC2 and the
+    # driver said "connected", then "silent", then "recovered", every 1.5 s
+    import os
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    loop = asyncio.get_running_loop()
+
+    def echo() -> None:
+        try:
+            os.write(master, os.read(master, 4096))
+        except OSError:
+            pass
+
+    loop.add_reader(master, echo)
+    rec = Recorder()
+    d = P2OSDriver(P2OSConfig(port=os.ttyname(slave), handshake_timeout_s=0.5, reconnect_s=0.2),
+                   on_odom=rec.on_odom, on_fault=rec.on_fault, on_info=rec.on_info)
+    task = asyncio.create_task(d.run())
+    try:
+        await until(lambda: rec.active("no_response"), what="no_response fault")
+        await asyncio.sleep(1.0)                 # a few more attempts
+        assert d.proto.echoes >= 1 and d.stats.connects == 0 and not rec.info
+        assert rec.faults == [("no_response", True)]      # no "recovered", no flapping
+        assert any("echoes" in r.getMessage() for r in caplog.records)
+    finally:
+        await d.close()
+        await asyncio.wait_for(task, 5)
+        loop.remove_reader(master)
+        os.close(master)
+        os.close(slave)
+
+
+async def test_p2os_handshake_without_sips_stays_silent_and_never_says_recovered(tmp_path):
+    # the fault clears on the first SIP of a session, not on its handshake
+    body = KinematicBody(time.monotonic)
+    robot = SimulatedPioneer(body, link=tmp_path / "p2os", autostream=False)
+    rec = Recorder()
+    d = P2OSDriver(P2OSConfig(port=str(tmp_path / "p2os"), silence_s=0.3, reconnect_s=0.1),
+                   on_odom=rec.on_odom, on_fault=rec.on_fault, on_info=rec.on_info)
+    await robot.start()
+    task = asyncio.create_task(d.run())
+    try:
+        await until(lambda: d.stats.connects >= 3, what="three handshakes")
+        assert rec.faults == [("silent", True)] and not rec.odom
+        robot.autostream = True                  # the robot starts streaming
+        await until(lambda: rec.odom and d.fault is None, what="recovered on the first SIP")
+        assert rec.faults == [("silent", True), ("silent", False)]
+    finally:
+        await d.close()
+        await asyncio.wait_for(task, 5)
+        await robot.close()
+
+
 async def test_p2os_garbage_is_resynchronised_and_counted(tmp_path):
     async with Base(tmp_path) as b:
         stats = b.driver.decoder_stats

@@ -222,6 +222,20 @@ def test_handshake_sequence():
     assert p.next_event() is NEED_DATA
 
 
+def test_a_line_that_echoes_is_not_a_robot():
+    # SYNC0 and SYNC1 are echoed by a robot too; our own SYNC2 coming back is not a reply (a real
+    # one names the robot), so an echoing line (a loopback plug, the wrong port) never connects
+    p = P2OSProtocol(robot_params("p2dx"))
+    p.start(0.0)
+    for t in (0.0, 0.01, 0.02):
+        for frame in _frames(p.data_to_send()):
+            p.receive_data(pk.encode_frame(frame), t)      # every frame sent comes back as it went
+    assert p.state is State.SYNC2 and not p.connected and p.echoes == 1
+    assert drain_events(p) == []
+    p.receive_data(pk.encode_frame(pk.sync2_reply_payload("R2", "Pioneer", "p2dx")), 0.03)
+    assert p.connected            # a robot's reply after it still connects
+
+
 def test_handshake_retries_from_sync0_and_closes_stale_session():
     p = P2OSProtocol(robot_params("p2dx"), sync_retry_s=0.3)
     p.start(0.0)
