@@ -381,12 +381,20 @@ def goal_from_client(data: bytes, map_from_odom: F.Pose2, goal_id: str) -> m.Goa
         p = p["pose"]
     if not isinstance(p, dict) or not isinstance(p.get("position"), dict):
         raise GoalInputError('expected {"x", "y"} or a pose {"pose": {"position": {"x", "y"}, "orientation"}}')
-    frame = obj.get("frame_id") or (obj.get("header") or {}).get("frame_id") or F.MAP
-    pos, q = p["position"], p.get("orientation") or {"w": 1.0}
+    header = obj.get("header") or {}
+    q = p.get("orientation") or {"w": 1.0}
+    if not isinstance(header, dict):
+        raise GoalInputError('"header" must be an object {"frame_id": ...}')
+    if not isinstance(q, dict):
+        raise GoalInputError('pose.orientation must be a quaternion object {"x", "y", "z", "w"}')
+    frame = obj.get("frame_id") or header.get("frame_id") or F.MAP
+    if not isinstance(frame, str):
+        raise GoalInputError("frame_id must be a string (map or odom)")
+    pos = p["position"]
     try:
         x, y, th = float(pos["x"]), float(pos["y"]), yaw(q)
-    except (KeyError, TypeError, ValueError):
-        raise GoalInputError("pose.position needs numbers x and y") from None
+    except (KeyError, TypeError, ValueError, OverflowError):
+        raise GoalInputError("pose.position needs numbers x and y (and the orientation numbers)") from None
     if frame == F.ODOM:
         x, y, th = F.compose(map_from_odom, (x, y, th))
     elif frame != F.MAP:

@@ -202,7 +202,14 @@ def test_goal_from_the_publish_panel_and_the_3d_panel():
 
 @pytest.mark.parametrize("payload", [b"not json", b"[1, 2]", b'{"x": 1}', b'{"x": 1e9, "y": 0}',
                                      b'{"frame_id": "laser", "pose": {"position": {"x": 1, "y": 0}}}',
-                                     b'{"pose": {"position": {"x": "a", "y": 0}}}'])
+                                     b'{"pose": {"position": {"x": "a", "y": 0}}}',
+                                     # wrong JSON types where objects go (they raised AttributeError,
+                                     # past the bridge's refusal: not counted, not explained)
+                                     b'{"pose": {"position": {"x": 1, "y": 1}, "orientation": [0, 0, 0, 1]}}',
+                                     b'{"header": "map", "pose": {"position": {"x": 1, "y": 1}}}',
+                                     b'{"frame_id": 7, "pose": {"position": {"x": 1, "y": 1}}}',
+                                     b'{"pose": {"position": {"x": 1, "y": 1}, "orientation": {"w": "x"}}}',
+                                     b'{"pose": {"position": {"x": 1' + b'0' * 400 + b', "y": 1}}}'])
 def test_bad_goals_from_foxglove_are_refused_with_a_reason(payload):
     with pytest.raises(FC.GoalInputError) as e:
         FC.goal_from_client(payload, (0, 0, 0), "fox")
