@@ -289,11 +289,11 @@ class P2OSProtocol(SansIOProtocol[Event]):
 
     def _set_params(self, params: RobotParams) -> None:
         self.params = params
-        # m/s and rad/s caps; default the robot's absolute limits
-        self.max_vel = (self._max_vel_arg if self._max_vel_arg is not None
-                        else params.max_vel / 1000.0)
-        self.max_rot_vel = (self._max_rot_vel_arg if self._max_rot_vel_arg is not None
-                            else math.radians(params.max_rot_vel))
+        # m/s and rad/s caps: the robot's absolute limits, or a lower cap given (a higher one is
+        # the robot's limit: a cap of 1e6 m/s must not lift it)
+        top_v, top_w = params.max_vel / 1000.0, math.radians(params.max_rot_vel)
+        self.max_vel = min(self._max_vel_arg, top_v) if self._max_vel_arg is not None else top_v
+        self.max_rot_vel = min(self._max_rot_vel_arg, top_w) if self._max_rot_vel_arg is not None else top_w
 
     # ---- lifecycle ---------------------------------------------------------------------
 

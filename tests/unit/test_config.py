@@ -115,6 +115,11 @@ RUN_FAILURES = [
     # the generic bound reaches the cores' own sections too
     ("[navigator]\ntimeout_margin_s = 1e308\n", "navigator.timeout_margin_s"),
     ("[guard]\nlatency = inf\n", "guard.latency"),
+    # the drivers' own safety timers must stay timers (1e6 s: a watchdog that never trips)
+    ("[drivers.p2os]\nwatchdog_s = 1e6\n", "p2os.watchdog_s"),
+    ("[drivers.p2os]\nsilence_s = 1e6\n", "p2os.silence_s"),
+    ("[drivers.p2os]\ntick_s = 1e6\n", "p2os.tick_s"),
+    ("[drivers.lms200]\nstale_timeout_s = 1e6\n", "lms200.stale_timeout_s"),
 ]
 
 

@@ -340,6 +340,13 @@ def test_velocity_is_clamped_and_validated():
     assert p.set_velocity(3.0, -9.0, 0.0) == (0.5, pytest.approx(math.radians(-57)))
     with pytest.raises(ProtocolError, match="finite"):
         p.set_velocity(float("nan"), 0.0, 0.0)
+    # a cap above the robot's own limits ([drivers.p2os] max_speed = 1e6) is the robot's limits
+    q = P2OSProtocol(robot_params("p2dx"), max_vel=1e6, max_rot_vel=1e6)
+    _connect(q)
+    top = robot_params("p2dx")
+    assert (q.max_vel, q.max_rot_vel) == (top.max_vel / 1000.0, pytest.approx(math.radians(top.max_rot_vel)))
+    v, w = q.set_velocity(50.0, 90.0, 0.0)
+    assert v <= top.max_vel / 1000.0 and w <= math.radians(top.max_rot_vel) + 1e-9
 
 
 def test_close_stops_and_disables():
