@@ -16,8 +16,8 @@ navigator's plan_timeout_s. In real time nothing waits.
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import collections
+import dataclasses
 import logging
 import math
 import threading
@@ -38,6 +38,8 @@ log = logging.getLogger("navd.navigator")
 RESULTS_KEPT = 64          # goal results the goal_result queryable can still answer
 ODOMETRY = "odometry"      # the fault's device name when odometry stops while scans go on
 SCAN_CLOCK = "scan clock"  # the fault's device name when scan stamps stand still while scans go on
+BACK_WINDOW_S = 10.0       # wall s: scan stamps going back this many times within it is no restart
+BACK_COUNT = 3             # but a clock running backwards (or two drivers on one robot): a scan clock fault
 LASER_VIEW = "laser view"  # ... when scans do not look where the robot goes (navd.laser.coverage_problem)
 ODOMETRY_JUMP = "odometry jump"   # ... when odometry moves faster than the robot can
 ODOMETRY_SPEED = "odometry speed"  # ... when odometry reports a velocity the robot cannot have
@@ -123,6 +125,7 @@ class NavigatorNode:
         self._odom_seen: m.Odom | None = None     # the last odometry message ticked with, and when
         self._odom_wall = time.monotonic()        # (wall clock) a new one came: a stuck pose is a fault
         self._no_odom_since: float | None = None  # (wall clock) scans without any pose yet since then
+        self._went_back: collections.deque = collections.deque(maxlen=BACK_COUNT)   # wall times stamps went back
         self._newest_raw = -math.inf              # the last scan stamp as sent, and when (wall clock) one
         self._newest_raw_wall = time.monotonic()  # last moved on from its predecessor: standing still is a fault
         self._tick_wall = time.monotonic()
@@ -586,6 +589,23 @@ class NavigatorNode:
         prev, self._newest_raw = self._newest_raw, stamp
         # moving: any other stamp than the last (one going back is a restarted source, counting up
         # again from its own 0, however long it was away: the silence was the watchdog's business)
+        if stamp < prev and not self.lockstep:
+            self._went_back.append(wall)
+        backs = sum(wall - w <= BACK_WINDOW_S for w in self._went_back)
+        if backs >= BACK_COUNT:
+            # a restart goes back once and counts up again; a clock that runs backwards (the scans
+            # between dropped as late) goes back again and again: stopped, and the timeline carried
+            # on the wall clock, so the goal ends (fault) instead of creeping on re-based stamps
+            self._newest_raw_wall = wall
+            if stamp > prev:          # going forward again: held until BACK_WINDOW_S without going back
+                carried = now
+            else:
+                carried = max(now, self._last_stamp) + max(0.0, wall - last_wall)
+                self._clock.continue_from(carried)
+            self._sensor_fault(SCAN_CLOCK, f"scan stamps went back {backs} times in {BACK_WINDOW_S:.0f} s (a "
+                                           f"sensor clock running backwards, or two drivers for one robot?): "
+                                           f"stopping", carried)
+            return carried
         if stamp != prev or self.lockstep:
             self._newest_raw_wall = wall
             self._sensor_fault(SCAN_CLOCK, None, max(now, self._last_stamp))

@@ -15,6 +15,7 @@ class _Bus:
     def __init__(self) -> None:
         self.reported: list[tuple[str, str, str]] = []
         self.errors: collections.Counter = collections.Counter()
+        self.clock_rebases: collections.Counter = collections.Counter()
 
     def report_error(self, source: str, kind: str, detail: str, goal_id: str | None = None) -> None:
         self.reported.append((source, kind, detail))
@@ -157,6 +158,33 @@ def test_a_restarted_scan_source_is_not_a_stuck_clock_but_a_repeated_stamp_is():
     assert SCAN_CLOCK in node._device_faults
     _tick(node, 0.1, 0.0)
     assert SCAN_CLOCK not in node._device_faults
+
+
+def test_scan_stamps_that_go_back_again_and_again_are_a_scan_clock_fault_not_restarts():
+    # a clock running backwards: the scans between are dropped as late by the avoider, and every
+    # ~0.5 s one is far enough back to count as a restarted source; nothing was named, and the
+    # robot crept on re-based stamps
+    from navd.nodes import navigator_node as N
+
+    node, sent = _ticking()
+    for k in range(5):
+        _tick(node, 10.0 + 0.1 * k, 0.0)
+    _tick(node, 1.0, 0.0)                       # one restart (a simulator started again): no fault
+    for k in range(5):
+        _tick(node, 1.1 + 0.1 * k, 0.0)
+    assert SCAN_CLOCK not in node._device_faults
+    _tick(node, 0.9, 0.0)
+    assert SCAN_CLOCK not in node._device_faults   # two in 10 s: could still be restarts
+    _tick(node, 0.3, 0.0)                       # the third
+    assert SCAN_CLOCK in node._device_faults and "went back 3 times" in node._device_faults[SCAN_CLOCK]
+    assert node.s.fault is not None and sent[-1].v == 0.0
+    for k in range(5):                          # forward again: held ...
+        _tick(node, 0.4 + 0.1 * k, 0.0)
+    assert SCAN_CLOCK in node._device_faults
+    node._went_back = type(node._went_back)((w - N.BACK_WINDOW_S - 1 for w in node._went_back),
+                                            maxlen=N.BACK_COUNT)
+    _tick(node, 1.0, 0.0)                       # ... until BACK_WINDOW_S without going back
+    assert SCAN_CLOCK not in node._device_faults and node.s.fault is None
 
 
 def test_scans_with_no_odometry_ever_end_the_goal_as_a_fault_and_say_why():
