@@ -162,6 +162,9 @@ class PlanFailure:
 
 SQUEEZE_TRIES = 2        # a squeeze is taken at most this many times at one place for one goal
 SQUEEZE_SPOT_M = 1.0     # squeezes whose tight cells centre within this are at one place
+NARROW_TRIES = 2         # a narrow retry's gap is tried at most this many times for one goal
+NARROW_CLOSED_MAX = 8    # gaps closed so for one goal (then the plan fails)
+NARROW_TRY_REASONS = ("goal", "requested", "recovery", "escape", "clear")   # plans that are a new try
 WALKER_EXTENT_M = 1.5    # a hold is for objects no wider than this (a person or two, not a wall)
 HOLD_PROGRESS_M = 0.5    # m of path gained that gives a hold its patience again
 WALKER_NEW_S = 1.0       # s: objects all this new may be a walker before anything showed them move
@@ -203,6 +206,8 @@ class PathPlanner:
         self._squeeze_due: float | None = None   # a squeeze refused for young objects: look again then
         self._now = -math.inf        # the newest map update's stamp (s)
         self._squeeze_spots: list[list[float]] = []   # this goal's squeezes: [x, y, times taken]
+        self._narrow_spots: list[list[float]] = []    # this goal's narrow retries' gaps: [x, y, tries, closed]
+        self._narrow_closed: np.ndarray | None = None  # the cells of the gaps closed for this goal
         self._narrow: CSpace | None = None        # built on the first failure, then kept in step
         self._walls_inc: IncrementalPlanner | None = None   # the given map's own field (a squeeze's check)
         self._narrow_inc: IncrementalPlanner | None = None
@@ -273,6 +278,11 @@ class PathPlanner:
         again = self._squeezed and goal_id == self.goal_id and reason in ("blocked", "cheaper")
         if goal_id != self.goal_id:
             self._squeeze_spots = []
+            self._narrow_spots = []
+            if self._narrow_closed is not None:
+                self._narrow_closed = None
+                self._narrow_inc = None
+                self._narrow_clearance = None
             self._hold_spots = []
         self._hold = None
         self.narrow_mode = False
@@ -285,11 +295,22 @@ class PathPlanner:
                 return squeezed
         if isinstance(res, PlanFailure) and res.kind == FailureKind.NO_PATH.value and self.narrow_safety is not None:
             self._ensure_narrow()
-            self.narrow_mode = True
-            res2 = self._plan_on(True, goal_id, start_xy, goal_xy, reason)
-            if isinstance(res2, PlanOk):
-                return PlanOk(res2.goal_id, res2.waypoints, res2.points, res2.cost, res2.reason, narrow=True)
+            kept = (self._cells, self._cum, self._progress, self._freed_since_plan, self.plans)
+            for _ in range(NARROW_CLOSED_MAX + 1):
+                self.narrow_mode = True
+                res2 = self._plan_on(True, goal_id, start_xy, goal_xy, reason)
+                if not isinstance(res2, PlanOk):
+                    break
+                if self._narrow_try(reason):
+                    return PlanOk(res2.goal_id, res2.waypoints, res2.points, res2.cost, res2.reason, narrow=True)
+                # that gap has been tried NARROW_TRIES times: closed for this goal, another way?
             self.narrow_mode = False
+            self._cells, self._cum, self._progress, self._freed_since_plan, self.plans = kept
+            closed = [sp for sp in self._narrow_spots if sp[3]]
+            if closed:
+                where = ", ".join(f"({sp[0]:.2f}, {sp[1]:.2f})" for sp in closed[:4])
+                res = replace(res, reason=f"{res.reason}; the gaps narrower than the margin at {where} were tried "
+                                          f"{NARROW_TRIES} times each: the body does not pass")
         if isinstance(res, PlanFailure):
             # No current path any more: check() must not replan a blocked path at every map update
             # (a failure per scan); the navigator recovers and asks again (navd.navigator).
@@ -319,7 +340,7 @@ class PathPlanner:
         g = self.grid
         start, goal = g.world_to_cell(*start_xy), g.world_to_cell(*goal_xy)
         assert self._narrow is not None
-        blocked = self._narrow.blocked
+        blocked = self._narrow_blocked()
         if not (g.in_bounds(*start) and g.in_bounds(*goal)) or blocked[goal] or blocked[start]:
             return None
         if self._narrow_inc is None or self._narrow_inc.goal != goal:
@@ -384,6 +405,65 @@ class PathPlanner:
         self._squeeze_spots.append([float(c[0]), float(c[1]), 1])
         return True
 
+    def _narrow_try(self, reason: str) -> bool:
+        """The narrow c-space's path just planned (the full margin has none) is taken: counted as a
+        try of its gap when the plan is a new attempt (the goal's first, one after a recovery or a
+        stall escape; not the planner's own replans of the path being followed); False when that
+        gap had been tried NARROW_TRIES times: it is closed for this goal, the caller plans again.
+        A gap narrowed by objects reported in the last squeeze_age s (a person in a doorway) is not
+        counted. Without this a gap the body does not pass (a door as wide as the robot: the margin
+        is measured between cell centres, so a narrow c-space can leave it open) was tried again
+        after every recovery until the goal's deadline."""
+        cells = self._cells
+        assert cells is not None
+        iy, ix = cells[1:, 0], cells[1:, 1]
+        tight = cells[1:][self.cspace.blocked[iy, ix]]
+        if reason not in NARROW_TRY_REASONS or not len(tight) or self._young_near(tight) is not None:
+            return True
+        c = self._centre(tight)
+        for spot in self._narrow_spots:
+            if math.hypot(spot[0] - c[0], spot[1] - c[1]) < SQUEEZE_SPOT_M:
+                if spot[3]:
+                    return False      # (only while another closed spot is planned around)
+                if spot[2] >= NARROW_TRIES:
+                    spot[3] = True
+                    self._close_gap(spot)
+                    return False
+                spot[2] += 1
+                return True
+        if len(self._narrow_spots) < 4 * NARROW_CLOSED_MAX:
+            self._narrow_spots.append([float(c[0]), float(c[1]), 1, False])
+        return True
+
+    def _close_gap(self, spot: list[float]) -> None:
+        """Block, in this goal's narrow planning, the cells near `spot` that only the narrow margin
+        leaves open (the gap itself; walls and objects stay as they are)."""
+        assert self._narrow is not None
+        g = self.grid
+        cy, cx = g.world_to_cell(spot[0], spot[1])
+        r = int(math.ceil(SQUEEZE_SPOT_M / g.resolution))
+        y0, x0 = max(cy - r, 0), max(cx - r, 0)
+        y1, x1 = min(cy + r + 1, g.shape[0]), min(cx + r + 1, g.shape[1])
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        near = (yy - cy) ** 2 + (xx - cx) ** 2 <= r * r
+        full = np.asarray(self.cspace.blocked[y0:y1, x0:x1])
+        free = ~np.asarray(self._narrow.blocked[y0:y1, x0:x1])
+        shut = near & full & free
+        if shut.any():
+            if self._narrow_closed is None:
+                self._narrow_closed = np.zeros(g.shape, dtype=np.bool_)
+            self._narrow_closed[y0:y1, x0:x1] |= shut
+            self._narrow_inc = None
+            self._narrow_clearance = None
+
+    def _narrow_blocked(self) -> np.ndarray:
+        """The narrow c-space's blocked cells, with the gaps closed for this goal (_close_gap)."""
+        assert self._narrow is not None
+        if self._narrow_closed is None:
+            return self._narrow.blocked
+        out: np.ndarray = np.logical_or(self._narrow.blocked, self._narrow_closed)
+        return out
+
     def _young_near(self, tight: np.ndarray) -> float | None:
         """The newest report time among the object cells within the full thickening of the path
         cells `tight` (those the full margin blocks), if that is under squeeze_age ago; else None."""
@@ -427,7 +507,7 @@ class PathPlanner:
         if not g.in_bounds(*goal):
             return PlanFailure(goal_id, FailureKind.GOAL_OFF_MAP.value,
                              f"goal ({goal_xy[0]:.2f}, {goal_xy[1]:.2f}) is off the map")
-        blocked = self._active.blocked
+        blocked = self._narrow_blocked() if narrow and self._narrow is not None else self._active.blocked
         first = reason in ("goal", "requested")
         if blocked[goal]:
             nf = nearest_free(blocked, goal)
@@ -495,14 +575,16 @@ class PathPlanner:
         assert cells is not None       # set by the plan just made
         if self.relax.enabled:
             if self.narrow_mode:
+                blocked = self._narrow_blocked()
                 if self._narrow_clearance is None:
-                    self._narrow_clearance = R.Clearance(self._active.blocked)
+                    self._narrow_clearance = R.Clearance(blocked)
                 clearance = self._narrow_clearance
             else:
+                blocked = self.cspace.blocked
                 if self._clearance is None:
                     self._clearance = R.Clearance(self.cspace.blocked)
                 clearance = self._clearance
-            wps, points = R.waypoints(cells, self._active.blocked, g.resolution, g.origin, self.relax, clearance)
+            wps, points = R.waypoints(cells, blocked, g.resolution, g.origin, self.relax, clearance)
         else:
             points = g.cells_to_world(cells)
             wps = steps.waypoints(cells, g.resolution, g.origin, min_step=self.min_step)
@@ -564,6 +646,8 @@ class PathPlanner:
         self._born = np.pad(self._born, ((bottom, top), (left, right)), constant_values=-math.inf)
         self._gone = np.pad(self._gone, ((bottom, top), (left, right)), constant_values=-math.inf)
         self._known_free = np.pad(self._known_free, ((bottom, top), (left, right)), constant_values=False)
+        if self._narrow_closed is not None:
+            self._narrow_closed = np.pad(self._narrow_closed, ((bottom, top), (left, right)), constant_values=False)
         self.grid = self.grid.padded(bottom, left, top, right)
         walls = self.grid.occupied() if self._unknown_is_free else (self.grid.occupied() | self.grid.unknown())
         self.cspace = CSpace(walls, self.grid.resolution, robot_radius=self._radius, safety=self._safety)
@@ -626,8 +710,11 @@ class PathPlanner:
         if self._narrow is not None:
             nc = self._narrow.update_objects(np.asarray(added, dtype=np.int64).reshape(-1, 2),
                                              np.asarray(removed, dtype=np.int64).reshape(-1, 2))
-            if self._narrow_inc is not None and (len(nc.newly_blocked) or len(nc.newly_freed)):
-                self._narrow_inc.update(nc.newly_blocked, nc.newly_freed)
+            freed = nc.newly_freed
+            if self._narrow_closed is not None and len(freed):     # a closed gap stays closed
+                freed = freed[~self._narrow_closed[freed[:, 0], freed[:, 1]]]
+            if self._narrow_inc is not None and (len(nc.newly_blocked) or len(freed)):
+                self._narrow_inc.update(nc.newly_blocked, freed)
             if len(nc.newly_blocked) or len(nc.newly_freed):
                 self._narrow_clearance = None
             if self.narrow_mode:

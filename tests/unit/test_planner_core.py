@@ -218,6 +218,41 @@ def test_narrow_retry_takes_a_gap_the_safety_margin_closes(relaxed):
     assert isinstance(r, PlanFailure) and r.kind == "no_path" and not p.narrow_mode
 
 
+def test_a_narrow_gap_tried_twice_for_a_goal_is_closed_and_another_is_tried():
+    # Two gaps the margin closes, one a little nearer. A narrow retry's gap the body does not pass
+    # (a door as wide as the robot: the margin is measured between cell centres) was planned again
+    # after every recovery until the goal's deadline (helper: 0.55 m door, paper robot, timeout at
+    # 170 s). Tried NARROW_TRIES times for one goal, the gap is closed: the next try is the other.
+    from navd.planner import NARROW_TRIES
+    g = empty(4, 4, 0.02)
+    g.data[0, :] = g.data[-1, :] = g.data[:, 0] = g.data[:, -1] = OCCUPIED
+    g.data[:, 100:105] = OCCUPIED                                   # the wall at x = 2 m
+    g.data[int(1.69 / 0.02):int(2.31 / 0.02), 100:105] = FREE       # a 0.62 m gap at y = 2
+    g.data[int(3.09 / 0.02):int(3.71 / 0.02), 100:105] = FREE       # another at y = 3.4
+    p = PathPlanner(g, narrow_safety=0.01)
+    start, goal = (1.0, 2.0), (3.0, 2.0)
+
+    def crossing(r) -> float:       # the y where the path crosses the wall
+        pts = r.points
+        return float(pts[np.argmin(np.abs(pts[:, 0] - 2.05)), 1])
+
+    for k in range(NARROW_TRIES):
+        r = p.plan("g", start, goal, reason="goal" if k == 0 else "recovery")
+        assert isinstance(r, PlanOk) and r.narrow and abs(crossing(r) - 2.0) < 0.2
+        for _ in range(3):          # the planner's own replans of the path followed are no tries
+            assert isinstance(p.plan("g", start, goal, reason="blocked"), PlanOk)
+    r = p.plan("g", start, goal, reason="recovery")               # the third try: the other gap
+    assert isinstance(r, PlanOk) and r.narrow and abs(crossing(r) - 3.4) < 0.2
+    for _ in range(NARROW_TRIES - 1):
+        assert isinstance(p.plan("g", start, goal, reason="escape"), PlanOk)
+    r = p.plan("g", start, goal, reason="recovery")
+    assert isinstance(r, PlanFailure) and r.kind == "no_path"
+    assert "tried 2 times each: the body does not pass" in r.reason and "(2.05, 2.0" in r.reason and "3.3" in r.reason
+    # a new goal tries them again
+    r = p.plan("g2", start, (3.0, 2.1), reason="goal")
+    assert isinstance(r, PlanOk) and r.narrow and abs(crossing(r) - 2.0) < 0.2
+
+
 def test_narrow_retry_still_refuses_a_gap_the_body_cannot_pass():
     p = PathPlanner(gap_room(0.50), narrow_safety=0.01)
     r = p.plan("g", (1.0, 2.0), (3.0, 2.0), reason="goal")
