@@ -162,7 +162,8 @@ class PlanFailure:
 
 SQUEEZE_TRIES = 2        # a squeeze is taken at most this many times at one place for one goal
 SQUEEZE_SPOT_M = 1.0     # squeezes whose tight cells centre within this are at one place
-NARROW_TRIES = 2         # a narrow retry's gap is tried at most this many times for one goal
+NARROW_TRIES = 7         # a narrow retry's gap is tried at most this many times for one goal (a gap of
+                         # 2.5 cm a side between learned boxes took 7; one as wide as the body never passes)
 NARROW_CLOSED_MAX = 8    # gaps closed so for one goal (then the plan fails)
 NARROW_TRY_REASONS = ("goal", "requested", "recovery", "escape", "clear")   # plans that are a new try
 WALKER_EXTENT_M = 1.5    # a hold is for objects no wider than this (a person or two, not a wall)

@@ -247,7 +247,7 @@ def test_a_narrow_gap_tried_twice_for_a_goal_is_closed_and_another_is_tried():
         assert isinstance(p.plan("g", start, goal, reason="escape"), PlanOk)
     r = p.plan("g", start, goal, reason="recovery")
     assert isinstance(r, PlanFailure) and r.kind == "no_path"
-    assert "tried 2 times each: the body does not pass" in r.reason and "(2.05, 2.0" in r.reason and "3.3" in r.reason
+    assert f"tried {NARROW_TRIES} times each: the body does not pass" in r.reason and "(2.05, 2.0" in r.reason and "3.3" in r.reason
     # a new goal tries them again
     r = p.plan("g2", start, (3.0, 2.1), reason="goal")
     assert isinstance(r, PlanOk) and r.narrow and abs(crossing(r) - 2.0) < 0.2
