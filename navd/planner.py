@@ -39,7 +39,11 @@ marks the whole cell it falls in, so a mapped box is up to a cell fatter than th
 body fits through by a few centimetres is closed by that alone (walls of the given map are exact and
 keep the full thickening). Only when the narrow c-space has no path either does the plan fail. The
 controller and the guard judge the true body against the scan, so a gap that proves too narrow
-ends in a stop and a recovery, never in contact.
+ends in a stop and a recovery, never in contact. A gap is tried NARROW_TRIES times for one goal
+(``_narrow_try``: its first plan, and each after a recovery or a stall escape); then it is closed
+for that goal (``_close_gap``) and another way is looked for: the narrow margin is measured between
+cell centres, so a door exactly as wide as the body can look open to it, and was tried until the
+goal's deadline.
 
 A *squeeze* (``squeeze_ratio``; the daemon: 1.4, with ``squeeze_slack`` 2 m) takes the narrow
 c-space's path even when the full margin has one, if the full one is longer than ratio x the narrow
