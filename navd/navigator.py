@@ -420,6 +420,7 @@ class NavState:
     goal_ref: GoalRef | None = None   # progress toward the goal (see _goal_progress)
     goal_stalls: int = 0              # times that check fired since the last progress toward the goal
     recovery_level: int = 0           # recoveries used since the last progress
+    ladder_best: float | None = None  # the nearest (m, straight) to the goal at a ladder reset (see _goal_progress)
     recovery: str | None = None       # RECOVERY: the one running
     recovery_why: str | None = None   # what set the ladder's latest rung off (or the escape)
     escape: bool = False              # RECOVERY: the running one is a stall escape, not a rung
@@ -641,7 +642,7 @@ def _on_goal(s: NavState, ev: GoalReceived, now: float, cfg: NavigatorConfig) ->
                  avoidance_episodes=0, outcome=None, finished_at=None, settle_count=0, aligning=False,
                  distance_remaining=None, plan_reason="goal", plan_requested_at=None,
                  plan_attempts=0, last_stamp=now, progress_ref=None, goal_ref=None, goal_stalls=0,
-                 recovery_level=0, recovery=None, recovery_why=None, escape=False, stall_ref=None,
+                 recovery_level=0, ladder_best=None, recovery=None, recovery_why=None, escape=False, stall_ref=None,
                  recovery_ref=None, recovery_since=None, trail=(), enter_count=0, swerving=False, last_nav_replan=None)
     return s2, effects
 
@@ -985,10 +986,14 @@ def _progress(s: NavState, pose: tuple[float, float, float], now: float,
     if ref is None:
         return _evolve(s, progress_ref=(px, py, now), trail=trail), None
     if math.hypot(px - ref[0], py - ref[1]) >= cfg.progress_distance:
-        # (without the check toward the goal, displacement is what resets the replan count)
-        stalled = s.replans_stalled if cfg.goal_progress_time_s > 0 else 0
-        return _evolve(s, progress_ref=(px, py, now), trail=trail, recovery_level=0,
-                       replans_stalled=stalled), None
+        # (without the check toward the goal, displacement is what resets the replan count and the
+        # recovery ladder; with it, only progress toward the goal does (_goal_progress): a robot
+        # that backs off and drives up to the same gap again moves 0.5 m each time, and a ladder
+        # reset by that never got past its first rung, nor the goal to "stuck")
+        goal_check = cfg.goal_progress_time_s > 0
+        return _evolve(s, progress_ref=(px, py, now), trail=trail,
+                       recovery_level=s.recovery_level if goal_check else 0,
+                       replans_stalled=s.replans_stalled if goal_check else 0), None
     s = _evolve(s, trail=trail)
     if now - ref[2] <= cfg.progress_time_s:
         return s, None
@@ -1022,7 +1027,16 @@ def _goal_progress(s: NavState, pose: tuple[float, float, float], remaining: flo
         last = _follow((lx, ly, 0.0), s.waypoints, 0, cfg, s.tails)[3]
     credit += last - remaining
     if credit >= cfg.progress_distance:
-        return _evolve(s, goal_ref=(0.0, now) + here, goal_stalls=0, replans_stalled=0), None
+        # the ladder starts again at the bottom only when the robot has come progress_distance
+        # nearer the goal than at its last reset: a robot that circles a goal it cannot reach (or
+        # drives up to one gap again and again) gains along each new path but no nearer than before
+        level, best = s.recovery_level, s.ladder_best
+        if s.goal is not None:
+            d = math.hypot(pose[0] - s.goal.x, pose[1] - s.goal.y)
+            if best is None or d <= best - cfg.progress_distance:
+                level, best = 0, d
+        return _evolve(s, goal_ref=(0.0, now) + here, goal_stalls=0, replans_stalled=0, recovery_level=level,
+                       ladder_best=best), None
     if now - since <= cfg.goal_progress_time_s:
         return _evolve(s, goal_ref=(credit, since) + here), None
     s = _evolve(s, recovery_level=max(s.recovery_level, s.goal_stalls), goal_stalls=s.goal_stalls + 1,

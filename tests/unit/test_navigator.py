@@ -1023,6 +1023,33 @@ def test_a_robot_rocking_to_and_fro_is_caught_and_ends_stuck():
     assert "no progress toward the goal" in fin.outcome.reason and "(clear, wait)" in fin.outcome.reason
 
 
+def test_backing_off_and_driving_up_to_the_same_gap_again_climbs_the_ladder_to_stuck():
+    # A gap the body does not pass: the robot stalls at it, is moved 0.6 m back during each
+    # recovery, plans again and drives up to it again, each cycle shorter than goal_progress_time_s
+    # (which a recovery's plan restarts). Every cycle moved it more than progress_distance, and
+    # that displacement reset the ladder to its first rung: it never ended "stuck", only at the
+    # deadline (helper: a 0.55 m door, the paper robot, 170 s).
+    cfg = NavigatorConfig(progress_time_s=10.0, goal_progress_time_s=20.0, timeout_margin_s=500.0,
+                          recoveries=("clear", "wait"))
+    s = following(cfg, pose=(0.4, 0.0, 0.0))
+    t, x, level, rungs, eff = 1.0, 0.4, 0, [], ()
+    while s.state is not Phase.STOP and t < 300.0:
+        t += 0.1
+        if s.recovery_level > level:             # a recovery: backed off the gap
+            level, x = s.recovery_level, 0.4
+        elif s.state is Phase.FOLLOW_PATH:
+            x = min(1.0, x + 0.05)               # up to it again, then stalled there
+        s, eff = step(s, Tick(t, (x, 0.0, 0.0), QUIET), cfg)
+        for r in (e for e in eff if isinstance(e, RequestPlan)):
+            s, _ = step(s, PlanReady(t, "g1", np.array(L_PATH), 8.0, r.reason), cfg)
+        level = min(level, s.recovery_level)
+        if not rungs or rungs[-1] != s.recovery_level:
+            rungs.append(s.recovery_level)
+    fin = only(eff, Finished)
+    assert fin.outcome.kind is OutcomeKind.STUCK and t < 80.0, (t, rungs)
+    assert rungs == [0, 1, 2] and "(clear, wait)" in fin.outcome.reason
+
+
 def test_replans_from_behind_do_not_count_the_way_back_as_progress():
     # The planner re-routes the rocking robot whenever it is at the back end of a swing; each path
     # starts there, behind the point progress is measured from. Still caught in time.
