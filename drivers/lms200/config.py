@@ -8,20 +8,21 @@ from typing import Literal
 
 import msgspec
 
+from ..bounds import check_times
 from . import telegrams as tg
 
 
-# the most each time may be (a stale timeout of 1e6 s would let a stopped laser go unnoticed)
-_TIMES = {"stale_timeout_s": 10.0, "probe_timeout_s": 10.0, "reply_timeout_s": 10.0, "mode_timeout_s": 30.0,
-          "config_timeout_s": 60.0, "reconnect_s": 60.0, "shutdown_timeout_s": 5.0, "tick_s": 0.2}
-_WHY = {"stale_timeout_s": "a laser that stopped streaming would go unnoticed that long",
-        "probe_timeout_s": "finding the laser's rate would take that long per rate",
-        "reply_timeout_s": "a laser that stopped answering would go unnoticed that long",
-        "mode_timeout_s": "a laser stuck changing mode would go unnoticed that long",
-        "config_timeout_s": "the laser's EEPROM write takes seconds, not more",
-        "reconnect_s": "a replugged laser would wait that long",
-        "shutdown_timeout_s": "the daemon's exit waits on it",
-        "tick_s": "the driver's timers run once per tick"}
+# the most each time may be, and why (a stale timeout of 1e6 s would let a stopped laser go unnoticed)
+_TIMES = {
+    "stale_timeout_s": (10.0, "a laser that stopped streaming would go unnoticed that long"),
+    "probe_timeout_s": (10.0, "finding the laser's rate would take that long per rate"),
+    "reply_timeout_s": (10.0, "a laser that stopped answering would go unnoticed that long"),
+    "mode_timeout_s": (30.0, "a laser stuck changing mode would go unnoticed that long"),
+    "config_timeout_s": (60.0, "the laser's EEPROM write takes seconds, not more"),
+    "reconnect_s": (60.0, "a replugged laser would wait that long"),
+    "shutdown_timeout_s": (5.0, "the daemon's exit waits on it"),
+    "tick_s": (0.2, "the driver's timers run once per tick"),
+}
 
 
 class LMS200Config(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -55,13 +56,7 @@ class LMS200Config(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fie
                 f"lms200.angle_range_deg and resolution_deg: variant {self.angle_range_deg} deg at "
                 f"{self.resolution_deg} deg is not supported; use 180 deg at 0.5 or 1.0, or 100 deg "
                 "at 0.25, 0.5 or 1.0")
-        for name, most in _TIMES.items():
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-                raise ValueError(f"lms200.{name} must be a positive number of seconds, "
-                                 f"got {value!r}")
-            if value > most:
-                raise ValueError(f"lms200.{name} = {value!r} s is more than {most:g} s: {_WHY[name]}")
+        check_times("lms200", self, _TIMES)
         if self.retries < 0:
             raise ValueError(f"lms200.retries must be >= 0, got {self.retries}")
 

@@ -7,24 +7,25 @@ import math
 
 import msgspec
 
+from ..bounds import check_times
 from .protocol import robot_params
 
 AUTO = "auto"
 
 
-# the most each time may be: a driver's own safety timers must stay timers (a watchdog of 1e6 s
-# is none; a control tick of 1e6 s would never send the stop)
-_TIMES = {"watchdog_s": 5.0, "pulse_s": 10.0, "resend_s": 2.0, "min_cmd_interval_s": 1.0, "silence_s": 10.0,
-          "handshake_timeout_s": 60.0, "reconnect_s": 60.0, "shutdown_timeout_s": 5.0, "tick_s": 0.2}
-_WHY = {"watchdog_s": "the base would drive on that long without a command",
-        "pulse_s": "the robot's own watchdog stops it after 2 s without traffic",
-        "resend_s": "a lost velocity command would stand that long",
-        "min_cmd_interval_s": "commands would lag the controller that much",
-        "silence_s": "a base that stopped reporting would go unnoticed that long",
-        "handshake_timeout_s": "a dead port would go unreported that long",
-        "reconnect_s": "a replugged base would wait that long",
-        "shutdown_timeout_s": "the daemon's exit waits on it",
-        "tick_s": "the control loop (and every stop it sends) runs once per tick"}
+# the most each time may be, and why: a driver's own safety timers must stay timers (a watchdog of
+# 1e6 s is none; a control tick of 1e6 s would never send the stop)
+_TIMES = {
+    "watchdog_s": (5.0, "the base would drive on that long without a command"),
+    "pulse_s": (10.0, "the robot's own watchdog stops it after 2 s without traffic"),
+    "resend_s": (2.0, "a lost velocity command would stand that long"),
+    "min_cmd_interval_s": (1.0, "commands would lag the controller that much"),
+    "silence_s": (10.0, "a base that stopped reporting would go unnoticed that long"),
+    "handshake_timeout_s": (60.0, "a dead port would go unreported that long"),
+    "reconnect_s": (60.0, "a replugged base would wait that long"),
+    "shutdown_timeout_s": (5.0, "the daemon's exit waits on it"),
+    "tick_s": (0.2, "the control loop (and every stop it sends) runs once per tick"),
+}
 
 
 class P2OSConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
@@ -54,12 +55,7 @@ class P2OSConfig(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_field
                              "(9600, 19200, 38400, 57600, 115200)")
         if self.robot_model != AUTO:
             robot_params(self.robot_model)  # raises with the list of known models
-        for name, most in _TIMES.items():
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
-                raise ValueError(f"p2os.{name} must be a positive number of seconds, got {value!r}")
-            if value > most:
-                raise ValueError(f"p2os.{name} = {value!r} s is more than {most:g} s: {_WHY[name]}")
+        check_times("p2os", self, _TIMES)
         for name in ("max_speed", "max_turn_rate"):
             value = getattr(self, name)
             if not (value >= 0 and math.isfinite(value)):

@@ -24,7 +24,7 @@ SHELL_PREFIXES = ("navd.nodes",)
 IO_MODULES = {"asyncio", "zenoh", "serial", "threading", "socket", "subprocess", "selectors", "termios", "tty",
               "time"}
 DRIVER_IO = {"drivers.session", "drivers.serial_link", "drivers.p2os.driver", "drivers.lms200.driver"}
-PURE_DRIVERS = {"drivers.sansio", "drivers.p2os.packets", "drivers.p2os.protocol", "drivers.p2os.config",
+PURE_DRIVERS = {"drivers.sansio", "drivers.bounds", "drivers.p2os.packets", "drivers.p2os.protocol", "drivers.p2os.config",
                 "drivers.lms200.telegrams", "drivers.lms200.protocol", "drivers.lms200.config"}
 PURE_SERVICES = {"services.sim.world"}
 # navd -> services: the one exception (the demo drives the simulator's scenario runner).
