@@ -429,7 +429,7 @@ class PathPlanner:
         for spot in self._narrow_spots:
             if math.hypot(spot[0] - c[0], spot[1] - c[1]) < SQUEEZE_SPOT_M:
                 if spot[3]:
-                    return False      # (only while another closed spot is planned around)
+                    continue          # closed: this path goes round it, through another gap near it
                 if spot[2] >= NARROW_TRIES:
                     spot[3] = True
                     self._close_gap(spot)
