@@ -218,7 +218,7 @@ def test_narrow_retry_takes_a_gap_the_safety_margin_closes(relaxed):
     assert isinstance(r, PlanFailure) and r.kind == "no_path" and not p.narrow_mode
 
 
-def test_a_narrow_gap_tried_twice_for_a_goal_is_closed_and_another_is_tried():
+def test_a_narrow_gap_tried_its_tries_for_a_goal_is_closed_and_another_is_tried():
     # Two gaps the margin closes, one a little nearer. A narrow retry's gap the body does not pass
     # (a door as wide as the robot: the margin is measured between cell centres) was planned again
     # after every recovery until the goal's deadline (helper: 0.55 m door, paper robot, timeout at
