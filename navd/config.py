@@ -369,10 +369,14 @@ def _check_values(cfg: Config, file: str) -> None:
     if cfg.bus.mode not in ("peer", "client", "router"):
         raise bad("bus.mode", "peer, client or router", cfg.bus.mode)
     if not cfg.map.file:
+        # an empty map is sized by these keys alone: it keeps to the map's own cap (map.max_cells,
+        # 4e6 by default), so 10 m at 1 mm (1e8 cells, gigabytes for the planner) is asked for on purpose
         cells = (cfg.map.width / cfg.map.resolution) * (cfg.map.height / cfg.map.resolution)
-        if cells > RANGES["map.max_cells"][1]:
-            raise bad("map.width", f"an empty map of at most {RANGES['map.max_cells'][1]:g} cells "
-                      f"(width x height / resolution^2)", f"{cfg.map.width} x {cfg.map.height} m = {cells:.3g} cells")
+        most = min(RANGES["map.max_cells"][1], cfg.map.max_cells)
+        if cells > most:
+            raise bad("map.width", f"an empty map of at most {most:g} cells (width x height / resolution^2; "
+                      f"map.max_cells raises it)", f"{cfg.map.width} x {cfg.map.height} m at {cfg.map.resolution:g} m "
+                      f"= {cells:.3g} cells")
     if cfg.bus.mode != "client" and not cfg.bus.listen:
         raise bad("bus.listen", f"at least one endpoint to listen on in {cfg.bus.mode} mode", cfg.bus.listen)
     if cfg.bus.mode == "client" and not cfg.bus.connect:

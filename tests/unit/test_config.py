@@ -120,6 +120,8 @@ RUN_FAILURES = [
     ("[drivers.p2os]\nsilence_s = 1e6\n", "p2os.silence_s"),
     ("[drivers.p2os]\ntick_s = 1e6\n", "p2os.tick_s"),
     ("[drivers.lms200]\nstale_timeout_s = 1e6\n", "lms200.stale_timeout_s"),
+    # an empty map keeps to map.max_cells (10 m at 1 mm: 1e8 cells, gigabytes, a MemoryError at start)
+    ("[map]\nfile = \"\"\nwidth = 10.0\nheight = 10.0\nresolution = 0.001\n", "map.max_cells raises it"),
 ]
 
 
@@ -130,6 +132,12 @@ def test_values_that_fail_at_run_time_fail_the_load(tmp_path, text, key):
     with pytest.raises(C.ConfigError) as e:
         C.load(f)
     assert "bad.toml" in str(e.value) and key in str(e.value), str(e.value)
+
+
+def test_an_empty_map_beyond_the_default_cap_is_taken_when_max_cells_allows_it(tmp_path):
+    f = tmp_path / "big.toml"
+    f.write_text("[map]\nfile = \"\"\nwidth = 10.0\nheight = 10.0\nresolution = 0.004\nmax_cells = 7000000\n")
+    assert C.load(f).map.max_cells == 7_000_000
 
 
 @pytest.mark.parametrize("text, key", [RUN_FAILURES[0], RUN_FAILURES[4], RUN_FAILURES[14]])
