@@ -81,7 +81,12 @@ def access_control(robot: str, names: dict[str, list[str]], cns: dict[str, list[
         if role == "devices":
             rules.append({"id": "alive-devices", "permission": "allow", "flows": ["ingress"],
                           "messages": ["liveliness_token"], "key_exprs": [T.alive_pattern(robot)]})
-            mine.append("alive-devices")
+            # but not the daemon's own nodes' tokens: a device holding alive/daemon would look like
+            # the daemon to every monitor, before it starts or after it stops
+            rules.append({"id": "alive-daemon-own", "permission": "deny", "flows": ["ingress"],
+                          "messages": ["liveliness_token"],
+                          "key_exprs": [T.alive_key(robot, n) for n in T.DAEMON_NODES]})
+            mine += ["alive-devices", "alive-daemon-own"]
         policies.append({"rules": mine, "subjects": ids})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}

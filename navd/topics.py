@@ -101,6 +101,11 @@ def alive_key(robot: str, node: str) -> str:
     return f"{PREFIX}/{robot}/alive/{node}"
 
 
+# the liveliness names the daemon's own nodes declare (Bus.declare_alive): no other session may hold them
+DAEMON_NODES = ("daemon", "navigator", "planner", "mapper", "avoider", "localiser", "fleet", "json_mirror",
+                "state", "p2os", "lms200")
+
+
 def alive_pattern(robot: str) -> str:
     return f"{PREFIX}/{robot}/alive/**"
 

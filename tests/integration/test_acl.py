@@ -405,3 +405,31 @@ async def test_roles_by_certificate_common_name(tmp_path):
     finally:
         stop.set()
         assert await asyncio.wait_for(daemon, 30) == 0
+
+
+async def test_a_device_cannot_hold_the_daemons_liveliness_tokens(tmp_path):
+    # A devices login (the simulator, remote drivers) may declare its own token under alive/, but
+    # one it declared as alive/daemon was seen by every viewer as the daemon, even after the
+    # daemon's own token had gone.
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    cfg = _config(tmp_path, ep)
+    daemon = await Bus.open("r1", mode="peer", listen=[ep], extra=cfg.zenoh_extra())
+    sim = viewer = None
+    try:
+        sim = await _client(ep, "sim", tmp_path)
+        tokens = [sim.session.liveliness().declare_token(T.alive_key("r1", n)) for n in ("daemon", "planner", "sim")]
+        viewer = await _client(ep, "viewer", tmp_path)
+        seen: list[str] = []
+        for _ in range(30):
+            seen = sorted(str(r.ok.key_expr) for r in viewer.session.liveliness().get("navd/r1/alive/**", timeout=1.0)
+                          if r.ok is not None)
+            if seen:
+                break
+            await asyncio.sleep(0.1)
+        assert seen == [T.alive_key("r1", "sim")]
+        for t in tokens:
+            t.undeclare()
+    finally:
+        for b in (viewer, sim, daemon):
+            if b is not None:
+                await b.close()

@@ -49,6 +49,24 @@ def test_nobody_outside_puts_the_daemons_own_topics():
     assert subjects["viewers"] == {"id": "viewers", "usernames": ["v"]}
 
 
+def test_the_daemons_own_liveliness_names_are_denied_to_devices_and_list_every_node():
+    # a devices login could hold navd/<robot>/alive/daemon: every monitor took it for the daemon
+    import re
+    ac = acl.access_control("r1", {"devices": ["sim"]}, {})
+    rules = {r["id"]: r for r in ac["rules"]}
+    deny = rules["alive-daemon-own"]
+    assert deny["permission"] == "deny" and deny["messages"] == ["liveliness_token"]
+    assert set(deny["key_exprs"]) == {T.alive_key("r1", n) for n in T.DAEMON_NODES}
+    assert "alive-daemon-own" in next(p["rules"] for p in ac["policies"] if p["subjects"] == ["devices"])
+    # every name a daemon node declares alive is in the list (a new node must be added to it)
+    from tests.conftest import ROOT
+    names = set()
+    for f in (ROOT / "navd" / "nodes").glob("*.py"):
+        names |= set(re.findall(r'^    name = "([a-z_0-9]+)"', f.read_text(), re.M))
+    names |= set(re.findall(r'declare_alive\("([a-z_0-9]+)"\)', (ROOT / "navd" / "app.py").read_text()))
+    assert names and names <= set(T.DAEMON_NODES), names - set(T.DAEMON_NODES)
+
+
 def test_parse_users():
     users, problems = acl.parse_users("op:pw\n\nv:x:y\n")
     assert users == {"op": "pw", "v": "x:y"} and problems == []
