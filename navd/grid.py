@@ -257,8 +257,22 @@ def _parse_yaml(path: Path) -> dict[str, Any]:
         text = read_text(path, MAX_TEXT_BYTES)
     except FileReadError as exc:
         raise _map_file_error(path, "map YAML file", exc) from None
+    class _Loader(yaml.SafeLoader):  # type: ignore[misc]  # PyYAML has no type stubs here
+        """SafeLoader that refuses a key given twice in one mapping (PyYAML keeps the last one
+        silently: a map whose `resolution` is written twice would be read at the second)."""
+
+        def construct_mapping(self, node, deep=False):  # type: ignore[no-untyped-def]  # PyYAML's signature
+            seen: set[object] = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                if isinstance(key, (str, int, float, bool)) and key in seen:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"the key {key!r} is given twice (line {key_node.start_mark.line + 1})")
+                seen.add(key)
+            return super().construct_mapping(node, deep=deep)
+
     try:
-        doc = yaml.safe_load(text)
+        doc = yaml.load(text, Loader=_Loader)  # noqa: S506  # a SafeLoader subclass
     except yaml.YAMLError as exc:
         raise MapError(f"{path}: not valid YAML ({exc})") from None
     except RecursionError:

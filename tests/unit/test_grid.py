@@ -132,6 +132,10 @@ def test_yaml_errors(tmp_path):
         load_map_yaml(tmp_path / "d.yaml")
     with pytest.raises(MapError, match="unknown map type"):
         load_any(tmp_path / "x.txt")
+    # a key given twice: PyYAML took the last silently (a map read at the second resolution)
+    (tmp_path / "e.yaml").write_text("image: d.pgm\nresolution: 0.05\nresolution: 0.5\norigin: [0, 0, 0]\n")
+    with pytest.raises(MapError, match="'resolution' is given twice .line 3."):
+        load_map_yaml(tmp_path / "e.yaml")
 
 
 @pytest.mark.parametrize("res, origin, want_res, want_origin", [
